@@ -1,0 +1,445 @@
+"""Closed-chain kinematics: loops assembled by Newton on the passive joints, and derivatives.
+
+The state of a robot is its full configuration ``q``: the free-flyer root (set from the base
+parameters), the actuated joints (given) and the passive joints, solved so that every loop
+closure holds. With ``c(q) = 0`` the stacked constraint errors of Pinocchio's constraint models,
+Newton's step on the passive velocity components is ``dq_p = -C_p^{-1} c`` with
+``C_p = dc/dq_p`` from ``pin.getConstraintsJacobian``.
+
+Derivatives through the loop follow from the implicit function theorem. With ``r(q, pi)`` the
+world-frame loop residual (``p1 - p2`` per point loop) and ``pi`` the parameters (or the actuated
+readings), ``dq_p/dpi = -(dr/dq_p)^{-1} dr/dpi`` and a frame's position moves by
+``dp/dpi = (dp/dpi)_direct + J_p dq_p/dpi``. A parameter that perturbs a placement moves every
+point downstream of it rigidly: by ``v + w x (p - c)`` for its world screw ``(v, w)`` about
+the placement origin ``c``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from .calibration_parameters import CalibrationParameter, ParameterSet, base_parameters
+from .errors import ConvergenceError, InvalidInputError, UnreachablePoseError
+from .robot_model import RobotModel
+
+__all__ = ["ClosedChainKinematics", "FrameDerivatives"]
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+@dataclass(frozen=True)
+class FrameDerivatives:
+    """A frame's world pose and its derivatives at a solved configuration.
+
+    Attributes:
+        position: Frame origin in the world, in [m].
+        rotation: Frame orientation in the world (3x3).
+        d_position_d_parameters: (3, n) derivative of ``position`` by the parameters, in SI.
+        d_rotation_d_parameters: (3, n) world angular displacement per parameter unit.
+        d_position_d_actuated: (3, n_act) derivative of ``position`` by the actuated readings.
+        d_rotation_d_actuated: (3, n_act) world angular displacement per reading unit.
+        keys: Parameter keys of the columns.
+    """
+
+    position: np.ndarray
+    rotation: np.ndarray
+    d_position_d_parameters: np.ndarray
+    d_rotation_d_parameters: np.ndarray
+    d_position_d_actuated: np.ndarray
+    d_rotation_d_actuated: np.ndarray
+    keys: tuple[str, ...]
+
+
+def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+    return pin.rpy.rpyToMatrix(float(rpy[0]), float(rpy[1]), float(rpy[2]))
+
+
+class ClosedChainKinematics:
+    """Direct kinematics of a closed chain under calibration parameters.
+
+    Args:
+        robot: The robot, with its loops and actuated joints.
+        parameters: The parameters that may be set (default: the base placement only).
+        base_position: Nominal base origin in the world ``[X0, Y0, Z0]``, in [m].
+        tolerance: Largest constraint error accepted at convergence, in [m] (and [rad]).
+        max_iterations: Newton iterations per start before giving up.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        parameters: ParameterSet | Sequence[CalibrationParameter] | None = None,
+        *,
+        base_position: Sequence[float] = (0.0, 0.0, 0.0),
+        tolerance: float = 1e-12,
+        max_iterations: int = 30,
+    ) -> None:
+        self.robot = robot
+        if parameters is None:
+            parameters = base_parameters() if robot.free_flyer else ()
+        self.parameters = parameters if isinstance(parameters, ParameterSet) else ParameterSet(parameters)
+        self.tolerance = tolerance
+        self.max_iterations = max_iterations
+        self.model = pin.Model(robot.model)
+        self.data = self.model.createData()
+        model = self.model
+        for p in self.parameters:
+            if p.target_kind == "base" and not robot.free_flyer:
+                raise InvalidInputError(f"parameter {p.key!r} needs a free-flyer root")
+            if p.target_kind == "joint":
+                robot.joint_id(p.target_name)
+            elif p.target_kind == "frame":
+                robot.frame_id(p.target_name)
+        self._nominal_joint = {j: pin.SE3(model.jointPlacements[j]) for j in range(model.njoints)}
+        self._nominal_frame = {f: pin.SE3(model.frames[f].placement) for f in range(model.nframes)}
+        self._base_nominal = np.asarray(base_position, dtype=float).reshape(3).copy()
+        self._values: dict[str, float] = {}
+        self._errors: dict[tuple[str, str], np.ndarray] = {}
+        self._base_q = pin.SE3ToXYZQUAT(self.base_placement())
+
+        self.actuated_joint_ids = tuple(robot.joint_id(name) for name in robot.actuated_joints)
+        for jid in self.actuated_joint_ids:
+            if model.joints[jid].nq != 1 or model.joints[jid].nv != 1:
+                raise InvalidInputError(
+                    f"actuated joint {model.names[jid]!r} must have one degree of freedom"
+                )
+        self._act_q = np.array([model.joints[j].idx_q for j in self.actuated_joint_ids], dtype=int)
+        self._act_v = np.array([model.joints[j].idx_v for j in self.actuated_joint_ids], dtype=int)
+        held = set(self._act_v.tolist())
+        if robot.free_flyer:
+            held |= set(range(6))
+        self._passive_v = np.array([k for k in range(model.nv) if k not in held], dtype=int)
+        self._loop_frames = [
+            (model.getFrameId(loop.frame1), model.getFrameId(loop.frame2), loop.size)
+            for loop in robot.loops
+        ]
+        self._anchor_list = tuple(f for pair in self._loop_frames for f in pair[:2])
+        self._anchor_frames = set(self._anchor_list)
+        self._loop_rows = sum(size for _, _, size in self._loop_frames)
+        self._build_constraints()
+        self._home = self._assemble_home()
+        self._last = self._home.copy()
+
+    # ----------------------------------------------------------------- parameters
+    @property
+    def actuated_joints(self) -> tuple[str, ...]:
+        """Names of the actuated joints, in the order readings are given."""
+        return self.robot.actuated_joints
+
+    @property
+    def base_position(self) -> np.ndarray:
+        """Nominal base origin in the world, in [m] (a copy)."""
+        return self._base_nominal.copy()
+
+    @property
+    def values(self) -> dict[str, float]:
+        """Current parameter values, SI (a copy; missing keys are 0)."""
+        return dict(self._values)
+
+    def set_parameters(self, values: Mapping[str, float]) -> None:
+        """Apply parameter values (SI: m, rad) to the model; keys not given are 0.
+
+        Raises:
+            UnknownNameError: A key the parameter set lacks (lists the valid ones).
+            InvalidInputError: A value that is not finite.
+        """
+        checked = self.parameters.check(values)
+        if checked == self._values:
+            return
+        errors: dict[tuple[str, str], np.ndarray] = {}
+        for key, value in checked.items():
+            p = self.parameters[key]
+            target = (p.target_kind, p.target_name)
+            errors[target] = errors.get(target, np.zeros(6)) + value * np.asarray(p.coefficients)
+        model = self.model
+        touched = set(self._errors) | set(errors)
+        anchors_moved = False
+        for kind, name in touched:
+            e = errors.get((kind, name), np.zeros(6))
+            if kind == "joint":
+                jid = model.getJointId(name)
+                nominal = self._nominal_joint[jid]
+                model.jointPlacements[jid] = pin.SE3(
+                    nominal.rotation @ _rpy_matrix(e[3:]), nominal.translation + e[:3]
+                )
+            elif kind == "frame":
+                fid = model.getFrameId(name)
+                nominal = self._nominal_frame[fid]
+                model.frames[fid].placement = pin.SE3(
+                    nominal.rotation @ _rpy_matrix(e[3:]), nominal.translation + e[:3]
+                )
+                anchors_moved |= fid in self._anchor_frames
+        self._values = checked
+        self._errors = errors
+        self._base_q = pin.SE3ToXYZQUAT(self.base_placement())
+        if anchors_moved:
+            self._build_constraints()
+
+    def base_placement(self) -> pin.SE3:
+        """World placement of the base under the current parameters."""
+        e = self._errors.get(("base", ""), np.zeros(6))
+        return pin.SE3(_rpy_matrix(e[3:]), self._base_nominal + e[:3])
+
+    def _build_constraints(self) -> None:
+        models = [pin.ConstraintModel(loop.constraint_model(self.model)) for loop in self.robot.loops]
+        self._cmodels = pin.StdVec_ConstraintModel(models)
+        self._cdatas = pin.StdVec_ConstraintData([cm.createData() for cm in models])
+
+    # ----------------------------------------------------------------- solving
+    def _constraint_error(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        model, data = self.model, self.data
+        pin.computeJointJacobians(model, data, q)
+        if not self._loop_frames:
+            return np.zeros(0), np.zeros((0, model.nv))
+        for cm, cd in zip(self._cmodels, self._cdatas):
+            cm.calc(model, data, cd)
+        jacobian = pin.getConstraintsJacobian(model, data, self._cmodels, self._cdatas)
+        error = np.concatenate([cd.extract().constraint_position_error for cd in self._cdatas])
+        return error, jacobian
+
+    def _set_held(self, q: np.ndarray, actuated: np.ndarray) -> None:
+        if self.robot.free_flyer:
+            q[:7] = self._base_q
+        q[self._act_q] = actuated
+
+    def _newton(self, q: np.ndarray, damping: float = 0.0) -> tuple[np.ndarray, float, int]:
+        passive = self._passive_v
+        v = np.zeros(self.model.nv)
+        norm = math.inf
+        for iteration in range(self.max_iterations + 1):
+            error, jacobian = self._constraint_error(q)
+            norm = float(np.max(np.abs(error))) if error.size else 0.0
+            if norm <= self.tolerance or not math.isfinite(norm):
+                return q, norm, iteration
+            if iteration == self.max_iterations:
+                break
+            jp = jacobian[:, passive]
+            if damping > 0.0:
+                step = -np.linalg.solve(jp.T @ jp + damping * np.eye(passive.size), jp.T @ error)
+            elif jp.shape[0] == jp.shape[1]:
+                try:
+                    step = -np.linalg.solve(jp, error)
+                except np.linalg.LinAlgError:
+                    step = -np.linalg.lstsq(jp, error, rcond=None)[0]
+            else:
+                step = -np.linalg.lstsq(jp, error, rcond=None)[0]
+            v[passive] = step
+            q = pin.integrate(self.model, q, v)
+        return q, norm, self.max_iterations
+
+    def _assemble_home(self) -> np.ndarray:
+        q = pin.neutral(self.model)
+        self._set_held(q, q[self._act_q])
+        if not self._loop_frames:
+            return q
+        saved = self.max_iterations
+        self.max_iterations = 200
+        try:
+            q, norm, _ = self._newton(q, damping=1e-6)
+            q, norm, _ = self._newton(q)
+        finally:
+            self.max_iterations = saved
+        if norm > self.tolerance:
+            raise ConvergenceError(
+                f"{self.robot.source}: cannot assemble the loops at the neutral configuration "
+                f"(constraint error {norm:.3e} m)", norm,
+            )
+        return q
+
+    def solve(self, actuated: Sequence[float], *, warm_start: bool = True) -> np.ndarray:
+        """Solve the passive joints for actuated readings under the current parameters.
+
+        Args:
+            actuated: One reading per actuated joint (``actuated_joints`` order), in [rad]
+                or [m].
+            warm_start: Start from the previous solution (else from the assembled home).
+
+        Returns:
+            The full configuration ``q`` (a copy). ``self.data`` holds its kinematics and
+            joint Jacobians.
+
+        Raises:
+            InvalidInputError: Wrong count or a non-finite reading.
+            UnreachablePoseError: The loops cannot be closed at these readings.
+        """
+        readings = np.asarray(actuated, dtype=float).reshape(-1)
+        if readings.size != self._act_q.size:
+            raise InvalidInputError(
+                f"expected {self._act_q.size} readings for {', '.join(self.actuated_joints)}, "
+                f"got {readings.size}"
+            )
+        if not np.all(np.isfinite(readings)):
+            bad = [n for n, x in zip(self.actuated_joints, readings) if not math.isfinite(x)]
+            raise InvalidInputError(f"joint reading is not finite for {', '.join(bad)}")
+        starts = [self._last, self._home] if warm_start else [self._home]
+        best = math.inf
+        for start in starts:
+            q = start.copy()
+            self._set_held(q, readings)
+            q, norm, _ = self._newton(q)
+            if norm <= self.tolerance:
+                self._last = q
+                return q.copy()
+            best = min(best, norm)
+        # leave data at a consistent state for the next call
+        self._last = self._home.copy()
+        shown = ", ".join(f"{n}={x:.6g}" for n, x in zip(self.actuated_joints, readings))
+        raise UnreachablePoseError(
+            f"loops do not close at {shown} (SI): constraint error {best:.3e} m after "
+            f"{self.max_iterations} Newton iterations"
+        )
+
+    def loop_residual(self, q: np.ndarray) -> np.ndarray:
+        """Stacked constraint errors of the loops at ``q``, in [m] (a copy)."""
+        return self._constraint_error(np.asarray(q, dtype=float))[0].copy()
+
+    # ----------------------------------------------------------------- frames
+    def frame_placement(self, frame: str, actuated: Sequence[float] | None = None) -> pin.SE3:
+        """World placement of a frame, after solving at ``actuated`` if given."""
+        fid = self.robot.frame_id(frame)
+        if actuated is not None:
+            self.solve(actuated)
+        return pin.SE3(pin.updateFramePlacement(self.model, self.data, fid))
+
+    def _component_screws(self, kind: str, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World screws (v: 3x6, w: 3x6) of the six error components of a placement, and c."""
+        model, data = self.model, self.data
+        e = self._errors.get((kind, name), np.zeros(6))
+        if kind == "base":
+            parent_rotation = np.eye(3)
+            placement = data.oMi[1]
+        elif kind == "joint":
+            jid = model.getJointId(name)
+            parent = data.oMi[model.parents[jid]]
+            parent_rotation = parent.rotation
+            placement = parent * model.jointPlacements[jid]
+        else:
+            fid = model.getFrameId(name)
+            parent = data.oMi[model.frames[fid].parentJoint]
+            parent_rotation = parent.rotation
+            placement = parent * model.frames[fid].placement
+        v = np.zeros((3, 6))
+        w = np.zeros((3, 6))
+        v[:, :3] = parent_rotation
+        w[:, 3:] = placement.rotation @ pin.rpy.computeRpyJacobian(e[3:], pin.LOCAL)
+        return v, w, placement.translation.copy()
+
+    def _affected(self, fids: tuple[int, ...], keys: tuple[str, ...]):
+        """Per target: the parameter columns, their coefficients and the frames they move."""
+        cache = self.__dict__.setdefault("_affected_cache", {})
+        entry = cache.get((fids, keys))
+        if entry is None:
+            model = self.model
+            groups: dict[tuple[str, str], list[int]] = {}
+            for col, key in enumerate(keys):
+                p = self.parameters[key]
+                groups.setdefault((p.target_kind, p.target_name), []).append(col)
+            entry = []
+            for (kind, name), cols in groups.items():
+                coeff = np.array([self.parameters[keys[c]].coefficients for c in cols]).T
+                if kind == "base":
+                    moved = list(range(len(fids)))
+                elif kind == "frame":
+                    target = model.getFrameId(name)
+                    moved = [k for k, f in enumerate(fids) if f == target]
+                else:
+                    subtree = set(model.subtrees[model.getJointId(name)])
+                    moved = [k for k, f in enumerate(fids) if model.frames[f].parentJoint in subtree]
+                if moved:
+                    entry.append(((kind, name), np.array(cols), coeff, moved))
+            cache[(fids, keys)] = entry
+        return entry
+
+    def _direct(
+        self, fids: tuple[int, ...], keys: tuple[str, ...]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Rigid (loop-open) derivatives of frame points and rotations by the parameters.
+
+        Returns:
+            Arrays (n_frames, 3, n_keys): point displacement and world rotation per unit.
+        """
+        n = len(keys)
+        dps = np.zeros((len(fids), 3, n))
+        dws = np.zeros((len(fids), 3, n))
+        points = [self.data.oMf[f].translation for f in fids]
+        for target, cols, coeff, moved in self._affected(fids, keys):
+            v, w, c = self._component_screws(*target)
+            vel = v @ coeff
+            omega = w @ coeff
+            for k in moved:
+                dps[k][:, cols] = vel + np.cross(omega.T, points[k] - c).T
+                dws[k][:, cols] = omega
+        return dps, dws
+
+    def frame_derivatives(
+        self, frame: str, keys: Sequence[str] | None = None
+    ) -> FrameDerivatives:
+        """Pose of a frame and its derivatives through the closed loop, at the last solve.
+
+        Call :meth:`solve` first. Derivatives by the parameters are per SI unit.
+
+        Args:
+            frame: Frame name.
+            keys: Parameter keys of the columns (default: all).
+
+        Raises:
+            UnknownNameError: Unknown frame or parameter key.
+            ConvergenceError: The loop Jacobian is singular (the chain is at a singularity).
+        """
+        keys = tuple(self.parameters.keys if keys is None else keys)
+        for key in keys:
+            self.parameters[key]
+        model, data = self.model, self.data
+        fid = self.robot.frame_id(frame)
+        fids = (fid, *self._anchor_list)
+        for f in fids:
+            pin.updateFramePlacement(model, data, f)
+        dps, dws = self._direct(fids, keys)
+        jac = pin.getFrameJacobian(model, data, fid, _LWA)
+        passive, act = self._passive_v, self._act_v
+        dp_param, dw_param = dps[0], dws[0]
+        dp_act, dw_act = jac[:3, act].copy(), jac[3:, act].copy()
+        if self._loop_frames:
+            rows_param = []
+            for k, (_, _, size) in enumerate(self._loop_frames):
+                d_param = dps[1 + 2 * k] - dps[2 + 2 * k]
+                if size == 6:
+                    d_param = np.vstack([d_param, dws[1 + 2 * k] - dws[2 + 2 * k]])
+                rows_param.append(d_param)
+            cq = np.vstack([
+                (pin.getFrameJacobian(model, data, f1, _LWA)
+                 - pin.getFrameJacobian(model, data, f2, _LWA))[:size]
+                for f1, f2, size in self._loop_frames
+            ])
+            cp = cq[:, passive]
+            rhs = np.hstack([np.vstack(rows_param), cq[:, act]])
+            if cp.shape[0] == cp.shape[1]:
+                try:
+                    sensitivity = -np.linalg.solve(cp, rhs)
+                except np.linalg.LinAlgError as err:
+                    raise ConvergenceError(
+                        f"loop Jacobian is singular at this configuration of {self.robot.name}", 0.0
+                    ) from err
+            else:
+                sensitivity = -np.linalg.lstsq(cp, rhs, rcond=None)[0]
+            n = len(keys)
+            jp = jac[:, passive]
+            dp_param = dp_param + jp[:3] @ sensitivity[:, :n]
+            dw_param = dw_param + jp[3:] @ sensitivity[:, :n]
+            dp_act = dp_act + jp[:3] @ sensitivity[:, n:]
+            dw_act = dw_act + jp[3:] @ sensitivity[:, n:]
+        placement = data.oMf[fid]
+        return FrameDerivatives(
+            position=placement.translation.copy(),
+            rotation=placement.rotation.copy(),
+            d_position_d_parameters=dp_param,
+            d_rotation_d_parameters=dw_param,
+            d_position_d_actuated=dp_act,
+            d_rotation_d_actuated=dw_act,
+            keys=keys,
+        )

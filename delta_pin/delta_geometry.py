@@ -1,0 +1,288 @@
+"""The Delta 4's geometry record, its URDF writer and its closed-form inverse kinematics.
+
+Every length is in [m] and every angle in [rad]. The URDF describes the robot as an open
+kinematic tree:
+
+* ``base`` carries three motors ``motor_i`` (revolute about the local y axis, tangent to the
+  base circle, at azimuth ``phi_i``; zero = arm horizontal pointing outward, positive = down);
+* each arm ``arm_i`` carries a universal joint ``elbow_a_i`` (about y, parallel to the motor
+  axis) then ``elbow_b_i`` (about x) holding the forearm ``forearm_i``; its lower end is the frame
+  ``rod_end_i``. The universal joint is the parallelogram's equivalent for the plate position;
+* the traveling plate hangs from the base through three virtual prismatic joints
+  ``plate_x``, ``plate_y``, ``plate_z``: the parallelograms keep the plate parallel to the base,
+  so its motion is a pure translation;
+* three loop closures ``leg_i`` (``<loop_closure type="point">``) glue ``rod_end_i`` to the
+  plate's ``plate_joint_i``;
+* the fourth axis ``axis4`` turns ``end_effector`` about the plate z axis, and ``laser`` is
+  the sensor frame at the nominal offset (ray along its -z axis).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from lxml import etree
+
+from .errors import InvalidInputError, UnreachablePoseError
+
+__all__ = ["DeltaGeometry", "delta_closed_form_ik", "delta_urdf"]
+
+
+@dataclass(frozen=True)
+class DeltaGeometry:
+    """Dimensions of a Delta robot with a fourth axis and an end-effector sensor.
+
+    Attributes:
+        name: Robot name written in the URDF.
+        base_radius: Base centre to each motor axis, in [m].
+        arm_length: Motor axis to elbow, in [m].
+        forearm_length: Parallelogram rod length, elbow to plate joint, in [m].
+        plate_radius: Plate centre to each forearm's lower joint, in [m].
+        parallelogram_width: Distance between the two rods of a parallelogram, in [m]
+            (drawn only).
+        motor_azimuths: Azimuth of each motor about base z, in [rad].
+        sensor_offset: Nominal sensor origin in the end-effector frame, in [m].
+        motor_limits: Lower and upper motor angle, in [rad].
+        elbow_limit: Bound on each elbow angle about its assembled home, in [rad].
+    """
+
+    name: str = "delta4"
+    base_radius: float = 0.200
+    arm_length: float = 0.300
+    forearm_length: float = 0.700
+    plate_radius: float = 0.050
+    parallelogram_width: float = 0.100
+    motor_azimuths: tuple[float, ...] = field(
+        default=(0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0)
+    )
+    sensor_offset: tuple[float, float, float] = (0.0, 0.0, -0.090)
+    motor_limits: tuple[float, float] = (math.radians(-60.0), math.radians(100.0))
+    elbow_limit: float = math.radians(90.0)
+
+    def __post_init__(self) -> None:
+        for key in ("base_radius", "arm_length", "forearm_length", "plate_radius"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value > 0.0):
+                raise InvalidInputError(f"DeltaGeometry.{key} must be positive, got {value}")
+        reach = self.base_radius + self.arm_length - self.plate_radius
+        if reach >= self.forearm_length:
+            raise InvalidInputError(
+                "DeltaGeometry: forearm_length must exceed base_radius + arm_length - "
+                f"plate_radius ({reach:.4f} m) so the plate hangs below the base at zero"
+            )
+
+    @property
+    def home_height(self) -> float:
+        """Plate centre z in the base frame with all motors at zero, in [m]."""
+        reach = self.base_radius + self.arm_length - self.plate_radius
+        return -math.sqrt(self.forearm_length**2 - reach**2)
+
+    @property
+    def home_elbow_pitch(self) -> float:
+        """Angle of the forearm from the vertical, towards the base axis, at zero, in [rad]."""
+        reach = self.base_radius + self.arm_length - self.plate_radius
+        return math.atan2(reach, -self.home_height)
+
+
+def _fmt(values) -> str:
+    return " ".join(f"{float(v):.12g}" for v in values)
+
+
+def _material(parent: etree._Element, name: str, rgba: tuple[float, ...]) -> None:
+    material = etree.SubElement(parent, "material", name=name)
+    etree.SubElement(material, "color", rgba=_fmt(rgba))
+
+
+def _visual(
+    link: etree._Element,
+    shape: str,
+    size: dict[str, float],
+    xyz=(0.0, 0.0, 0.0),
+    rpy=(0.0, 0.0, 0.0),
+    material: str = "",
+    rgba: tuple[float, ...] = (0.7, 0.7, 0.7, 1.0),
+) -> None:
+    visual = etree.SubElement(link, "visual")
+    etree.SubElement(visual, "origin", xyz=_fmt(xyz), rpy=_fmt(rpy))
+    geometry = etree.SubElement(visual, "geometry")
+    etree.SubElement(geometry, shape, {k: f"{v:.12g}" for k, v in size.items()})
+    _material(visual, material or f"{link.get('name')}_color", rgba)
+
+
+def _link(robot: etree._Element, name: str, mass: float = 0.1) -> etree._Element:
+    link = etree.SubElement(robot, "link", name=name)
+    inertial = etree.SubElement(link, "inertial")
+    etree.SubElement(inertial, "origin", xyz="0 0 0", rpy="0 0 0")
+    etree.SubElement(inertial, "mass", value=f"{mass:.6g}")
+    inertia = 1e-4 * mass
+    etree.SubElement(
+        inertial, "inertia",
+        ixx=f"{inertia:.6g}", ixy="0", ixz="0", iyy=f"{inertia:.6g}", iyz="0", izz=f"{inertia:.6g}",
+    )
+    return link
+
+
+def _joint(
+    robot: etree._Element,
+    name: str,
+    kind: str,
+    parent: str,
+    child: str,
+    xyz=(0.0, 0.0, 0.0),
+    rpy=(0.0, 0.0, 0.0),
+    axis=None,
+    limits: tuple[float, float] | None = None,
+) -> None:
+    joint = etree.SubElement(robot, "joint", name=name, type=kind)
+    etree.SubElement(joint, "origin", xyz=_fmt(xyz), rpy=_fmt(rpy))
+    etree.SubElement(joint, "parent", link=parent)
+    etree.SubElement(joint, "child", link=child)
+    if axis is not None:
+        etree.SubElement(joint, "axis", xyz=_fmt(axis))
+    if limits is not None:
+        etree.SubElement(
+            joint, "limit",
+            lower=f"{limits[0]:.12g}", upper=f"{limits[1]:.12g}", effort="100", velocity="10",
+        )
+
+
+_GREY = (0.6, 0.6, 0.65, 1.0)
+_ORANGE = (0.95, 0.55, 0.1, 1.0)
+_ROD = (0.85, 0.85, 0.85, 1.0)
+_BLUE = (0.15, 0.35, 0.85, 1.0)
+_DARK = (0.2, 0.2, 0.2, 1.0)
+_RED = (0.9, 0.1, 0.1, 1.0)
+
+
+def delta_urdf(geometry: DeltaGeometry = DeltaGeometry()) -> str:
+    """Write the URDF of a Delta robot, loop closures included.
+
+    Args:
+        geometry: The robot's dimensions.
+
+    Returns:
+        The URDF document as a string (lengths in [m], angles in [rad]).
+    """
+    g = geometry
+    robot = etree.Element("robot", name=g.name)
+    robot.append(etree.Comment(
+        f" Generated by delta_pin.delta_urdf from DeltaGeometry: R={g.base_radius} m, "
+        f"LA={g.arm_length} m, LB={g.forearm_length} m, r={g.plate_radius} m. "
+        "An open tree; the loops are closed by the <loop_closure> elements at the end. "
+    ))
+    base = _link(robot, "base", mass=5.0)
+    _visual(base, "cylinder", {"radius": g.base_radius * 1.15, "length": 0.02},
+            xyz=(0, 0, 0.01), rgba=_GREY)
+
+    pitch = g.home_elbow_pitch
+    rod_offset = 0.5 * g.parallelogram_width
+    for i, phi in enumerate(g.motor_azimuths, start=1):
+        c, s = math.cos(phi), math.sin(phi)
+        arm = _link(robot, f"arm_{i}", mass=0.5)
+        _visual(arm, "cylinder", {"radius": 0.04, "length": 0.06},
+                rpy=(math.pi / 2, 0, 0), material=f"motor_{i}_color", rgba=_DARK)
+        _visual(arm, "cylinder", {"radius": 0.015, "length": g.arm_length},
+                xyz=(g.arm_length / 2, 0, 0), rpy=(0, math.pi / 2, 0), rgba=_ORANGE)
+        _joint(robot, f"motor_{i}", "revolute", "base", f"arm_{i}",
+               xyz=(g.base_radius * c, g.base_radius * s, 0.0), rpy=(0, 0, phi),
+               axis=(0, 1, 0), limits=g.motor_limits)
+        _link(robot, f"elbow_cross_{i}", mass=0.01)
+        _joint(robot, f"elbow_a_{i}", "revolute", f"arm_{i}", f"elbow_cross_{i}",
+               xyz=(g.arm_length, 0, 0), rpy=(0, pitch, 0), axis=(0, 1, 0),
+               limits=(-g.elbow_limit, g.elbow_limit))
+        forearm = _link(robot, f"forearm_{i}", mass=0.2)
+        for side in (-1.0, 1.0):
+            _visual(forearm, "cylinder", {"radius": 0.006, "length": g.forearm_length},
+                    xyz=(0, side * rod_offset, -g.forearm_length / 2),
+                    material=f"forearm_{i}_color", rgba=_ROD)
+        _joint(robot, f"elbow_b_{i}", "revolute", f"elbow_cross_{i}", f"forearm_{i}",
+               axis=(1, 0, 0), limits=(-g.elbow_limit, g.elbow_limit))
+        _link(robot, f"rod_end_{i}", mass=0.01)
+        _joint(robot, f"rod_end_{i}_mount", "fixed", f"forearm_{i}", f"rod_end_{i}",
+               xyz=(0, 0, -g.forearm_length))
+
+    slide_range = 2.0 * g.forearm_length
+    _link(robot, "plate_slide_x", mass=0.0)
+    _joint(robot, "plate_x", "prismatic", "base", "plate_slide_x",
+           xyz=(0, 0, g.home_height), axis=(1, 0, 0), limits=(-slide_range, slide_range))
+    _link(robot, "plate_slide_y", mass=0.0)
+    _joint(robot, "plate_y", "prismatic", "plate_slide_x", "plate_slide_y",
+           axis=(0, 1, 0), limits=(-slide_range, slide_range))
+    plate = _link(robot, "plate", mass=0.5)
+    _visual(plate, "cylinder", {"radius": g.plate_radius * 1.2, "length": 0.015}, rgba=_BLUE)
+    _joint(robot, "plate_z", "prismatic", "plate_slide_y", "plate",
+           axis=(0, 0, 1), limits=(-slide_range, slide_range))
+    for i, phi in enumerate(g.motor_azimuths, start=1):
+        c, s = math.cos(phi), math.sin(phi)
+        attach = _link(robot, f"plate_joint_{i}", mass=0.0)
+        _visual(attach, "sphere", {"radius": 0.012}, rgba=_DARK)
+        _joint(robot, f"plate_joint_{i}_mount", "fixed", "plate", f"plate_joint_{i}",
+               xyz=(g.plate_radius * c, g.plate_radius * s, 0.0), rpy=(0, 0, phi))
+
+    effector = _link(robot, "end_effector", mass=0.2)
+    _visual(effector, "cylinder", {"radius": 0.012, "length": -g.sensor_offset[2] * 0.6},
+            xyz=(0, 0, g.sensor_offset[2] * 0.3), rgba=_DARK)
+    _joint(robot, "axis4", "revolute", "plate", "end_effector", axis=(0, 0, 1),
+           limits=(-2.0 * math.pi, 2.0 * math.pi))
+    laser = _link(robot, "laser", mass=0.05)
+    visual = etree.SubElement(laser, "visual")
+    etree.SubElement(visual, "origin", xyz=_fmt((0, 0, 0.015)), rpy="0 0 0")
+    geom = etree.SubElement(visual, "geometry")
+    etree.SubElement(geom, "box", size=_fmt((0.03, 0.02, 0.03)))
+    _material(visual, "laser_color", _RED)
+    _joint(robot, "laser_mount", "fixed", "end_effector", "laser", xyz=g.sensor_offset)
+
+    robot.append(etree.Comment(
+        " Loop closures: the two frames of each element coincide (type point: their origins). "
+    ))
+    for i in range(1, len(g.motor_azimuths) + 1):
+        etree.SubElement(robot, "loop_closure", name=f"leg_{i}", type="point",
+                         frame1=f"rod_end_{i}", frame2=f"plate_joint_{i}")
+    robot.append(etree.Comment(" Joints driven by the controller; every other joint is passive. "))
+    for i in range(1, len(g.motor_azimuths) + 1):
+        etree.SubElement(robot, "actuated_joint", name=f"motor_{i}")
+    etree.SubElement(robot, "actuated_joint", name="axis4")
+    return etree.tostring(robot, pretty_print=True, xml_declaration=True,
+                          encoding="utf-8").decode()
+
+
+def delta_closed_form_ik(
+    geometry: DeltaGeometry, p_plate_in_base: np.ndarray
+) -> np.ndarray:
+    """Motor angles that put the plate centre at a point, by the Delta's closed form.
+
+    For leg i, with ``(x, y, z)`` the plate joint relative to the motor axis in the motor frame,
+    ``|(x - LA cos t, y, z + LA sin t)| = LB`` gives ``A cos t + B sin t = C`` with
+    ``A = -2 LA x``, ``B = 2 LA z`` and ``C = LB^2 - LA^2 - x^2 - y^2 - z^2``; the elbow-out
+    branch is ``t = atan2(B, A) + acos(C / hypot(A, B))``.
+
+    Args:
+        geometry: The robot's dimensions.
+        p_plate_in_base: Plate centre in the base frame, in [m].
+
+    Returns:
+        The motor angles, in [rad].
+
+    Raises:
+        UnreachablePoseError: No real solution for some leg.
+    """
+    p = np.asarray(p_plate_in_base, dtype=float).reshape(3)
+    if not np.all(np.isfinite(p)):
+        raise InvalidInputError(f"plate position must be finite, got {p.tolist()}")
+    la, lb = geometry.arm_length, geometry.forearm_length
+    angles = []
+    for i, phi in enumerate(geometry.motor_azimuths, start=1):
+        c, s = math.cos(phi), math.sin(phi)
+        d = p + (geometry.plate_radius - geometry.base_radius) * np.array([c, s, 0.0])
+        x, y, z = c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]
+        a, b = -2.0 * la * x, 2.0 * la * z
+        rhs = lb**2 - la**2 - x * x - y * y - z * z
+        norm = math.hypot(a, b)
+        if norm == 0.0 or abs(rhs) > norm:
+            raise UnreachablePoseError(
+                f"plate point {np.round(p * 1e3, 3).tolist()} mm is out of reach of leg {i}"
+            )
+        angles.append(math.atan2(b, a) + math.acos(rhs / norm))
+    return np.array(angles)

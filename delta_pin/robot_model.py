@@ -1,0 +1,143 @@
+"""A robot as Pinocchio sees it: the open tree, its visual geometry, its loops and motors."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pinocchio as pin
+
+from .delta_geometry import DeltaGeometry, delta_urdf
+from .errors import ModelFileError, UnknownNameError
+from .loop_closure import LoopClosure, parse_robot_extensions
+
+__all__ = ["BUILTIN_ROBOTS", "RobotModel", "load_robot"]
+
+BUILTIN_ROBOTS = ("delta4",)
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """A Pinocchio model whose root is a free-flyer (the base placement) plus its loops.
+
+    Attributes:
+        name: Robot name.
+        model: The open tree; joint 1 is the free-flyer ``root_joint`` when ``free_flyer``.
+        visual_model: Visual geometry of the tree.
+        loops: The loop closures that make the tree a closed chain.
+        actuated_joints: Joints whose readings are given; the others (root aside) are passive.
+        free_flyer: Whether the root joint is a free-flyer carrying the base placement.
+        source: Where the model came from (file path or built-in name).
+        urdf: The URDF text, loop closures included.
+    """
+
+    name: str
+    model: pin.Model
+    visual_model: pin.GeometryModel
+    loops: tuple[LoopClosure, ...]
+    actuated_joints: tuple[str, ...]
+    free_flyer: bool
+    source: str
+    urdf: str
+
+    def frame_id(self, name: str) -> int:
+        """Index of a frame by name; raises :class:`UnknownNameError` listing the valid ones."""
+        if not self.model.existFrame(name):
+            raise UnknownNameError("frame", name, self.frame_names, self.source)
+        return self.model.getFrameId(name)
+
+    def joint_id(self, name: str) -> int:
+        """Index of a joint by name; raises :class:`UnknownNameError` listing the valid ones."""
+        if not self.model.existJointName(name):
+            raise UnknownNameError("joint", name, self.joint_names, self.source)
+        return self.model.getJointId(name)
+
+    @property
+    def frame_names(self) -> tuple[str, ...]:
+        """Names of all frames, in model order, without duplicates."""
+        return tuple(dict.fromkeys(frame.name for frame in self.model.frames))
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """Names of the joints, the universe excluded."""
+        return tuple(self.model.names[1:])
+
+
+def _build(xml: str, source: str, free_flyer: bool, package_dirs: list[str]) -> RobotModel:
+    loops, actuated = parse_robot_extensions(xml, source)
+    try:
+        if free_flyer:
+            model = pin.buildModelFromXML(xml, pin.JointModelFreeFlyer())
+        else:
+            model = pin.buildModelFromXML(xml)
+        visual = (
+            pin.buildGeomFromUrdfString(model, xml, pin.GeometryType.VISUAL, package_dirs)
+            if package_dirs
+            else pin.buildGeomFromUrdfString(model, xml, pin.GeometryType.VISUAL)
+        )
+    except (RuntimeError, ValueError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ModelFileError(f"{source}: cannot build the model: {first}") from err
+    robot = RobotModel(
+        name=model.name,
+        model=model,
+        visual_model=visual,
+        loops=loops,
+        actuated_joints=actuated,
+        free_flyer=free_flyer,
+        source=source,
+        urdf=xml,
+    )
+    for loop in loops:
+        for frame in (loop.frame1, loop.frame2):
+            if not model.existFrame(frame):
+                raise ModelFileError(
+                    f"{source}: loop_closure {loop.name!r} names frame {frame!r}, which the "
+                    f"model lacks; valid: {', '.join(robot.frame_names)}"
+                )
+    for joint in actuated:
+        if not model.existJointName(joint):
+            raise ModelFileError(
+                f"{source}: actuated_joint {joint!r} is not a joint; valid: "
+                f"{', '.join(robot.joint_names)}"
+            )
+    if not actuated:
+        first = 2 if free_flyer else 1
+        robot = RobotModel(**{**robot.__dict__, "actuated_joints": tuple(model.names[first:])})
+    return robot
+
+
+def load_robot(
+    source: str | Path = "delta4",
+    *,
+    free_flyer: bool = True,
+    geometry: DeltaGeometry | None = None,
+    package_dirs: list[str] | None = None,
+) -> RobotModel:
+    """Load a built-in robot or a URDF file with loop closures.
+
+    Args:
+        source: A built-in name ("delta4") or the path of a URDF file.
+        free_flyer: Give the model a free-flyer root that carries the base placement.
+        geometry: Dimensions for the built-in Delta (default: SPEC.md's nominal Delta 4).
+        package_dirs: Where ``package://`` mesh paths are resolved.
+
+    Returns:
+        The robot. Without ``<actuated_joint>`` elements, every joint but the root is actuated.
+
+    Raises:
+        ModelFileError: Unreadable file, or a loop naming a frame the model lacks.
+    """
+    if isinstance(source, str) and source in BUILTIN_ROBOTS:
+        xml = delta_urdf(geometry or DeltaGeometry())
+        return _build(xml, source, free_flyer, package_dirs or [])
+    path = Path(source)
+    if not path.is_file():
+        raise ModelFileError(
+            f"{path}: no such file (built-in robots: {', '.join(BUILTIN_ROBOTS)})"
+        )
+    try:
+        xml = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise ModelFileError(f"{path}: cannot read: {err}") from err
+    return _build(xml, str(path), free_flyer, package_dirs or [str(path.parent)])
