@@ -80,8 +80,7 @@ def test_headless_viewer_has_no_server(headless: viz.SceneViewer) -> None:
 
 def test_ur5_transforms_equal_pinocchio_placements(headless, ur5) -> None:
     model, visual = ur5
-    np.random.seed(0)
-    q = pin.randomConfiguration(model, -np.pi * np.ones(model.nq), np.pi * np.ones(model.nq))
+    q = np.random.default_rng(0).uniform(-np.pi, np.pi, model.nq)
     headless.add_robot("ur5", model, visual)
     headless.display_robot("ur5", q)
     scene = parse_scene(headless.static_html())
