@@ -31,7 +31,7 @@ CHROMIUM_FLAGS = [
     "--enable-unsafe-swiftshader",
     "--disable-background-networking",
 ]
-NO_WEBGL_FLAGS = ["--disable-webgl", "--disable-3d-apis"]
+NO_WEBGL_FLAGS = ("--disable-webgl", "--disable-3d-apis")
 VIEWPORT = {"width": 640, "height": 480}
 PLANE_RGB = (0.1, 0.8, 0.1)
 CYLINDER_RGB = (0.9, 0.1, 0.9)
@@ -76,7 +76,7 @@ def playwright() -> Iterator[Any]:
 
 
 @contextmanager
-def _page(playwright: Any, extra_flags: list[str] = ()) -> Iterator[Any]:
+def _page(playwright: Any, extra_flags: tuple[str, ...] = ()) -> Iterator[Any]:
     pw, executable = playwright
     browser = pw.chromium.launch(executable_path=executable, args=CHROMIUM_FLAGS + list(extra_flags))
     try:

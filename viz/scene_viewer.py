@@ -16,7 +16,13 @@ from viz._window import RecordingWindow, make_visualizer
 from viz.animation import Animation
 from viz.errors import ArrayShapeError, UnknownRobotError, VizError
 from viz.robot_drawing import RobotDrawing
-from viz.shapes import Y_TO_Z, geometry_object_shape, hex_color, phong_material, rgba, with_intrinsic_transform
+from viz.shapes import (
+    Y_TO_Z,
+    geometry_object_shape,
+    hex_color,
+    phong_material,
+    with_intrinsic_transform,
+)
 from viz.static_page import write_text_atomically
 
 __all__ = ["SceneViewer"]
@@ -170,7 +176,9 @@ class SceneViewer:
         """
         sx, sy = (float(s) for s in size_m)
         if not (sx > 0.0 and sy > 0.0 and thickness_m > 0.0):
-            raise VizError(f"plane {path!r} needs positive size and thickness, got {size_m}, {thickness_m}")
+            raise VizError(
+                f"plane {path!r} needs positive size_m and thickness_m, got {size_m}, {thickness_m}"
+            )
         mg = require_meshcat().geometry
         node = self._node(path)
         node.set_object(mg.Box([sx, sy, float(thickness_m)]), phong_material(color))
@@ -238,7 +246,11 @@ class SceneViewer:
         node.set_transform(np.eye(4))
 
     def set_points(
-        self, path: str, points: ArrayLike, colors: ArrayLike = (1.0, 1.0, 0.0), radius_m: float = 0.005
+        self,
+        path: str,
+        points: ArrayLike,
+        colors: ArrayLike = (1.0, 1.0, 0.0),
+        radius_m: float = 0.005,
     ) -> None:
         """Draw points as one meshcat Points object (screen-facing squares).
 
@@ -261,7 +273,9 @@ class SceneViewer:
             return
         mg = require_meshcat().geometry
         geometry = mg.PointsGeometry(p.T.astype(np.float32), color=c.T.astype(np.float32))
-        node.set_object(mg.Points(geometry, mg.PointsMaterial(size=2.0 * radius_m, color=hex_color((1, 1, 1)))))
+        # White material: three.js multiplies it with the per-vertex colours.
+        material = mg.PointsMaterial(size=2.0 * radius_m, color=hex_color((1.0, 1.0, 1.0)))
+        node.set_object(mg.Points(geometry, material))
         node.set_transform(np.eye(4))
 
     def set_visible(self, path: str, visible: bool) -> None:
