@@ -29,6 +29,7 @@ from .errors import (
     UnknownNameError,
     UnreachablePoseError,
 )
+from .inverse_kinematics import solve_inverse_kinematics
 from .loop_closure import LoopClosure
 from .robot_model import RobotModel, load_robot
 
@@ -58,6 +59,7 @@ __all__ = [
     "joint_offset",
     "load_robot",
     "placement_parameters",
+    "solve_inverse_kinematics",
     "to_si",
     "unit_scale",
 ]

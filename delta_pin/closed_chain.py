@@ -30,6 +30,10 @@ from .robot_model import RobotModel
 __all__ = ["ClosedChainKinematics", "FrameDerivatives"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_NOISE = 1e-10  # [m]: below, a growing Newton error is rounding, not divergence
+_CONTINUATION_STEP = 0.2  # [rad] or [m]: largest reading change per continuation step
+_PATH_TOLERANCE = 1e-8  # [m]: constraint error accepted on the path's intermediate steps
+_SMALLEST_STEP = 1.0 / 4096.0  # of the whole path: below, the loops cannot follow
 
 
 @dataclass(frozen=True)
@@ -121,6 +125,25 @@ class ClosedChainKinematics:
         self._anchor_list = tuple(f for pair in self._loop_frames for f in pair[:2])
         self._anchor_frames = set(self._anchor_list)
         self._loop_rows = sum(size for _, _, size in self._loop_frames)
+        self._points_only = all(size == 3 for _, _, size in self._loop_frames)
+        self._point_loops = tuple(
+            (3 * k, f1, f2) for k, (f1, f2, _) in enumerate(self._loop_frames)
+        )
+        self._error_buffer = np.zeros(self._loop_rows)
+        self._jacobian_buffer = np.zeros((self._loop_rows, model.nv))
+        self._rhs_buffer = np.zeros((self._loop_rows, 1 + self._act_v.size))
+        self._square = self._loop_rows == self._passive_v.size
+        one_dof = {
+            model.joints[j].idx_v: model.joints[j].idx_q
+            for j in range(1, model.njoints)
+            if model.joints[j].nq == 1 and model.joints[j].nv == 1
+        }
+        self._passive_q = (
+            np.array([one_dof[k] for k in self._passive_v], dtype=int)
+            if all(k in one_dof for k in self._passive_v) else None
+        )
+        self._sensitivity: np.ndarray | None = None
+        self._sensitivity_at: np.ndarray | None = None
         self._build_constraints()
         self._home = self._assemble_home()
         self._last = self._home.copy()
@@ -192,6 +215,7 @@ class ClosedChainKinematics:
 
     # ----------------------------------------------------------------- solving
     def _constraint_error(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pinocchio's constraint errors and Jacobian at ``q`` (joint Jacobians refreshed)."""
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)
         if not self._loop_frames:
@@ -202,34 +226,80 @@ class ClosedChainKinematics:
         error = np.concatenate([cd.extract().constraint_position_error for cd in self._cdatas])
         return error, jacobian
 
+    def _loop_error(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Loop errors and their Jacobian at ``q``, for Newton (joint Jacobians refreshed).
+
+        With point loops only, the world-frame ``p1 - p2`` and ``J1 - J2`` (LOCAL_WORLD_ALIGNED)
+        straight from the frame Jacobians: the same zero set as Pinocchio's constraint errors,
+        which differ by a rotation, at a fraction of the cost.
+        """
+        if not self._points_only:
+            return self._constraint_error(q)
+        model, data = self.model, self.data
+        pin.computeJointJacobians(model, data, q)
+        error = self._error_buffer
+        jacobian = self._jacobian_buffer
+        update, get = pin.updateFramePlacement, pin.getFrameJacobian
+        for row, f1, f2 in self._point_loops:
+            p1 = update(model, data, f1).translation
+            p2 = update(model, data, f2).translation
+            error[row:row + 3] = p1 - p2
+            jacobian[row:row + 3] = get(model, data, f1, _LWA)[:3] - get(model, data, f2, _LWA)[:3]
+        return error, jacobian
+
     def _set_held(self, q: np.ndarray, actuated: np.ndarray) -> None:
         if self.robot.free_flyer:
             q[:7] = self._base_q
         q[self._act_q] = actuated
 
-    def _newton(self, q: np.ndarray, damping: float = 0.0) -> tuple[np.ndarray, float, int]:
-        passive = self._passive_v
+    def _step_passive(self, q: np.ndarray, step: np.ndarray) -> np.ndarray:
+        if self._passive_q is not None:
+            q = q.copy()
+            q[self._passive_q] += step
+            return q
         v = np.zeros(self.model.nv)
-        norm = math.inf
+        v[self._passive_v] = step
+        return pin.integrate(self.model, q, v)
+
+    def _newton(
+        self, q: np.ndarray, damping: float = 0.0, tolerance: float | None = None
+    ) -> tuple[np.ndarray, float, int]:
+        """Newton on the passive joints from ``q``; stops early when the error grows.
+
+        Returns:
+            The last iterate, its largest constraint error (inf on divergence) and the
+            iteration count.
+        """
+        tolerance = self.tolerance if tolerance is None else tolerance
+        passive, act = self._passive_v, self._act_v
+        previous = math.inf
         for iteration in range(self.max_iterations + 1):
-            error, jacobian = self._constraint_error(q)
+            error, jacobian = self._loop_error(q)
             norm = float(np.max(np.abs(error))) if error.size else 0.0
-            if norm <= self.tolerance or not math.isfinite(norm):
+            if norm <= tolerance:
                 return q, norm, iteration
+            if not math.isfinite(norm) or (norm > previous and norm > _NOISE):
+                return q, math.inf, iteration
             if iteration == self.max_iterations:
                 break
+            previous = norm
             jp = jacobian[:, passive]
             if damping > 0.0:
                 step = -np.linalg.solve(jp.T @ jp + damping * np.eye(passive.size), jp.T @ error)
-            elif jp.shape[0] == jp.shape[1]:
-                try:
-                    step = -np.linalg.solve(jp, error)
-                except np.linalg.LinAlgError:
-                    step = -np.linalg.lstsq(jp, error, rcond=None)[0]
             else:
-                step = -np.linalg.lstsq(jp, error, rcond=None)[0]
-            v[passive] = step
-            q = pin.integrate(self.model, q, v)
+                rhs = self._rhs_buffer
+                rhs[:, 0] = error
+                rhs[:, 1:] = jacobian[:, act]
+                try:
+                    if self._square:
+                        solution = np.linalg.solve(jp, rhs)
+                    else:
+                        solution = np.linalg.lstsq(jp, rhs, rcond=None)[0]
+                except np.linalg.LinAlgError:
+                    return q, math.inf, iteration
+                step = -solution[:, 0]
+                self._sensitivity = -solution[:, 1:]
+            q = self._step_passive(q, step)
         return q, norm, self.max_iterations
 
     def _assemble_home(self) -> np.ndarray:
@@ -249,10 +319,56 @@ class ClosedChainKinematics:
                 f"{self.robot.source}: cannot assemble the loops at the neutral configuration "
                 f"(constraint error {norm:.3e} m)", norm,
             )
+        self._sensitivity = None
         return q
+
+    def _continue(self, start: np.ndarray, readings: np.ndarray) -> tuple[np.ndarray | None, float]:
+        """Follow the assembly from ``start`` to ``readings`` by predictor-corrector steps.
+
+        Newton alone, from a start far from the readings, may jump to another assembly mode
+        (the plate above the base, an elbow folded) or diverge; moving the readings in steps
+        of at most ``_CONTINUATION_STEP``, each predicted to first order by the passive
+        sensitivity ``dq_p/dtheta = -C_p^{-1} C_a`` and corrected by Newton, stays on the
+        start's branch. A step whose Newton fails is halved.
+
+        Returns:
+            The configuration (None if the path cannot be followed) and the last error.
+        """
+        q = start.copy()
+        self._set_held(q, q[self._act_q])
+        origin = q[self._act_q].copy()
+        delta = readings - origin
+        span = float(np.max(np.abs(delta))) if delta.size else 0.0
+        if not self._loop_frames:
+            self._set_held(q, readings)
+            return self._newton(q)[:2]
+        sensitivity = self._sensitivity if self._sensitivity_at is start else None
+        s, h = 0.0, min(1.0, _CONTINUATION_STEP / span) if span > 0.0 else 1.0
+        norm = math.inf
+        while s < 1.0:
+            h = min(h, 1.0 - s)
+            target = 1.0 if s + h >= 1.0 - 1e-12 else s + h
+            trial = q.copy()
+            self._set_held(trial, origin + target * delta)
+            if sensitivity is not None:
+                trial = self._step_passive(trial, sensitivity @ ((target - s) * delta))
+            final = target == 1.0
+            trial, norm, _ = self._newton(trial, tolerance=None if final else _PATH_TOLERANCE)
+            if norm <= (self.tolerance if final else _PATH_TOLERANCE):
+                q, s = trial, target
+                sensitivity = self._sensitivity
+                h *= 2.0
+                continue
+            h *= 0.5
+            if h < _SMALLEST_STEP:
+                return None, norm
+        return q, norm
 
     def solve(self, actuated: Sequence[float], *, warm_start: bool = True) -> np.ndarray:
         """Solve the passive joints for actuated readings under the current parameters.
+
+        The assembly is followed continuously from the previous solution (or the assembled
+        home), so the chain stays in the home's assembly mode.
 
         Args:
             actuated: One reading per actuated joint (``actuated_joints`` order), in [rad]
@@ -279,15 +395,14 @@ class ClosedChainKinematics:
         starts = [self._last, self._home] if warm_start else [self._home]
         best = math.inf
         for start in starts:
-            q = start.copy()
-            self._set_held(q, readings)
-            q, norm, _ = self._newton(q)
-            if norm <= self.tolerance:
+            q, norm = self._continue(start, readings)
+            if q is not None:
                 self._last = q
+                self._sensitivity_at = q
                 return q.copy()
             best = min(best, norm)
-        # leave data at a consistent state for the next call
-        self._last = self._home.copy()
+        self._last = self._home
+        self._sensitivity_at = None
         shown = ", ".join(f"{n}={x:.6g}" for n, x in zip(self.actuated_joints, readings))
         raise UnreachablePoseError(
             f"loops do not close at {shown} (SI): constraint error {best:.3e} m after "

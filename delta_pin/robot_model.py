@@ -71,7 +71,9 @@ def _build(xml: str, source: str, free_flyer: bool, package_dirs: list[str]) -> 
         else:
             model = pin.buildModelFromXML(xml)
         visual = (
-            pin.buildGeomFromUrdfString(model, xml, pin.GeometryType.VISUAL, package_dirs)
+            pin.buildGeomFromUrdfString(
+                model, xml, pin.GeometryType.VISUAL, package_dirs=package_dirs
+            )
             if package_dirs
             else pin.buildGeomFromUrdfString(model, xml, pin.GeometryType.VISUAL)
         )
@@ -140,4 +142,6 @@ def load_robot(
         xml = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
         raise ModelFileError(f"{path}: cannot read: {err}") from err
-    return _build(xml, str(path), free_flyer, package_dirs or [str(path.parent)])
+    # package://NAME/... resolves against a folder holding NAME: the file's and its ancestors'
+    default_dirs = [str(folder) for folder in (path.parent, *path.parent.parents)]
+    return _build(xml, str(path), free_flyer, package_dirs or default_dirs)
