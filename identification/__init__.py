@@ -1,0 +1,1 @@
+"""Laser-and-target identification of parallel robots: campaigns, stages, solver, command line."""
