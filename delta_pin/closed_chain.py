@@ -360,7 +360,7 @@ class ClosedChainKinematics:
                 h *= 2.0
                 continue
             h *= 0.5
-            if h < _SMALLEST_STEP:
+            if h < _SMALLEST_STEP or span == 0.0:
                 return None, norm
         return q, norm
 
