@@ -57,7 +57,8 @@ def _frozen_array(values: Any, dtype: type, shape: tuple[int | None, ...], name:
     array = np.array(values, dtype=dtype)
     if array.size == 0 and len(shape) == 2:
         array = array.reshape(0, shape[1])
-    if array.ndim != len(shape) or any(n is not None and n != m for n, m in zip(shape, array.shape)):
+    fits = array.ndim == len(shape) and all(n in (None, m) for n, m in zip(shape, array.shape))
+    if not fits:
         wanted = "(" + ", ".join("N" if n is None else str(n) for n in shape) + ")"
         raise IdentificationError(f"{name} must have shape {wanted}, got {array.shape}")
     array.setflags(write=False)
