@@ -30,6 +30,7 @@ from .robot_model import RobotModel
 __all__ = ["ClosedChainKinematics", "FrameDerivatives"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_XYZ = np.arange(3)
 _NOISE = 1e-10  # [m]: below, a growing Newton error is rounding, not divergence
 _CONTINUATION_STEP = 0.2  # [rad] or [m]: largest reading change per continuation step
 _PATH_TOLERANCE = 1e-8  # [m]: constraint error accepted on the path's intermediate steps
@@ -441,7 +442,14 @@ class ClosedChainKinematics:
         v = np.zeros((3, 6))
         w = np.zeros((3, 6))
         v[:, :3] = parent_rotation
-        w[:, 3:] = placement.rotation @ pin.rpy.computeRpyJacobian(e[3:], pin.LOCAL)
+        rpy_jacobians = self.__dict__.setdefault("_rpy_jacobians", {})
+        key = (kind, name, *e[3:].tolist())
+        rpy_jacobian = rpy_jacobians.get(key)
+        if rpy_jacobian is None:
+            if len(rpy_jacobians) > 256:
+                rpy_jacobians.clear()
+            rpy_jacobian = rpy_jacobians[key] = pin.rpy.computeRpyJacobian(e[3:], pin.LOCAL)
+        w[:, 3:] = placement.rotation @ rpy_jacobian
         return v, w, placement.translation.copy()
 
     def _affected(self, fids: tuple[int, ...], keys: tuple[str, ...]):
@@ -466,7 +474,7 @@ class ClosedChainKinematics:
                     subtree = set(model.subtrees[model.getJointId(name)])
                     moved = [k for k, f in enumerate(fids) if model.frames[f].parentJoint in subtree]
                 if moved:
-                    entry.append(((kind, name), np.array(cols), coeff, moved))
+                    entry.append(((kind, name), np.array(cols), coeff, np.array(moved)))
             cache[(fids, keys)] = entry
         return entry
 
@@ -481,14 +489,21 @@ class ClosedChainKinematics:
         n = len(keys)
         dps = np.zeros((len(fids), 3, n))
         dws = np.zeros((len(fids), 3, n))
-        points = [self.data.oMf[f].translation for f in fids]
+        oMf = self.data.oMf
+        points = np.array([oMf[f].translation for f in fids])
         for target, cols, coeff, moved in self._affected(fids, keys):
             v, w, c = self._component_screws(*target)
             vel = v @ coeff
             omega = w @ coeff
-            for k in moved:
-                dps[k][:, cols] = vel + np.cross(omega.T, points[k] - c).T
-                dws[k][:, cols] = omega
+            d = points[moved] - c
+            # omega x d for every moved point and column, written out: np.cross costs 30 us
+            cross = np.empty((len(moved), 3, cols.size))
+            cross[:, 0] = d[:, 2, None] * omega[1] - d[:, 1, None] * omega[2]
+            cross[:, 1] = d[:, 0, None] * omega[2] - d[:, 2, None] * omega[0]
+            cross[:, 2] = d[:, 1, None] * omega[0] - d[:, 0, None] * omega[1]
+            block = np.ix_(moved, _XYZ, cols)
+            dps[block] = vel + cross
+            dws[block] = omega
         return dps, dws
 
     def frame_derivatives(
