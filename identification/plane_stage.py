@@ -1,0 +1,206 @@
+"""Stage 1: base tilt, base height and joint offsets from laser distances to the plane.
+
+Each knot ``i`` is visited at several theta4 (the paper: theta4 and theta4 + pi), ``K`` readings
+per visit with mean ``m_ik`` and standard deviation ``s_ik``. The visits of a knot are combined
+with weights ``w_ik`` summing to one, by the paper's formula
+``d_i = s_i1 s_i2 / (s_i1 + s_i2) (m_i1 / s_i1 + m_i2 / s_i2)`` (``w ~ 1/s``), by inverse variance
+(``w ~ 1/s^2``), or not at all (each visit its own residual). The model combines the exact
+predicted distances the same way, so the residual of knot ``i`` is
+
+    r_i(p) = sum_k w_ik (t(theta_ik; p) - m_ik),    t = (h_P - o_z) / u_z
+
+with ``o`` and ``u`` the laser origin and ray under the parameters ``p`` (exact, no first-order
+shortcut). Sensor mounting errors are not identified: with both theta4 they cancel to first order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from delta_pin.calibration_parameters import unit_scale
+from delta_pin.closed_chain import ClosedChainKinematics
+
+from .errors import InputFileError, SolverError
+from .laser_measurements import LaserSensor, plane_distance
+from .least_squares_fit import FitResult, fit
+
+__all__ = [
+    "COMBINE_MODES",
+    "PLANE_KEYS",
+    "PlaneStage",
+    "PlaneVisitData",
+    "check_plane_visits",
+    "group_plane_readings",
+]
+
+PLANE_KEYS = ("delta_x_deg", "delta_y_deg", "d_z_mm", "theta1_off_deg", "theta2_off_deg", "theta3_off_deg")
+COMBINE_MODES = ("inverse-variance", "paper", "separate")
+
+
+@dataclass(frozen=True)
+class PlaneVisitData:
+    """The readings of one knot at one theta4.
+
+    Attributes:
+        knot: Knot index.
+        joints: Recorded joint angles of the visit (actuated readings, SI).
+        mean: Mean distance, in [m].
+        std: Sample standard deviation of the distances, in [m] (0 for one reading).
+        count: Number of readings.
+    """
+
+    knot: int
+    joints: np.ndarray
+    mean: float
+    std: float
+    count: int
+
+
+def group_plane_readings(knot: np.ndarray, joints: np.ndarray, distance: np.ndarray) -> list[PlaneVisitData]:
+    """Group raw readings into visits: same knot and same recorded joint angles.
+
+    Args:
+        knot: (N,) knot index of each reading.
+        joints: (N, n_act) recorded joint angles, SI.
+        distance: (N,) distances, in [m].
+    """
+    groups: dict[tuple, list[int]] = {}
+    for row, (k, q) in enumerate(zip(knot, joints)):
+        groups.setdefault((int(k), *np.round(q, 12).tolist()), []).append(row)
+    visits = []
+    for (k, *_), rows in sorted(groups.items(), key=lambda item: (item[0][0], item[1][0])):
+        values = distance[rows]
+        visits.append(PlaneVisitData(
+            knot=k,
+            joints=np.asarray(joints[rows[0]], dtype=float),
+            mean=float(values.mean()),
+            std=float(values.std(ddof=1)) if values.size > 1 else 0.0,
+            count=int(values.size),
+        ))
+    return visits
+
+
+def _weights(stds: np.ndarray, mode: str) -> np.ndarray:
+    if mode == "separate" or stds.size == 1 or np.any(stds <= 0.0):
+        return np.full(stds.size, 1.0 / stds.size)
+    raw = 1.0 / stds if mode == "paper" else 1.0 / stds**2
+    return raw / raw.sum()
+
+
+class PlaneStage:
+    """The stage-1 problem: inspect it, then :meth:`solve` it.
+
+    Args:
+        kinematics: The robot; its parameter set must hold ``keys`` and ``fixed``.
+        visits: The grouped readings.
+        plane_height: Height ``h_P`` of the plane in the world, in [m].
+        keys: Parameters to identify (default: the paper's ``p1``).
+        fixed: Known values of other parameters (SI), held during the fit.
+        sensor: The sensor.
+        combine: How the visits of a knot are combined: "paper", "inverse-variance" or
+            "separate".
+
+    Raises:
+        SolverError: An unknown combine mode.
+    """
+
+    def __init__(
+        self,
+        kinematics: ClosedChainKinematics,
+        visits: Sequence[PlaneVisitData],
+        plane_height: float,
+        keys: Sequence[str] = PLANE_KEYS,
+        fixed: Mapping[str, float] | None = None,
+        sensor: LaserSensor = LaserSensor(),
+        combine: str = "paper",
+    ) -> None:
+        if combine not in COMBINE_MODES:
+            raise SolverError(f"combine mode {combine!r}; valid: {', '.join(COMBINE_MODES)}")
+        self.kinematics = kinematics
+        self.visits = tuple(visits)
+        self.plane_height = float(plane_height)
+        self.keys = tuple(keys)
+        self.fixed = dict(fixed or {})
+        self.sensor = sensor
+        self.combine = combine
+        for key in (*self.keys, *self.fixed):
+            kinematics.parameters[key]
+        self.groups: list[tuple[np.ndarray, np.ndarray]] = []
+        if combine == "separate":
+            self.groups = [(np.array([i]), np.ones(1)) for i in range(len(self.visits))]
+        else:
+            by_knot: dict[int, list[int]] = {}
+            for i, visit in enumerate(self.visits):
+                by_knot.setdefault(visit.knot, []).append(i)
+            for rows in by_knot.values():
+                stds = np.array([self.visits[i].std for i in rows])
+                self.groups.append((np.array(rows), _weights(stds, combine)))
+        self.observed = np.array([
+            sum(w * self.visits[i].mean for i, w in zip(rows, weights)) for rows, weights in self.groups
+        ])
+
+    @property
+    def n_knots(self) -> int:
+        """Number of distinct knots."""
+        return len({visit.knot for visit in self.visits})
+
+    def values(self, x: np.ndarray) -> dict[str, float]:
+        """All parameter values (SI) for the identified values ``x`` (SI)."""
+        return {**self.fixed, **dict(zip(self.keys, map(float, x)))}
+
+    def predictions(self, x: np.ndarray, keys: Sequence[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Modelled distance of every visit and its Jacobian by ``keys`` (default: the fit's)."""
+        keys = self.keys if keys is None else tuple(keys)
+        self.kinematics.set_parameters(self.values(x))
+        values = np.empty(len(self.visits))
+        jacobian = np.empty((len(self.visits), len(keys)))
+        for i, visit in enumerate(self.visits):
+            reading = plane_distance(self.kinematics, self.sensor, self.plane_height, visit.joints, keys)
+            values[i] = reading.value
+            jacobian[i] = reading.d_parameters
+        return values, jacobian
+
+    def rays(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Laser origins, hit points on the plane (V, 3) [m] and modelled distances (V,) [m]."""
+        self.kinematics.set_parameters(self.values(x))
+        origins, hits, values = [], [], []
+        for visit in self.visits:
+            m = plane_distance(self.kinematics, self.sensor, self.plane_height, visit.joints, ())
+            origins.append(m.origin)
+            hits.append(m.hit)
+            values.append(m.value)
+        return np.array(origins), np.array(hits), np.array(values)
+
+    def evaluate(self, x: np.ndarray, keys: Sequence[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals ``r_i`` (m) of the combined knots and their Jacobian."""
+        values, jacobian = self.predictions(x, keys)
+        r = np.array([weights @ values[rows] for rows, weights in self.groups]) - self.observed
+        j = np.array([weights @ jacobian[rows] for rows, weights in self.groups])
+        return r, j
+
+    def solve(self, x0: Sequence[float] | None = None, alias_keys: Sequence[str] = ()) -> FitResult:
+        """Identify ``keys``; report how ``alias_keys`` (left out) would leak into them.
+
+        Raises:
+            SolverError: Too few knots, rank deficiency or no convergence.
+        """
+        alias_keys = tuple(k for k in alias_keys if k not in self.keys and k in self.kinematics.parameters)
+        return fit(
+            self.evaluate, self.keys, x0,
+            alias_jacobian=(lambda x: self.evaluate(x, alias_keys)[1]) if alias_keys else None,
+            alias_keys=alias_keys,
+        )
+
+
+def check_plane_visits(visits: Sequence[PlaneVisitData], n_parameters: int, source: str) -> None:
+    """Refuse readings with too few knots to identify ``n_parameters``."""
+    knots = len({v.knot for v in visits})
+    if knots <= n_parameters:
+        raise InputFileError(
+            source,
+            f"{knots} knots cannot identify {n_parameters} parameters "
+            f"(at least {n_parameters + 1} needed)",
+        )
