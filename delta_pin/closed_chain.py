@@ -474,7 +474,9 @@ class ClosedChainKinematics:
                     subtree = set(model.subtrees[model.getJointId(name)])
                     moved = [k for k, f in enumerate(fids) if model.frames[f].parentJoint in subtree]
                 if moved:
-                    entry.append(((kind, name), np.array(cols), coeff, np.array(moved)))
+                    cols_array, moved_array = np.array(cols), np.array(moved)
+                    block = np.ix_(moved_array, _XYZ, cols_array)
+                    entry.append(((kind, name), cols_array, coeff, moved_array, block))
             cache[(fids, keys)] = entry
         return entry
 
@@ -491,7 +493,7 @@ class ClosedChainKinematics:
         dws = np.zeros((len(fids), 3, n))
         oMf = self.data.oMf
         points = np.array([oMf[f].translation for f in fids])
-        for target, cols, coeff, moved in self._affected(fids, keys):
+        for target, cols, coeff, moved, block in self._affected(fids, keys):
             v, w, c = self._component_screws(*target)
             vel = v @ coeff
             omega = w @ coeff
@@ -501,7 +503,6 @@ class ClosedChainKinematics:
             cross[:, 0] = d[:, 2, None] * omega[1] - d[:, 1, None] * omega[2]
             cross[:, 1] = d[:, 0, None] * omega[2] - d[:, 2, None] * omega[0]
             cross[:, 2] = d[:, 1, None] * omega[0] - d[:, 0, None] * omega[1]
-            block = np.ix_(moved, _XYZ, cols)
             dps[block] = vel + cross
             dws[block] = omega
         return dps, dws
