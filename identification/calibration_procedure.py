@@ -14,6 +14,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from delta_pin.calibration_parameters import (
     DELTA_CALIBRATION_KEYS,
@@ -43,6 +44,8 @@ __all__ = [
     "PositioningError",
     "calibrate",
     "calibration_kinematics",
+    "campaign_planner",
+    "campaign_robot",
     "compensated_commands",
     "positioning_error",
 ]
@@ -325,4 +328,53 @@ def positioning_error(
     return PositioningError(
         float(before.max()), float(np.sqrt(np.mean(before**2))),
         float(after.max()), float(np.sqrt(np.mean(after**2))), len(targets),
+    )
+
+
+def campaign_robot(setup: CampaignSetup) -> RobotModel:
+    """The robot of a set-up, its laser frame at the set-up's nominal sensor offset.
+
+    The built-in ``delta4`` is generated with that offset; a URDF file keeps its own laser
+    frame, moved to the offset when it differs.
+    """
+    from delta_pin.delta_geometry import DeltaGeometry
+    from delta_pin.robot_model import BUILTIN_ROBOTS, load_robot
+
+    if setup.robot in BUILTIN_ROBOTS:
+        return load_robot(setup.robot, geometry=DeltaGeometry(sensor_offset=tuple(setup.sensor_offset)))
+    robot = load_robot(setup.robot)
+    laser = robot.frame_id("laser")
+    frame = robot.model.frames[laser]
+    frame.placement = pin.SE3(frame.placement.rotation, np.asarray(setup.sensor_offset, dtype=float))
+    robot.model.frames[laser] = frame
+    return robot
+
+
+def campaign_planner(setup: CampaignSetup, robot: RobotModel, known: Mapping[str, float] | None = None):
+    """The controller of a campaign: the Delta's closed form, compensating ``known`` (mm, deg).
+
+    ``known`` may hold stage-1 values (tilt, height, offsets): stage 2's sweep is then
+    commanded so the spot passes over the cylinders.
+    """
+    from delta_pin.delta_geometry import DeltaGeometry
+    from delta_pin.robot_model import BUILTIN_ROBOTS
+
+    from .protocols import DeltaCommandPlanner
+
+    if setup.robot not in BUILTIN_ROBOTS:
+        raise SolverError(
+            f"{setup.source}: planning commands needs the built-in delta4 (got {setup.robot})"
+        )
+    values = dict(known or {})
+    rotation = pin.rpy.rpyToMatrix(
+        math.radians(values.get("delta_x_deg", 0.0)), math.radians(values.get("delta_y_deg", 0.0)),
+        math.radians(values.get("delta_z_deg", 0.0)),
+    )
+    position = np.asarray(setup.base_position, dtype=float) + 1e-3 * np.array(
+        [values.get("d_x_mm", 0.0), values.get("d_y_mm", 0.0), values.get("d_z_mm", 0.0)]
+    )
+    offsets = tuple(math.radians(values.get(f"theta{i}_off_deg", 0.0)) for i in (1, 2, 3))
+    return DeltaCommandPlanner(
+        DeltaGeometry(sensor_offset=tuple(setup.sensor_offset)), tuple(position),
+        tuple(map(tuple, rotation)), offsets,
     )

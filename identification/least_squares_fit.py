@@ -171,7 +171,7 @@ def fit(
         _raise_rank_deficient(j0 * scales, keys)
     solution = least_squares(
         cached.residuals, x0, jac=cached.jacobian, method="lm", x_scale=scales,
-        ftol=1e-12, xtol=1e-12, gtol=1e-12, max_nfev=max_evaluations,
+        ftol=1e-10, xtol=1e-10, gtol=1e-12, max_nfev=max_evaluations,
     )
     elapsed = time.perf_counter() - start
     residuals, jacobian = cached(solution.x)

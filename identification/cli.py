@@ -1,0 +1,470 @@
+"""The ``delta-calib`` command line (SPEC.md): demo, simulate, identify, fk, ik, plan, view, study.
+
+Every boundary is in mm and degrees. Bad input ends with one line on stderr naming the file,
+row or key, and exit status 2; numerical failure with exit status 3; nothing half-written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["DEMO_NOISE", "DEMO_TRUTH", "main"]
+
+#: The demo's true errors: the paper's section 6 values, Table 2's fourth row for d_x, d_y,
+#: delta_z, and a roughly mounted sensor (lateral errors only: a z error goes into d_z).
+DEMO_TRUTH = {
+    "delta_x_deg": 1.0, "delta_y_deg": -1.5, "d_z_mm": -1.0,
+    "theta1_off_deg": -1.0, "theta2_off_deg": 1.5, "theta3_off_deg": -1.0,
+    "d_x_mm": 2.0, "d_y_mm": -5.0, "delta_z_deg": -1.0,
+    "sensor_d_x_mm": 1.0, "sensor_d_y_mm": -0.5, "sensor_delta_x_deg": 0.3,
+}
+#: The demo's noise: the paper's +-0.1 mm on distances, +-0.05 deg on the joints at an edge.
+DEMO_NOISE = {"noise_mm": 0.1, "edge_noise_deg": 0.05}
+
+EXIT_INPUT = 2
+EXIT_NUMERICAL = 3
+
+
+class _Progress:
+    """A progress bar on stderr for the solver's evaluations (tqdm when it is installed)."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self._bar = None
+        self._stage = None
+
+    def __call__(self, state) -> None:
+        if not self.enabled:
+            return
+        if state.stage != self._stage:
+            self.close()
+            self._stage = state.stage
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                tqdm = None
+            self._bar = tqdm(desc=f"{state.stage:6s}", unit=" eval", file=sys.stderr, leave=True) if tqdm else None
+        if self._bar is not None:
+            self._bar.update(1)
+            self._bar.set_postfix_str(f"rms {state.residual_rms:.3e}")
+        else:
+            print(f"\r{state.stage}: evaluation {state.evaluation}, rms {state.residual_rms:.3e}", end="", file=sys.stderr)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+        elif self._stage is not None and self.enabled:
+            print(file=sys.stderr)
+        self._bar = None
+
+
+def _keys():
+    from delta_pin.calibration_parameters import DELTA_CALIBRATION_KEYS, SENSOR_KEYS
+
+    return DELTA_CALIBRATION_KEYS, SENSOR_KEYS
+
+
+def _all_keys() -> tuple[str, ...]:
+    nine, sensor = _keys()
+    return (*nine, *sensor)
+
+
+def _table(result, truth: dict | None = None) -> str:
+    nine, _ = _keys()
+    lines = []
+    if truth is None:
+        lines.append(f"{'parameter':<16}{'identified':>13}{'std':>11}")
+    else:
+        lines.append(f"{'parameter':<16}{'true':>10}{'identified':>13}{'std':>11}{'error':>11}")
+    for key in nine:
+        value, std = result.parameters[key], result.std[key]
+        std_text = "-" if math.isnan(std) else f"{std:.4f}"
+        if truth is None:
+            lines.append(f"{key:<16}{value:>13.4f}{std_text:>11}")
+        else:
+            true = truth.get(key, 0.0)
+            lines.append(f"{key:<16}{true:>10.3f}{value:>13.4f}{std_text:>11}{value - true:>+11.4f}")
+    return "\n".join(lines)
+
+
+def _fit_summary(result) -> str:
+    lines = []
+    for name, fit, unit in (("stage 1 (plane)", result.plane, "mm"), ("stage 2 (edges)", result.edges, "rad of joint noise"), ("joint", result.joint, "weighted")):
+        if fit is None:
+            continue
+        rms = fit.residual_rms * (1e3 if unit == "mm" else 1.0)
+        lines.append(
+            f"{name}: {fit.n_observations} residuals, rms {rms:.4g} {unit}, condition number "
+            f"{fit.condition_number:.3g}, {fit.evaluations} evaluations, {fit.time_s:.2f} s"
+        )
+    for text in result.warnings:
+        lines.append(f"warning: {text}")
+    return "\n".join(lines)
+
+
+def _workspace_targets(setup) -> np.ndarray:
+    x0, y0, _ = setup.base_position
+    grid = setup.grid
+    z_mid = grid.height if grid is not None else -0.55
+    points = [
+        (x0 + x, y0 + y, z_mid + z)
+        for z in (-0.05, 0.0, 0.05) for y in np.linspace(-0.15, 0.15, 4) for x in np.linspace(-0.15, 0.15, 4)
+    ]
+    return np.array(points)
+
+
+def _simulate(setup, truth_mm_deg: dict, out: Path | None, seed: int, noise_mm: float, edge_noise_deg: float, noise_kind: str = "uniform"):
+    from delta_pin.calibration_parameters import to_si
+
+    from .calibration_procedure import calibration_kinematics, campaign_planner, campaign_robot
+    from .noise_models import NoiseModel
+    from .simulator import simulate_edges, simulate_plane
+
+    robot = campaign_robot(setup)
+    true = calibration_kinematics(robot, setup)
+    true.set_parameters(to_si(truth_mm_deg))
+    rng = np.random.default_rng(seed)
+    plane = edges = None
+    if setup.grid is not None:
+        plane = simulate_plane(true, setup, campaign_planner(setup, robot), rng, NoiseModel(noise_mm * 1e-3, noise_kind))
+    if setup.sweep is not None and setup.cylinders:
+        stage1 = {k: truth_mm_deg.get(k, 0.0) for k in ("delta_x_deg", "delta_y_deg", "d_z_mm", "theta1_off_deg", "theta2_off_deg", "theta3_off_deg")}
+        edges = simulate_edges(true, setup, campaign_planner(setup, robot, stage1), rng, NoiseModel(math.radians(edge_noise_deg), noise_kind))
+    return robot, true, plane, edges
+
+
+def _write_campaign(out: Path, setup, truth: dict, plane, edges) -> None:
+    from .campaign_files import write_edges_csv, write_json, write_plane_csv
+    from .campaign_setup import write_setup
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_setup(setup, out / "setup.toml")
+    write_json(truth, out / "truth.json")
+    if plane is not None:
+        write_plane_csv(plane, out / "plane.csv")
+    if edges is not None:
+        write_edges_csv(edges, out / "edges.csv")
+
+
+def _cmd_demo(args) -> int:
+    from .calibration_procedure import calibrate, calibration_kinematics, positioning_error, campaign_planner
+    from .campaign_files import write_json
+    from .campaign_setup import paper_setup
+
+    setup = paper_setup()
+    truth = dict(DEMO_TRUTH)
+    print("delta-calib demo: the paper's set-up (plane at -650 mm, 10 x 10 knots on 200 x 200 mm at "
+          "theta4 and theta4 + 180 deg, 30 readings each; 8 cylinders on a 200 mm circle)")
+    print(f"noise: +-{DEMO_NOISE['noise_mm']} mm on distances, +-{DEMO_NOISE['edge_noise_deg']} deg on joints at edges; seed {args.seed}")
+    start = time.perf_counter()
+    robot, true, plane, edges = _simulate(setup, truth, None, args.seed, DEMO_NOISE["noise_mm"], DEMO_NOISE["edge_noise_deg"])
+    print(f"simulated {len(plane)} plane readings and {len(edges)} edge detections in {time.perf_counter() - start:.1f} s")
+    identified = calibration_kinematics(robot, setup)
+    progress = _Progress(not args.quiet)
+    try:
+        result = calibrate(identified, setup, plane, edges, callback=progress)
+    finally:
+        progress.close()
+    print()
+    print(_table(result, truth))
+    print()
+    print(_fit_summary(result))
+    error = positioning_error(true, identified, campaign_planner(setup, robot), _workspace_targets(setup))
+    figures = error.to_dict()
+    print(
+        f"plate positioning error over {figures['targets']} workspace targets: before "
+        f"max {figures['before_max_mm']:.3f} mm, rms {figures['before_rms_mm']:.3f} mm; after "
+        f"max {figures['after_max_mm']:.3f} mm, rms {figures['after_rms_mm']:.3f} mm"
+    )
+    if args.out is not None:
+        out = Path(args.out)
+        _write_campaign(out, setup, truth, plane, edges)
+        write_json({**result.to_json(), "positioning_error": figures}, out / "result.json")
+        print(f"wrote setup.toml, truth.json, plane.csv, edges.csv, result.json to {out}")
+    return 0
+
+
+def _cmd_simulate(args) -> int:
+    from .campaign_files import read_parameters_json
+    from .campaign_setup import load_setup
+
+    setup = load_setup(args.setup)
+    truth = read_parameters_json(args.truth, _all_keys())
+    _, _, plane, edges = _simulate(setup, truth, None, args.seed, args.noise_mm, args.edge_noise_deg, args.noise_kind)
+    out = Path(args.out)
+    _write_campaign(out, setup, truth, plane, edges)
+    print(f"wrote {out / 'setup.toml'}, {out / 'truth.json'}"
+          + (f", {out / 'plane.csv'} ({len(plane)} readings)" if plane is not None else "")
+          + (f", {out / 'edges.csv'} ({len(edges)} edges)" if edges is not None else ""))
+    return 0
+
+
+def _cmd_identify(args) -> int:
+    from delta_pin.calibrated_urdf import calibrated_urdf
+
+    from .calibration_procedure import calibrate, calibration_kinematics, campaign_robot
+    from .campaign_files import read_edges_csv, read_plane_csv, write_json, write_text_atomic
+    from .campaign_setup import load_setup
+
+    if args.plane is None and args.edges is None:
+        raise _UsageError("identify needs --plane, --edges or both")
+    setup = load_setup(args.setup)
+    plane = read_plane_csv(args.plane, tuple(setup.sensor_range)) if args.plane else None
+    edges = read_edges_csv(args.edges, len(setup.cylinders)) if args.edges else None
+    robot = campaign_robot(setup)
+    kinematics = calibration_kinematics(robot, setup)
+    callbacks = []
+    progress = _Progress(not args.quiet)
+    callbacks.append(progress)
+    viewer = None
+    if args.view:
+        from .campaign_view import live_view
+
+        viewer, callback, url = live_view(setup, robot)
+        print(f"viewer: {url}", flush=True)
+        callbacks.append(callback)
+    try:
+        result = calibrate(
+            kinematics, setup, plane, edges, combine=args.combine,
+            offsets_in_edges=args.offsets_in_edges, joint=args.joint,
+            callback=lambda state: [cb(state) for cb in callbacks],
+        )
+    finally:
+        progress.close()
+    kinematics.set_parameters(__import__("delta_pin").to_si(result.parameters))
+    print(_table(result))
+    print()
+    print(_fit_summary(result))
+    if args.json:
+        write_json(result.to_json(), args.json)
+        print(f"wrote {args.json}")
+    if args.urdf:
+        write_text_atomic(args.urdf, calibrated_urdf(kinematics))
+        print(f"wrote {args.urdf}")
+    if viewer is not None:
+        _wait(viewer)
+    return 0
+
+
+def _wait(viewer) -> None:
+    print("viewer running; press Ctrl-C to stop", flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.close()
+
+
+def _result_kinematics(result_path: str | None):
+    from delta_pin.calibration_parameters import to_si
+
+    from .calibration_procedure import calibration_kinematics, campaign_robot
+    from .campaign_files import read_parameters_json
+    from .campaign_setup import paper_setup
+
+    setup = paper_setup()
+    robot = campaign_robot(setup)
+    kinematics = calibration_kinematics(robot, setup)
+    if result_path:
+        kinematics.set_parameters(to_si(read_parameters_json(result_path, _all_keys())))
+    return setup, robot, kinematics
+
+
+def _cmd_fk(args) -> int:
+    setup, _, kinematics = _result_kinematics(args.result)
+    readings = np.radians([args.t1, args.t2, args.t3, args.theta4])
+    if not np.all(np.isfinite(readings)):
+        raise _UsageError("joint angles must be finite numbers")
+    plate = kinematics.frame_placement("plate", readings).translation * 1e3
+    laser = kinematics.frame_placement("laser").translation * 1e3
+    frame = "world" if args.result else "base (nominal)"
+    print(f"plate centre ({frame}), mm: {plate[0]:.4f} {plate[1]:.4f} {plate[2]:.4f}")
+    print(f"sensor origin ({frame}), mm: {laser[0]:.4f} {laser[1]:.4f} {laser[2]:.4f}")
+    return 0
+
+
+def _cmd_ik(args) -> int:
+    from delta_pin.delta_geometry import DeltaGeometry, delta_closed_form_ik
+
+    from .calibration_procedure import compensated_commands
+
+    target = np.array([args.x, args.y, args.z]) * 1e-3
+    if not np.all(np.isfinite(target)):
+        raise _UsageError("the target must be finite numbers")
+    nominal = np.append(delta_closed_form_ik(DeltaGeometry(), target), math.radians(args.theta4))
+    if args.result:
+        _, _, kinematics = _result_kinematics(args.result)
+        commands = compensated_commands(kinematics, target, math.radians(args.theta4), nominal)
+        label = "compensated joint commands"
+    else:
+        commands = nominal
+        label = "joint angles"
+    t = np.degrees(commands)
+    print(f"{label}, deg: theta1 {t[0]:.6f} theta2 {t[1]:.6f} theta3 {t[2]:.6f}")
+    return 0
+
+
+def _cmd_plan(args) -> int:
+    from .campaign_setup import load_setup
+    from .measurement_plan import format_plan_comparison, propose_plan
+
+    setup = load_setup(args.setup)
+    plan = propose_plan(setup)
+    print(format_plan_comparison(plan))
+    return 0
+
+
+def _cmd_view(args) -> int:
+    from .campaign_view import view_campaign
+
+    outcome = view_campaign(args.setup, args.plane, args.edges, args.result, args.html)
+    if args.html:
+        print(f"wrote {args.html}")
+        return 0
+    viewer, url = outcome
+    print(f"viewer: {url}", flush=True)
+    _wait(viewer)
+    return 0
+
+
+def _cmd_study(args) -> int:
+    from .campaign_setup import load_setup, paper_setup
+    from .studies import run_study
+
+    setup = load_setup(args.setup) if args.setup else paper_setup()
+    state = {"bar": None}
+
+    def progress(done: int, total: int) -> None:
+        if args.quiet:
+            return
+        try:
+            from tqdm import tqdm
+        except ImportError:
+            print(f"\r{args.name}: {done}/{total} trials", end="", file=sys.stderr)
+            return
+        if state["bar"] is None:
+            state["bar"] = tqdm(total=total, desc=args.name, unit=" trial", file=sys.stderr)
+        state["bar"].n = done
+        state["bar"].refresh()
+
+    try:
+        path = run_study(args.name, setup, Path(args.out), trials=args.trials, seed=args.seed, workers=args.workers, progress=progress)
+    finally:
+        if state["bar"] is not None:
+            state["bar"].close()
+    print(f"wrote {path} and its plot")
+    return 0
+
+
+class _UsageError(Exception):
+    pass
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="delta-calib", description="Calibrate a Delta 4 with a laser displacement sensor (Maurine & Dombre's two-stage procedure) on Pinocchio.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("demo", help="simulate the paper's set-up with known errors, identify, print true vs identified")
+    p.add_argument("--out", help="folder for the campaign files and result.json")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_cmd_demo)
+
+    p = sub.add_parser("simulate", help="write the readings of a simulated campaign")
+    p.add_argument("--setup", required=True)
+    p.add_argument("--truth", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--noise-mm", type=float, default=0.0, help="distance noise: half-width of the uniform law (mm)")
+    p.add_argument("--edge-noise-deg", type=float, default=0.0, help="joint noise at edges: half-width (deg)")
+    p.add_argument("--noise-kind", choices=("uniform", "gaussian"), default="uniform", help="gaussian: the amplitude is the standard deviation")
+    p.set_defaults(run=_cmd_simulate)
+
+    p = sub.add_parser("identify", help="identify the parameters from a campaign's readings")
+    p.add_argument("--setup", required=True)
+    p.add_argument("--plane")
+    p.add_argument("--edges")
+    p.add_argument("--json", help="write result.json here")
+    p.add_argument("--urdf", help="write the calibrated URDF here")
+    p.add_argument("--view", action="store_true", help="watch the fit live in the browser")
+    p.add_argument("--combine", choices=("paper", "inverse-variance", "separate"), default="paper")
+    p.add_argument("--offsets-in-edges", action="store_true", help="identify the offsets again in stage 2 (cross-check)")
+    p.add_argument("--joint", action="store_true", help="also identify all nine on both data sets")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(run=_cmd_identify)
+
+    p = sub.add_parser("fk", help="plate centre and sensor origin for joint angles (deg)")
+    for name in ("t1", "t2", "t3"):
+        p.add_argument(name, type=float)
+    p.add_argument("--theta4", type=float, default=0.0)
+    p.add_argument("--result")
+    p.set_defaults(run=_cmd_fk)
+
+    p = sub.add_parser("ik", help="joint angles (deg) for a plate centre (mm)")
+    for name in ("x", "y", "z"):
+        p.add_argument(name, type=float)
+    p.add_argument("--theta4", type=float, default=0.0)
+    p.add_argument("--result")
+    p.set_defaults(run=_cmd_ik)
+
+    p = sub.add_parser("plan", help="a measurement plan that lowers the Cramer-Rao bound")
+    p.add_argument("--setup", required=True)
+    p.set_defaults(run=_cmd_plan)
+
+    p = sub.add_parser("view", help="the campaign in the browser, or one standalone HTML page")
+    p.add_argument("--setup", required=True)
+    p.add_argument("--plane")
+    p.add_argument("--edges")
+    p.add_argument("--result")
+    p.add_argument("--html")
+    p.set_defaults(run=_cmd_view)
+
+    p = sub.add_parser("study", help="the paper's simulation studies (CSV and PNG)")
+    p.add_argument("name", choices=("sensor-location", "grid-size", "noise", "tables"))
+    p.add_argument("--setup")
+    p.add_argument("--out", required=True)
+    p.add_argument("--trials", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(run=_cmd_study)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    from delta_pin.errors import DeltaPinError, UnreachablePoseError
+
+    from .errors import IdentificationError, InputFileError, SolverError
+
+    args = _parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except (InputFileError, _UsageError) as err:
+        print(f"delta-calib: error: {err}", file=sys.stderr)
+        return EXIT_INPUT
+    except (SolverError, UnreachablePoseError) as err:
+        print(f"delta-calib: error: {err}", file=sys.stderr)
+        return EXIT_NUMERICAL
+    except (IdentificationError, DeltaPinError) as err:
+        print(f"delta-calib: error: {err}", file=sys.stderr)
+        return EXIT_INPUT
+    except OSError as err:
+        print(f"delta-calib: error: {err}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
