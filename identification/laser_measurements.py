@@ -63,9 +63,10 @@ class Measurement:
 def _ray(kinematics: ClosedChainKinematics, sensor: LaserSensor, keys: Sequence[str]):
     frame = kinematics.frame_derivatives(sensor.frame, keys)
     u = -frame.rotation[:, 2]
-    # du = dw x u for every column at once
-    du_p = np.cross(frame.d_rotation_d_parameters.T, u).T
-    du_a = np.cross(frame.d_rotation_d_actuated.T, u).T
+    # du = dw x u = -[u]x dw for every column at once
+    minus_skew_u = np.array([[0.0, u[2], -u[1]], [-u[2], 0.0, u[0]], [u[1], -u[0], 0.0]])
+    du_p = minus_skew_u @ frame.d_rotation_d_parameters
+    du_a = minus_skew_u @ frame.d_rotation_d_actuated
     return frame, u, du_p, du_a
 
 
