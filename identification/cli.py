@@ -226,11 +226,14 @@ def _cmd_identify(args) -> int:
     callbacks.append(progress)
     viewer = None
     if args.view:
-        from .campaign_view import live_view
+        import viz
 
-        viewer, callback, url = live_view(setup, robot)
-        print(f"viewer: {url}", flush=True)
-        callbacks.append(callback)
+        from .campaign_view import CampaignView, live_callback
+
+        viewer = viz.SceneViewer(server=True)
+        view = CampaignView(viewer, robot, setup)
+        print(f"viewer: {viewer.url}", flush=True)
+        callbacks.append(live_callback(view))
     try:
         result = calibrate(
             kinematics, setup, plane, edges, combine=args.combine,
@@ -255,14 +258,10 @@ def _cmd_identify(args) -> int:
 
 
 def _wait(viewer) -> None:
+    from .campaign_view import serve_forever
+
     print("viewer running; press Ctrl-C to stop", flush=True)
-    try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        viewer.close()
+    serve_forever(viewer)
 
 
 def _result_kinematics(result_path: str | None):
@@ -327,12 +326,11 @@ def _cmd_plan(args) -> int:
 def _cmd_view(args) -> int:
     from .campaign_view import view_campaign
 
-    outcome = view_campaign(args.setup, args.plane, args.edges, args.result, args.html)
-    if args.html:
-        print(f"wrote {args.html}")
+    location, viewer = view_campaign(args.setup, args.plane, args.edges, args.result, args.html)
+    if viewer is None:
+        print(f"wrote {location}")
         return 0
-    viewer, url = outcome
-    print(f"viewer: {url}", flush=True)
+    print(f"viewer: {location}", flush=True)
     _wait(viewer)
     return 0
 
