@@ -462,6 +462,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INPUT
     except KeyboardInterrupt:
         return 130
+    except Exception as err:
+        if type(err).__module__.split(".")[0] == "viz":
+            print(f"delta-calib: error: {err}", file=sys.stderr)
+            return EXIT_INPUT
+        raise
 
 
 if __name__ == "__main__":
