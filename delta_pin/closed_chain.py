@@ -466,7 +466,8 @@ class ClosedChainKinematics:
             for (kind, name), cols in groups.items():
                 coeff = np.array([self.parameters[keys[c]].coefficients for c in cols]).T
                 if kind == "base":
-                    moved = list(range(len(fids)))
+                    # the base moves both ends of every loop alike: r = p1 - p2 is unchanged
+                    moved = [0]
                 elif kind == "frame":
                     target = model.getFrameId(name)
                     moved = [k for k, f in enumerate(fids) if f == target]
