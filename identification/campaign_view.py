@@ -56,12 +56,16 @@ __all__ = [
     "write_campaign_html",
 ]
 
-RESIDUAL_MAX_MM = 1.0
+RESIDUAL_MAX_MM = 2.0
 ROBOT_PATH = "delta"
 PLANE_RGB = (0.55, 0.6, 0.65)
-CYLINDER_RGB = (0.85, 0.45, 0.1)
+CYLINDER_RGB = (0.9, 0.1, 0.9)
 MARKER_RGB = (1.0, 1.0, 1.0)
+ANIMATION_RAY_RGB = (1.0, 1.0, 0.0)
 _PLANE_MARGIN_M = 0.05
+DEFAULT_EYE = (0.5, -0.65, -0.25)
+# Where the static page's orbit controls aim (world z, [m]): between the plate and the plane.
+PAGE_TARGET_Z = -0.47
 _SWEEP_SEGMENTS = 180
 
 
@@ -113,6 +117,8 @@ class CampaignView:
         self._actuated = np.zeros(len(self.kinematics.actuated_joints))
         self.show_robot(self._actuated)
         self._draw_targets()
+        # meshcat's grid lies at z = 0, across the base: it hides more than it shows here.
+        viewer.visualizer["/Grid"].set_property("visible", False)
 
     @property
     def legend(self) -> str:
@@ -142,6 +148,16 @@ class CampaignView:
         self.viewer.add_plane(
             "plane", setup.plane_height, size_m=tuple(2.0 * half), center=tuple(centre), color=PLANE_RGB
         )
+
+    def set_camera(self, eye: Sequence[float]) -> None:
+        """Put meshcat's default camera at ``eye`` (world, [m]).
+
+        meshcat's orbit controls aim at the world origin (the base centre; the page of
+        :func:`write_campaign_html` aims lower, see ``PAGE_TARGET_Z``), and
+        read the camera position in three.js' y-up axes: world ``(x, y, z)`` is ``(x, z, -y)``.
+        """
+        x, y, z = (float(v) for v in eye)
+        self.viewer.visualizer["/Cameras/default/rotated/<object>"].set_property("position", [x, z, -y])
 
     def show_robot(self, actuated: Sequence[float]) -> np.ndarray:
         """Place the robot at joint readings [rad], loops closed; returns the solved ``q``."""
@@ -321,9 +337,10 @@ def campaign_animation(
 
 
 def _draw_each(prefix: str, view: CampaignView, origins: list, ends: list) -> None:
-    color = (1.0, 1.0, 0.0)
+    # Hidden until the animation plays: the static scene shows the rays of ``rays/``.
     for i, (o, e) in enumerate(zip(origins, ends)):
-        view.viewer.set_segments(f"{prefix}/{i}", o[None, :], e[None, :], color)
+        view.viewer.set_segments(f"{prefix}/{i}", o[None, :], e[None, :], ANIMATION_RAY_RGB)
+        view.viewer.set_visible(f"{prefix}/{i}", False)
 
 
 def _parameters_si(result: Mapping[str, float] | object | None) -> dict[str, float]:
@@ -380,6 +397,7 @@ def build_campaign_scene(
         viewer.animate(campaign_animation(view, rays_kinematics, plane, edges), play=False)
     if first is not None:
         view.show_robot(first)
+    view.set_camera(DEFAULT_EYE)
     return viewer
 
 
@@ -391,7 +409,12 @@ def _page(viewer: viz.SceneViewer, title: str, legend: str) -> str:
         "padding:4px 8px; font:13px sans-serif; color:#eee; background:rgba(0,0,0,0.6); "
         f'pointer-events:none;">{title}<br>{legend}</div>'
     )
-    return html.replace("</body>", box + "\n    </body>", 1)
+    # meshcat's python API cannot move the orbit target; the page can (three.js y-up axes).
+    aim = (
+        f"<script>viewer.controls.target.set(0.0, {PAGE_TARGET_Z}, 0.0); "
+        "viewer.controls.update(); viewer.set_dirty();</script>"
+    )
+    return html.replace("</body>", box + "\n" + aim + "\n    </body>", 1)
 
 
 def write_campaign_html(

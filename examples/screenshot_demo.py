@@ -1,0 +1,96 @@
+"""Render the demo campaign in headless chromium and save ``docs/demo_campaign.png``.
+
+The demo campaign: the paper's set-up (``paper_setup``) simulated noise-free under the truth of
+the end-to-end example, drawn under the nominal parameters, so the rays' colours show the
+misfit the calibration removes (blue 0 mm to red 2 mm and above, see
+``identification.campaign_view``).
+
+Run: ``PYTHONPATH=. python examples/screenshot_demo.py [--out docs/demo_campaign.png]``.
+Needs playwright and a chromium (``apt-get install -y chromium``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from delta_pin import DeltaGeometry, load_robot, to_si
+from identification.calibration_procedure import calibration_kinematics
+from identification.campaign_setup import paper_setup
+from identification.campaign_view import write_campaign_html
+from identification.noise_models import NoiseModel
+from identification.protocols import DeltaCommandPlanner
+from identification.simulator import simulate_edges, simulate_plane
+
+TRUTH = {
+    "delta_x_deg": 1.0, "delta_y_deg": -1.5, "delta_z_deg": -1.0, "d_x_mm": 2.0, "d_y_mm": -5.0,
+    "d_z_mm": -1.0, "theta1_off_deg": -1.0, "theta2_off_deg": 1.5, "theta3_off_deg": -1.0,
+}
+CHROMIUM_FLAGS = ["--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+VIEWPORT = {"width": 1000, "height": 700}
+
+
+def demo_campaign():
+    """The paper's set-up and its noise-free readings under ``TRUTH``."""
+    setup = paper_setup()
+    robot = load_robot(setup.robot)
+    true = calibration_kinematics(robot, setup)
+    true.set_parameters(to_si(TRUTH))
+    rng = np.random.default_rng(0)
+    plane = simulate_plane(true, setup, DeltaCommandPlanner(DeltaGeometry()), rng, NoiseModel(0.0))
+    # After stage 1 the controller compensates tilt, height and offsets so the sweep passes
+    # over the cylinders.
+    tilt = pin.rpy.rpyToMatrix(*np.radians([TRUTH["delta_x_deg"], TRUTH["delta_y_deg"], 0.0]))
+    offsets = tuple(np.radians([TRUTH[f"theta{i}_off_deg"] for i in (1, 2, 3)]))
+    planner = DeltaCommandPlanner(DeltaGeometry(), (0.0, 0.0, TRUTH["d_z_mm"] * 1e-3), tuple(map(tuple, tilt)), offsets)
+    edges = simulate_edges(true, setup, planner, rng, NoiseModel(0.0))
+    return setup, plane, edges
+
+
+def _chromium() -> str:
+    for candidate in ("/usr/lib/chromium/chromium", shutil.which("chromium")):
+        if candidate and os.access(candidate, os.X_OK):
+            return candidate
+    sys.exit("chromium not found (apt-get install -y chromium)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path(__file__).parents[1] / "docs" / "demo_campaign.png")
+    args = parser.parse_args()
+    from PIL import Image
+    from playwright.sync_api import sync_playwright
+
+    setup, plane, edges = demo_campaign()
+    with tempfile.TemporaryDirectory() as folder:
+        page_path = write_campaign_html(setup, plane, edges, None, Path(folder) / "campaign.html")
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=_chromium(), args=CHROMIUM_FLAGS)
+            try:
+                page = browser.new_page(viewport=VIEWPORT)
+                page.goto(page_path.as_uri())
+                page.wait_for_function(
+                    "() => { let n = 0; window.viewer.scene.traverse(o => { if (o.isLineSegments) n++; });"
+                    " return n >= 3; }",
+                    timeout=30_000,
+                )
+                page.wait_for_timeout(500)
+                png = page.screenshot()
+            finally:
+                browser.close()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    image = Image.open(io.BytesIO(png)).convert("RGB").quantize(colors=128)
+    image.save(args.out, optimize=True)
+    print(f"wrote {args.out} ({args.out.stat().st_size / 1e3:.0f} kB)")
+
+
+if __name__ == "__main__":
+    main()
