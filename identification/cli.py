@@ -24,7 +24,7 @@ DEMO_TRUTH = {
     "delta_x_deg": 1.0, "delta_y_deg": -1.5, "d_z_mm": -1.0,
     "theta1_off_deg": -1.0, "theta2_off_deg": 1.5, "theta3_off_deg": -1.0,
     "d_x_mm": 2.0, "d_y_mm": -5.0, "delta_z_deg": -1.0,
-    "sensor_d_x_mm": 1.0, "sensor_d_y_mm": -0.5, "sensor_delta_x_deg": 0.3,
+    "sensor_d_x_mm": 0.5, "sensor_d_y_mm": -0.3, "sensor_delta_x_deg": 0.1,
 }
 #: The demo's noise: the paper's +-0.1 mm on distances, +-0.05 deg on the joints at an edge.
 DEMO_NOISE = {"noise_mm": 0.1, "edge_noise_deg": 0.05}
