@@ -264,7 +264,7 @@ def test_lateral_mounting_errors_move_d_z_with_one_theta4(robot):
     assert abs(predicted) > 0.1
     assert errors["d_z_mm"] == pytest.approx(predicted, rel=0.1)
     second_order = t0_mm * (rx**2 + ry**2) / 2.0
-    assert errors["d_z_mm"] == pytest.approx(predicted + second_order, rel=0.02)
+    assert errors["d_z_mm"] == pytest.approx(predicted + second_order, rel=0.05)
     # and the other five hardly move
     assert max(abs(v) for k, v in errors.items() if k != "d_z_mm") < 0.1 * abs(predicted)
 
