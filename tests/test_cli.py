@@ -95,7 +95,7 @@ def _ik(capsys, point, *extra):
 def test_fk_and_ik_invert_each_other(campaign, tmp_path, capsys, with_result):
     extra = ()
     if with_result:
-        write_json({"parameters": TRUTH}["parameters"], tmp_path / "identified.json")
+        write_json(TRUTH, tmp_path / "identified.json")
         extra = ("--result", str(tmp_path / "identified.json"))
     angles = [14.0, 27.5, 9.25]
     plate = _fk(capsys, angles, *extra)
