@@ -222,6 +222,8 @@ def calibrate(
         std.update(joint_fit.std)
         warnings += [f"joint: {w}" for w in joint_fit.warnings]
     parameters = {k: estimates.get(k, from_si(held).get(k, 0.0)) for k in DELTA_CALIBRATION_KEYS}
+    # leave the model at the identified values, whatever the solver evaluated last
+    kinematics.set_parameters({**held, **to_si(parameters)})
     extra = {}
     if offsets_in_edges and edge_fit is not None and plane_fit is not None:
         extra["cross_check"] = {
