@@ -324,7 +324,9 @@ def _sensor_location(setup, out_dir, trials, seed, executor, workers, progress):
                 p = len(points)
                 points.append((error_key, value, mode, design, theta4))
                 case = {**truth, error_key: value}
-                tasks.append(_Task(p, plane_trial, (design, case, 0.0, "uniform", (seed, p, 0))))
+                # One sample per visit: the sample std is 0 and the visits get equal weights;
+                # with 30 identical samples the round-off std (1e-18) would skew the paper's 1/s.
+                tasks.append(_Task(p, plane_trial, (with_grid(design, samples=1), case, 0.0, "uniform", (seed, p, 0))))
                 tasks += [
                     _Task(p, plane_trial, (design, case, PAPER_NOISE.amplitude, PAPER_NOISE.kind, (seed, p, t + 1)))
                     for t in range(trials)
@@ -423,10 +425,24 @@ def _sensor_summary(table, setup, truth) -> str:
         "the second-order part of delta_xc, and for d_xc only with theta4 alone; with two measurements "
         "d_xc leaves d_z unchanged. The paper's first-order model of the plate and sensor may carry "
         "terms the exact model does not, and its figure may show noise-level wander rather than bias.",
+        "- The paper's weights w ~ 1/s use each visit's *sample* std, which scatters (~13 % for 30 "
+        "samples): the two visits of a knot are not weighted equally and the cancellation of d_xc is "
+        "only as good as the weights are equal. The lever-arm difference between the visits, "
+        "2 sin(tilt) d_xc, then adds noise to every knot: Monte Carlo std over CRB, worst stage-1 "
+        f"parameter, with theta4+pi: {_inflation(table, 'sensor_d_x_mm', 0.0):.2f} at d_xc = 0 and "
+        f"{_inflation(table, 'sensor_d_x_mm', 5.0):.2f} at d_xc = 5 mm (inverse-variance weights "
+        "scatter twice as much; equal weights, combine='separate' or the known noise std, keep the "
+        "cancellation).",
         "- Monte Carlo spreads in sensor-location.csv agree with the Cramer-Rao bound of each design "
         "(column crb_std); theta4 alone halves the readings per knot, hence sqrt(2) larger bounds.",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _inflation(table, error_key: str, value: float) -> float:
+    ratios = [table[(error_key, value, "theta4+pi", k)][1] / table[(error_key, value, "theta4+pi", k)][2]
+              for k in PLANE_KEYS]
+    return float(max(ratios))
 
 
 # ---- grid size ------------------------------------------------------------------------------
