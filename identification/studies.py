@@ -574,8 +574,8 @@ def _tables(setup, out_dir, trials, seed, executor, workers, progress):
                         f"{mean[key]:>9.3f} {std[key]:>8.3f} {bound.std[key]:>8.3f} {paper[key] - truth[key]:>+9.2f}")
     text.append("Table 1 row 1: the paper's identified delta_yP is +1.11 for a nominal -1 (sign misprint "
                 "or convention); the simulation identifies the nominal sign. The paper's experimental "
-                "errors (up to 0.3 deg on the offsets) are several times the simulated spread: its "
-                "experiment had errors the model does not hold (plate, sensor, arm lengths).")
+                "errors (up to 0.3 deg on the offsets) are two to three times the bound (~0.1 deg at "
+                "+-0.1 mm): its experiment had errors or noise the simulation does not hold.")
     csv_path = out_dir / "tables.csv"
     _write_csv(csv_path, ["table", "row", "M", "parameter", "nominal", "paper_identified", "mean", "std",
                           "crb_std", "paper_error", "trials", "failed"], rows)
