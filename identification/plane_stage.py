@@ -84,7 +84,8 @@ def group_plane_readings(knot: np.ndarray, joints: np.ndarray, distance: np.ndar
 
 
 def _weights(stds: np.ndarray, mode: str) -> np.ndarray:
-    if mode == "separate" or stds.size == 1 or np.any(stds <= 0.0):
+    # below a nanometre a spread is round-off of identical readings, not a measured noise
+    if mode == "separate" or stds.size == 1 or np.any(stds < 1e-9):
         return np.full(stds.size, 1.0 / stds.size)
     raw = 1.0 / stds if mode == "paper" else 1.0 / stds**2
     return raw / raw.sum()
