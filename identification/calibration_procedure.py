@@ -34,7 +34,7 @@ from .campaign_setup import CampaignSetup
 from .edge_stage import EDGE_KEYS, EDGE_KEYS_WITH_OFFSETS, EdgeStage
 from .errors import SolverError
 from .laser_measurements import LaserSensor
-from .least_squares_fit import FitResult, fit
+from .least_squares_fit import FitResult, fit, fit_problem
 from .plane_stage import PLANE_KEYS, PlaneStage, check_plane_visits, group_plane_readings
 from .protocols import CommandPlanner
 
@@ -133,13 +133,7 @@ def _watched(stage: str, problem, callback: Callback | None):
 
 
 def _solve(stage: str, problem, callback: Callback | None, alias_keys: Sequence[str]) -> FitResult:
-    evaluate = _watched(stage, problem, callback)
-    alias_keys = tuple(k for k in alias_keys if k not in problem.keys)
-    return fit(
-        evaluate, problem.keys,
-        alias_jacobian=(lambda x: problem.evaluate(x, alias_keys)[1]) if alias_keys else None,
-        alias_keys=alias_keys,
-    )
+    return fit_problem(problem, None, alias_keys, _watched(stage, problem, callback))
 
 
 def calibrate(

@@ -23,7 +23,7 @@ from delta_pin.closed_chain import ClosedChainKinematics
 from .campaign_setup import Cylinder
 from .errors import SolverError
 from .laser_measurements import LaserSensor, edge_residual
-from .least_squares_fit import FitResult, fit
+from .least_squares_fit import FitResult, fit_problem
 
 __all__ = ["EDGE_KEYS", "EDGE_KEYS_WITH_OFFSETS", "EdgeStage"]
 
@@ -118,9 +118,4 @@ class EdgeStage:
         Raises:
             SolverError: Too few detections, rank deficiency or no convergence.
         """
-        alias_keys = tuple(k for k in alias_keys if k not in self.keys and k in self.kinematics.parameters)
-        return fit(
-            self.evaluate, self.keys, x0,
-            alias_jacobian=(lambda x: self.evaluate(x, alias_keys)[1]) if alias_keys else None,
-            alias_keys=alias_keys,
-        )
+        return fit_problem(self, x0, alias_keys)

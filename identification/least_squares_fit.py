@@ -22,7 +22,7 @@ from delta_pin.calibration_parameters import unit_scale
 
 from .errors import SolverError
 
-__all__ = ["FitResult", "fit"]
+__all__ = ["FitResult", "fit", "fit_problem"]
 
 #: Above this condition number of the unit-scaled Jacobian, the fit is rank deficient.
 RANK_DEFICIENT_CONDITION = 1e9
@@ -251,4 +251,31 @@ def _raise_rank_deficient(scaled: np.ndarray, keys: Sequence[str]) -> None:
         "rank-deficient identification: the data cannot separate "
         f"{_combination(vt[-1], keys)} (condition number "
         f"{singular[0] / max(singular[-1], 1e-300):.3g})"
+    )
+
+
+def fit_problem(
+    problem,
+    x0: Sequence[float] | None = None,
+    alias_keys: Sequence[str] = (),
+    evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
+) -> FitResult:
+    """Fit a stage problem: an object with ``keys`` and ``evaluate(x, keys=None)``.
+
+    Args:
+        problem: The stage (:class:`PlaneStage`, :class:`EdgeStage`, ...).
+        x0: Start in SI (default: zeros).
+        alias_keys: Parameters left out whose leak into the estimates is reported; keys the
+            problem identifies or its kinematics lacks are skipped.
+        evaluate: Residual function to use instead of ``problem.evaluate`` (e.g. one that
+            reports progress); the alias Jacobian still comes from ``problem.evaluate``.
+    """
+    parameters = problem.kinematics.parameters if hasattr(problem, "kinematics") else None
+    alias_keys = tuple(
+        k for k in alias_keys if k not in problem.keys and (parameters is None or k in parameters)
+    )
+    return fit(
+        evaluate or problem.evaluate, problem.keys, x0,
+        alias_jacobian=(lambda x: problem.evaluate(x, alias_keys)[1]) if alias_keys else None,
+        alias_keys=alias_keys,
     )

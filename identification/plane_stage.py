@@ -25,7 +25,7 @@ from delta_pin.closed_chain import ClosedChainKinematics
 
 from .errors import InputFileError, SolverError
 from .laser_measurements import LaserSensor, plane_distance
-from .least_squares_fit import FitResult, fit
+from .least_squares_fit import FitResult, fit_problem
 
 __all__ = [
     "COMBINE_MODES",
@@ -188,12 +188,7 @@ class PlaneStage:
         Raises:
             SolverError: Too few knots, rank deficiency or no convergence.
         """
-        alias_keys = tuple(k for k in alias_keys if k not in self.keys and k in self.kinematics.parameters)
-        return fit(
-            self.evaluate, self.keys, x0,
-            alias_jacobian=(lambda x: self.evaluate(x, alias_keys)[1]) if alias_keys else None,
-            alias_keys=alias_keys,
-        )
+        return fit_problem(self, x0, alias_keys)
 
 
 def check_plane_visits(visits: Sequence[PlaneVisitData], n_parameters: int, source: str) -> None:
