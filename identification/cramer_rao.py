@@ -26,9 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from delta_pin import ClosedChainKinematics, DeltaGeometry, load_robot, unit_scale
+from delta_pin import ClosedChainKinematics, from_si, load_robot, unit_scale
 
-from .calibration_procedure import calibration_kinematics
+from .calibration_procedure import calibration_kinematics, campaign_planner
 from .campaign_setup import CampaignSetup
 from .edge_stage import EDGE_KEYS
 from .errors import IdentificationError
@@ -181,21 +181,13 @@ def compensating_planner(setup: CampaignSetup, values_si: Mapping[str, float]) -
 
     Stage 2's sweep must be commanded this way, otherwise the spot misses the cylinders.
     """
-    import pinocchio as pin
-
-    rotation = pin.rpy.rpyToMatrix(values_si.get("delta_x_deg", 0.0), values_si.get("delta_y_deg", 0.0), 0.0)
-    x0, y0, z0 = setup.base_position
-    return DeltaCommandPlanner(
-        DeltaGeometry(),
-        (x0, y0, z0 + values_si.get("d_z_mm", 0.0)),
-        tuple(map(tuple, np.asarray(rotation))),
-        tuple(values_si.get(f"theta{i}_off_deg", 0.0) for i in (1, 2, 3)),
-    )
+    stage1 = {k: values_si.get(k, 0.0) for k in PLANE_KEYS}
+    return campaign_planner(setup, None, from_si(stage1))
 
 
 def nominal_planner(setup: CampaignSetup) -> DeltaCommandPlanner:
     """The nominal controller, which knows none of the errors."""
-    return DeltaCommandPlanner(DeltaGeometry(), tuple(setup.base_position))
+    return campaign_planner(setup, None)
 
 
 # ---- stage 1 -------------------------------------------------------------------------------
