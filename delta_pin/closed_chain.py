@@ -36,6 +36,7 @@ from .loop_assembly import (
     system_rank,
 )
 from .robot_model import RobotModel
+from .tree_batch import TreeBatch, pivot_ratios
 
 __all__ = ["ClosedChainKinematics", "FrameDerivatives", "FrameDerivativesBatch", "RowError"]
 
@@ -45,6 +46,7 @@ _NOISE = 1e-10  # [m]: below, a growing Newton error is rounding, not divergence
 _CONTINUATION_STEP = 0.2  # [rad] or [m]: largest reading change per continuation step
 _PATH_TOLERANCE = 1e-8  # [m]: constraint error accepted on the path's intermediate steps
 _SMALLEST_STEP = 1.0 / 4096.0  # of the whole path: below, the loops cannot follow
+_BATCH_ITERATIONS = 8  # Newton iterations of a batch before its slow rows are solved one by one
 
 
 @dataclass(frozen=True)
@@ -796,6 +798,11 @@ class ClosedChainKinematics:
         return points, rotation, parent_rotation, parent_translation, jacobian, loops
 
     def _derivatives(self, snapshots: list[tuple[np.ndarray, ...]], fids, keys, affected) -> FrameDerivativesBatch:
+        """:meth:`_stacked_derivatives` of a list of :meth:`_snapshot` results."""
+        return self._stacked_derivatives(
+            tuple(np.array([s[k] for s in snapshots]) for k in range(6)), fids, keys, affected)
+
+    def _stacked_derivatives(self, stacked: tuple[np.ndarray, ...], fids, keys, affected) -> FrameDerivativesBatch:
         """Derivatives of the measured frame for stacked snapshots (one per solve), at once.
 
         Each placement error component moves everything its placement carries by a world screw
@@ -806,13 +813,9 @@ class ClosedChainKinematics:
         ``dq_p/dpi = -C_p^+ (dr/dpi)`` (implicit function theorem).
         """
         targets, target_of, coefficients, moved, select = affected
-        n, size = len(keys), len(snapshots)
-        points = np.array([s[0] for s in snapshots])
-        rotation = np.array([s[1] for s in snapshots])
-        jacobian = np.array([s[4] for s in snapshots])
+        points, rotation, parent_rotation, parent_translation, jacobian, loops = stacked
+        n, size = len(keys), len(points)
         if targets:
-            parent_rotation = np.array([s[2] for s in snapshots])
-            parent_translation = np.array([s[3] for s in snapshots])
             relative_rotation, relative_translation, local_jacobian, world_jacobian = self._target_constants(targets)
             placement_rotation = parent_rotation @ relative_rotation
             origin = parent_translation + (parent_rotation @ relative_translation[:, :, None])[..., 0]
@@ -846,7 +849,6 @@ class ClosedChainKinematics:
                 if rows == 6:
                     d_param = np.concatenate([d_param, dws[:, 1 + 2 * k] - dws[:, 2 + 2 * k]], axis=1)
                 rows_param.append(d_param)
-            loops = np.array([s[5] for s in snapshots])
             cp = loops[..., passive]
             rhs = np.concatenate([np.concatenate(rows_param, axis=1), loops[..., act]], axis=2)
             sensitivity = None
@@ -872,6 +874,97 @@ class ClosedChainKinematics:
             d_rotation_d_parameters=dw_param, d_position_d_actuated=np.ascontiguousarray(dp_act),
             d_rotation_d_actuated=np.ascontiguousarray(dw_act), keys=keys,
         )
+
+    def _tree(self) -> TreeBatch | None:
+        """The batch evaluator, when the loops suit it: point loops (or none) whose passive
+        system is square and regular, on one-coordinate passive joints."""
+        if "_tree_batch" not in self.__dict__:
+            suits = self._points_only and self._passive_q is not None and (
+                not self._loop_frames or (self._square and self._rank == self._passive_v.size))
+            self.__dict__["_tree_batch"] = TreeBatch.build(self.model) if suits else None
+        return self.__dict__["_tree_batch"]
+
+    def _batch_rows(self, tree: TreeBatch, fids: tuple[int, ...], targets, start: np.ndarray,
+                    readings: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+        """Solve all rows at once and stack what the derivatives need (as :meth:`_snapshot`).
+
+        Newton runs on every row together from ``start`` (each row's own last solution, at the
+        same readings), with the tree evaluated in numpy (:class:`TreeBatch`). A row that
+        diverges, does not converge within ``_BATCH_ITERATIONS`` or ends at a configuration
+        whose passive loop Jacobian fails :meth:`_regular`'s test is solved again by
+        :meth:`solve` (which follows the assembly from home if it must, or raises).
+
+        Returns:
+            The solutions (R, nq) and the stacked snapshot arrays.
+        """
+        q = np.array(start, dtype=float)
+        q[:, self._act_q] = readings
+        if self.robot.free_flyer:
+            q[:, :7] = self._base_q
+        count = len(q)
+        passive, passive_q = self._passive_v, self._passive_q
+        anchors = fids[1:]
+        loops = bool(self._loop_frames)
+        usable = np.ones(count, dtype=bool)
+        done = np.zeros(count, dtype=bool)
+        previous = np.full(count, math.inf)
+        for iteration in range(_BATCH_ITERATIONS + 1):
+            placements = tree.forward(q)
+            points = tree.frame_points(placements, fids)
+            axes = tree.joint_axes(placements)
+            jacobian = tree.point_jacobians(axes, points[:, :1], fids[:1], angular=True)[:, 0]
+            if not loops:
+                done[:] = True
+                loop_jacobian = np.zeros((count, 0, self.model.nv))
+                break
+            ends = tree.point_jacobians(axes, points[:, 1:], anchors)
+            loop_jacobian = (ends[:, 0::2] - ends[:, 1::2]).reshape(count, -1, self.model.nv)
+            error = (points[:, 1::2] - points[:, 2::2]).reshape(count, -1)
+            norm = np.abs(error).max(axis=1)
+            waiting = usable & ~done
+            failing = waiting & (~np.isfinite(norm) | ((norm > previous) & (norm > _NOISE)))
+            usable &= ~failing
+            done |= waiting & ~failing & (norm <= self.tolerance)
+            moving = np.flatnonzero(usable & ~done)
+            if not moving.size:
+                break
+            if iteration == _BATCH_ITERATIONS:
+                usable[moving] = False
+                break
+            previous = norm
+            try:
+                step = np.linalg.solve(loop_jacobian[moving][..., passive], error[moving][..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                usable[moving] = False
+                break
+            q[moving[:, None], passive_q] -= step
+        if loops:
+            regular = pivot_ratios(loop_jacobian[..., passive]) > SINGULAR_TOLERANCE
+            usable &= regular
+        rotation = np.array(tree.frame_rotation(placements, fids[0]))
+        rotations, origins, _ = placements
+        parent_rotation = np.empty((count, len(targets), 3, 3))
+        parent_translation = np.empty((count, len(targets), 3))
+        for t, (kind, _, _, b) in enumerate(targets):
+            if kind == "base":
+                parent_rotation[:, t] = np.eye(3)
+                parent_translation[:, t] = 0.0
+            else:
+                parent_rotation[:, t] = rotations[b]
+                parent_translation[:, t] = origins[b]
+        stacked = (points, rotation, parent_rotation, parent_translation, jacobian, loop_jacobian)
+        for row in np.flatnonzero(~(usable & done)):
+            self._last = start[row]
+            try:
+                q[row] = self.solve(readings[row])
+            except (UnreachablePoseError, InvalidInputError, ConvergenceError) as err:
+                raise RowError(int(row), err) from err
+            for array, value in zip(stacked, self._snapshot(fids, targets, fresh=True)):
+                array[row] = value
+        self._last = q[-1].copy()
+        self._sensitivity_at = None
+        pin.computeJointJacobians(self.model, self.data, self._last)
+        return q, stacked
 
     def _checked(self, frame: str, keys: Sequence[str] | None) -> tuple[tuple[int, ...], tuple[str, ...]]:
         keys = tuple(self.parameters.keys if keys is None else keys)
@@ -926,6 +1019,21 @@ class ClosedChainKinematics:
         solutions = self.__dict__.setdefault("_row_solutions", {})
         token = (readings.shape, readings.tobytes()) if readings.size <= 4096 else (readings.shape, hash(readings.tobytes()))
         previous = solutions.get(token)
+        tree = self._tree()
+        if tree is not None and len(readings) and (previous is not None or not self._loop_frames):
+            if readings.ndim != 2 or readings.shape[1] != self._act_q.size or not np.all(np.isfinite(readings)):
+                bad = next(r for r, x in enumerate(np.atleast_2d(readings)) if x.size != self._act_q.size
+                           or not np.all(np.isfinite(x))) if readings.ndim == 2 else 0
+                try:
+                    self.solve(np.atleast_2d(readings)[bad])
+                except (InvalidInputError, UnreachablePoseError) as err:
+                    raise RowError(bad, err) from err
+            start = previous if previous is not None else np.broadcast_to(self._home, (len(readings), self.model.nq))
+            solved, stacked = self._batch_rows(tree, fids, affected[0], start, readings)
+            if len(solutions) > 16:
+                solutions.clear()
+            solutions[token] = solved
+            return self._stacked_derivatives(stacked, fids, keys, affected)
         solved = np.empty((len(readings), self.model.nq))
         for row, reading in enumerate(readings):
             if previous is not None:

@@ -1,0 +1,234 @@
+"""A kinematic tree evaluated for many configurations at once, in numpy.
+
+Pinocchio evaluates one configuration per call. A fit evaluates the same few hundred rows at
+every iteration, and there the cost is not Pinocchio's arithmetic (a joint-Jacobian pass of the
+Delta takes under a microsecond) but the Python around each call. :class:`TreeBatch` walks the
+tree once per joint for all rows together: each joint's world rotation and origin as ``(R, 3, 3)``
+and ``(R, 3)`` arrays, then the frames' points and their Jacobians (LOCAL_WORLD_ALIGNED, as
+``pin.getFrameJacobian``), with the same joint and frame placements as the Pinocchio model at the
+moment of the call, so calibration parameters apply as they do for Pinocchio.
+
+Supported: a free-flyer root under the universe (one placement for all rows, the held base) and
+one-degree-of-freedom revolute and prismatic joints, axis-aligned or not. :meth:`TreeBatch.build`
+returns None for a model with any other joint, and the caller keeps Pinocchio.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+__all__ = ["TreeBatch", "pivot_ratios"]
+
+_ALIGNED = {
+    "JointModelRX": ("R", 0), "JointModelRY": ("R", 1), "JointModelRZ": ("R", 2),
+    "JointModelPX": ("P", 0), "JointModelPY": ("P", 1), "JointModelPZ": ("P", 2),
+}
+_UNALIGNED = {"JointModelRevoluteUnaligned": "R", "JointModelPrismaticUnaligned": "P"}
+# the two other columns of a rotation about axis i, in the right-handed order (j, k)
+_OTHERS = ((1, 2), (2, 0), (0, 1))
+
+
+def _skew(u: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+
+
+class TreeBatch:
+    """Placements and point Jacobians of a Pinocchio tree for stacked configurations.
+
+    Build it with :meth:`build`. Joint and frame placements are read from the model at each
+    call, so it follows the model's parameter changes.
+    """
+
+    def __init__(self, model: pin.Model, kinds: list[tuple[str, int | None, np.ndarray | None]]) -> None:
+        self.model = model
+        self._kinds = kinds  # per joint: ("root" | "R" | "P", aligned axis index or None, unit axis)
+        self._parents = [int(p) for p in model.parents]
+        self._idx_q = [model.joints[j].idx_q for j in range(model.njoints)]
+        self._idx_v = [model.joints[j].idx_v for j in range(model.njoints)]
+        # joints with a coordinate of their own: the Jacobians' columns
+        self._moving = [j for j in range(1, model.njoints) if kinds[j][0] in ("R", "P")]
+        ancestors: list[list[int]] = [[] for _ in range(model.njoints)]
+        for j in range(1, model.njoints):
+            ancestors[j] = ancestors[self._parents[j]] + ([j] if kinds[j][0] in ("R", "P") else [])
+        self._support = ancestors
+        self._support_cache: dict[tuple[int, ...], tuple] = {}
+
+    @classmethod
+    def build(cls, model: pin.Model) -> TreeBatch | None:
+        """The batch evaluator of ``model``, or None when it has a joint this one cannot do."""
+        kinds: list[tuple[str, int | None, np.ndarray | None]] = [("universe", None, None)]
+        for j in range(1, model.njoints):
+            joint = model.joints[j]
+            name = joint.shortname()
+            if name == "JointModelFreeFlyer" and model.parents[j] == 0:
+                kinds.append(("root", None, None))
+            elif name in _ALIGNED:
+                kind, axis = _ALIGNED[name]
+                kinds.append((kind, axis, np.eye(3)[axis]))
+            elif name in _UNALIGNED:
+                axis = np.asarray(joint.extract().axis, dtype=float).copy()
+                kinds.append((_UNALIGNED[name], None, axis / np.linalg.norm(axis)))
+            else:
+                return None
+        return cls(model, kinds)
+
+    # ------------------------------------------------------------------ placements
+    def forward(self, q: np.ndarray) -> tuple[list, list, int]:
+        """World rotation and origin of every joint for each row of ``q`` (R, nq).
+
+        The free-flyer root is read from the first row (it is held: the same in every row).
+
+        Returns:
+            Two lists indexed by joint: rotations, each ``(R, 3, 3)`` or one ``(3, 3)`` for a
+            joint that no coordinate moves, and origins, ``(R, 3)`` or ``(3,)``; then ``R``.
+        """
+        model = self.model
+        rows = q.shape[0]
+        rotations: list = [np.eye(3)]
+        origins: list = [np.zeros(3)]
+        for j in range(1, model.njoints):
+            kind, axis, unit = self._kinds[j]
+            parent = self._parents[j]
+            placement = model.jointPlacements[j]
+            if kind == "root":
+                base = pin.XYZQUATToSE3(q[0, self._idx_q[j]:self._idx_q[j] + 7]) if rows else pin.SE3.Identity()
+                world = pin.SE3(rotations[parent], origins[parent]) * placement * base
+                rotations.append(world.rotation.copy())
+                origins.append(world.translation.copy())
+                continue
+            above_r, above_t = rotations[parent], origins[parent]
+            local_r, local_t = placement.rotation, placement.translation
+            if above_r.ndim == 2:
+                a = above_r @ local_r
+                t = above_t + above_r @ local_t
+            else:
+                a = above_r if np.array_equal(local_r, np.eye(3)) else above_r @ local_r
+                t = above_t + above_r @ local_t
+            x = q[:, self._idx_q[j]]
+            if kind == "R":
+                c, s = np.cos(x), np.sin(x)
+                if axis is not None:
+                    r = np.empty((rows, 3, 3))
+                    i, (u, w) = axis, _OTHERS[axis]
+                    au, aw = a[..., :, u], a[..., :, w]
+                    r[:, :, i] = a[..., :, i]
+                    r[:, :, u] = au * c[:, None] + aw * s[:, None]
+                    r[:, :, w] = aw * c[:, None] - au * s[:, None]
+                else:
+                    k = _skew(unit)
+                    ak = a @ k
+                    r = a + s[:, None, None] * ak + (1.0 - c)[:, None, None] * (ak @ k)
+                rotations.append(r)
+                origins.append(np.broadcast_to(t, (rows, 3)) if t.ndim == 1 else t)
+            else:
+                direction = a[..., :, axis] if axis is not None else a @ unit
+                rotations.append(np.broadcast_to(a, (rows, 3, 3)) if a.ndim == 2 else a)
+                origins.append(t + direction * x[:, None])
+        return rotations, origins, rows
+
+    def frame_points(self, placements: tuple[list, list, int], fids: Sequence[int]) -> np.ndarray:
+        """World points (R, F, 3) of frames ``fids``."""
+        rotations, origins, rows = placements
+        model = self.model
+        out = np.empty((rows, len(fids), 3))
+        for k, f in enumerate(fids):
+            frame = model.frames[f]
+            i = frame.parentJoint
+            out[:, k] = origins[i] + rotations[i] @ frame.placement.translation
+        return out
+
+    def frame_rotation(self, placements: tuple[list, list, int], fid: int) -> np.ndarray:
+        """World rotation (R, 3, 3) of frame ``fid``."""
+        rotations, _, rows = placements
+        frame = self.model.frames[fid]
+        return np.broadcast_to(rotations[frame.parentJoint] @ frame.placement.rotation, (rows, 3, 3))
+
+    def _supports(self, fids: tuple[int, ...]) -> tuple:
+        entry = self._support_cache.get(fids)
+        if entry is None:
+            model = self.model
+            entry = tuple(
+                (np.array(self._support[model.frames[f].parentJoint], dtype=int),
+                 np.array([self._idx_v[j] for j in self._support[model.frames[f].parentJoint]], dtype=int))
+                for f in fids
+            )
+            self._support_cache[fids] = entry
+        return entry
+
+    def joint_axes(self, placements: tuple[list, list, int]) -> tuple[np.ndarray, np.ndarray]:
+        """World axes and origins of every joint, ``(R, njoints, 3)`` each (zero where none)."""
+        rotations, origins, rows = placements
+        axes = np.zeros((rows, self.model.njoints, 3))
+        where = np.zeros((rows, self.model.njoints, 3))
+        for j in self._moving:
+            _, axis, unit = self._kinds[j]
+            r = rotations[j]
+            axes[:, j] = r[..., :, axis] if axis is not None else r @ unit
+            where[:, j] = origins[j]
+        return axes, where
+
+    def point_jacobians(
+        self, axes: tuple[np.ndarray, np.ndarray], points: np.ndarray, fids: tuple[int, ...],
+        angular: bool = False,
+    ) -> np.ndarray:
+        """Jacobians of frames' points (LOCAL_WORLD_ALIGNED), ``(R, F, 3 or 6, nv)``.
+
+        Columns of joints that do not carry a frame, and of the free-flyer root, are zero.
+
+        Args:
+            axes: :meth:`joint_axes` of the same placements.
+            points: The frames' world points (R, F, 3), from :meth:`frame_points`.
+            fids: The frames, in the order of ``points``.
+            angular: Add the three angular rows below the linear ones.
+        """
+        world_axes, world_origins = axes
+        rows = points.shape[0]
+        out = np.zeros((rows, len(fids), 6 if angular else 3, self.model.nv))
+        for k, (joints, columns) in enumerate(self._supports(fids)):
+            if not joints.size:
+                continue
+            a = world_axes[:, joints]
+            d = points[:, k, None, :] - world_origins[:, joints]
+            linear = np.empty(a.shape)
+            linear[..., 0] = a[..., 1] * d[..., 2] - a[..., 2] * d[..., 1]
+            linear[..., 1] = a[..., 2] * d[..., 0] - a[..., 0] * d[..., 2]
+            linear[..., 2] = a[..., 0] * d[..., 1] - a[..., 1] * d[..., 0]
+            prismatic = np.array([self._kinds[j][0] == "P" for j in joints])
+            if prismatic.any():
+                linear[:, prismatic] = a[:, prismatic]
+            out[:, k, :3, columns] = linear.transpose(1, 0, 2)
+            if angular:
+                spin = a.copy()
+                spin[:, prismatic] = 0.0
+                out[:, k, 3:, columns] = spin.transpose(1, 0, 2)
+        return out
+
+
+def pivot_ratios(matrices: np.ndarray) -> np.ndarray:
+    """Smallest over largest pivot magnitude of each matrix's LU factorisation with partial
+    pivoting (the rows' maximum in each column, as LAPACK's ``getrf``), for ``(R, n, n)``;
+    0 for a matrix with a zero or non-finite pivot."""
+    u = np.array(matrices, dtype=float)
+    count, n = u.shape[0], u.shape[-1]
+    pivots = np.empty((count, n))
+    rows = np.arange(count)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for k in range(n):
+            p = k + np.abs(u[:, k:, k]).argmax(axis=1)
+            swap = p != k
+            if swap.any():
+                r = rows[swap]
+                top = u[r, k].copy()
+                u[r, k] = u[r, p[swap]]
+                u[r, p[swap]] = top
+            pivot = u[:, k, k]
+            pivots[:, k] = pivot
+            if k + 1 < n:
+                factors = u[:, k + 1:, k] / pivot[:, None]
+                u[:, k + 1:, k + 1:] -= factors[:, :, None] * u[:, k, None, k + 1:]
+        magnitude = np.abs(pivots)
+        ratio = magnitude.min(axis=1) / magnitude.max(axis=1)
+    return np.where(np.isfinite(ratio) & np.all(np.isfinite(pivots), axis=1), ratio, 0.0)

@@ -1,0 +1,156 @@
+"""The batched tree kinematics against plain Pinocchio, and the batched solve against one solve at a time.
+
+``TreeBatch`` re-implements a tree's forward kinematics and point Jacobians in numpy for many
+configurations at once; each figure is compared here with Pinocchio's own
+(``computeJointJacobians``, ``updateFramePlacement``, ``getFrameJacobian``) row by row, on
+models whose joint placements were moved at random. The batched Newton of
+``frame_derivatives_many`` is compared with ``solve`` + ``frame_derivatives`` per row.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from scipy.linalg.lapack import dgetrf
+
+from delta_pin import ClosedChainKinematics, RowError, load_robot, robot_parameters, to_si
+from delta_pin.tree_batch import TreeBatch, pivot_ratios
+
+
+def _moved(model: pin.Model, rng) -> pin.Model:
+    model = pin.Model(model)
+    for j in range(1, model.njoints):
+        model.jointPlacements[j] = model.jointPlacements[j] * pin.exp6(pin.Motion(rng.normal(size=6) * 0.05))
+    for f in range(model.nframes):
+        model.frames[f].placement = model.frames[f].placement * pin.exp6(pin.Motion(rng.normal(size=6) * 0.05))
+    return model
+
+
+def _unaligned_model() -> pin.Model:
+    """A chain with unaligned revolute and prismatic axes, a free-flyer root and frames."""
+    model = pin.Model()
+    root = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "root")
+    a = model.addJoint(root, pin.JointModelRevoluteUnaligned(np.array([1.0, 2.0, -0.5]) / np.sqrt(5.25)),
+                       pin.SE3(pin.rpy.rpyToMatrix(0.3, -0.2, 0.1), np.array([0.1, 0.0, 0.2])), "a")
+    b = model.addJoint(a, pin.JointModelPrismaticUnaligned(np.array([0.0, -0.6, 0.8])),
+                       pin.SE3(np.eye(3), np.array([0.0, 0.3, 0.0])), "b")
+    c = model.addJoint(b, pin.JointModelRZ(), pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.5, 0.0), np.zeros(3)), "c")
+    d = model.addJoint(a, pin.JointModelPY(), pin.SE3.Identity(), "d")
+    for name, joint in (("tip_c", c), ("tip_d", d), ("on_a", a)):
+        model.addFrame(pin.Frame(name, joint, pin.SE3(np.eye(3), np.array([0.05, -0.02, 0.1])), pin.FrameType.OP_FRAME))
+    return model
+
+
+def _models(ur5_urdf):
+    yield "delta4", pin.Model(load_robot("delta4").model)
+    yield "linear_delta", pin.Model(load_robot("linear_delta").model)
+    yield "hexapod", pin.Model(load_robot("hexapod").model)
+    yield "ur5", pin.buildModelFromUrdf(str(ur5_urdf), pin.JointModelFreeFlyer())
+    yield "ur5 fixed base", pin.buildModelFromUrdf(str(ur5_urdf))
+    yield "unaligned axes", _unaligned_model()
+
+
+def test_tree_batch_equals_pinocchio_row_by_row(ur5_urdf):
+    rng = np.random.default_rng(7)
+    for label, nominal in _models(ur5_urdf):
+        model = _moved(nominal, rng)
+        tree = TreeBatch.build(model)
+        assert tree is not None, label
+        data = model.createData()
+        q = np.array([pin.integrate(model, pin.neutral(model), rng.normal(size=model.nv)) for _ in range(5)])
+        free_flyer = model.joints[1].shortname() == "JointModelFreeFlyer"
+        if free_flyer:
+            q[:, :7] = q[0, :7]  # the root is held: one placement for every row
+        fids = tuple(range(model.nframes))
+        placements = tree.forward(q)
+        points = tree.frame_points(placements, fids)
+        jacobians = tree.point_jacobians(tree.joint_axes(placements), points, fids, angular=True)
+        columns = slice(6 if free_flyer else 0, model.nv)  # the held root's columns are zero
+        for row in range(len(q)):
+            pin.computeJointJacobians(model, data, q[row])
+            for k, f in enumerate(fids):
+                placement = pin.updateFramePlacement(model, data, f)
+                expected = pin.getFrameJacobian(model, data, f, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+                assert np.allclose(points[row, k], placement.translation, atol=1e-12), (label, f)
+                assert np.allclose(tree.frame_rotation(placements, f)[row], placement.rotation, atol=1e-12), (label, f)
+                assert np.allclose(jacobians[row, k][:, columns], expected[:, columns], atol=1e-12), (label, f)
+        assert not np.any(jacobians[..., :6]) or not free_flyer
+
+
+def test_tree_batch_declines_joints_it_cannot_do():
+    model = pin.Model()
+    model.addJoint(0, pin.JointModelSpherical(), pin.SE3.Identity(), "ball")
+    assert TreeBatch.build(model) is None
+
+
+def test_pivot_ratios_match_lapack_getrf():
+    rng = np.random.default_rng(2)
+    matrices = rng.normal(size=(40, 9, 9))
+    matrices[3, :, 4] = matrices[3, :, 1] * 2.0  # singular
+    matrices[5] = 0.0
+    matrices[7, 2] *= 1e-9  # badly scaled row
+    got = pivot_ratios(matrices)
+    for k, a in enumerate(matrices):
+        lu, _, info = dgetrf(a)
+        pivots = np.abs(np.diag(lu))
+        expected = 0.0 if info != 0 or not pivots.max() else pivots.min() / pivots.max()
+        assert got[k] == pytest.approx(expected, rel=1e-9, abs=1e-15), k
+
+
+def _kinematics(name: str) -> tuple[ClosedChainKinematics, tuple[str, ...]]:
+    robot = load_robot(name)
+    extra = ("arm1_length_mm", "forearm2_length_mm", "forearm1_length_mm") if name == "delta4" else ()
+    parameters = robot_parameters(robot, ("base", "offsets", "geometry", *extra))
+    keys = tuple(parameters.keys)
+    return ClosedChainKinematics(robot, parameters), keys
+
+
+@pytest.mark.parametrize("name", ["delta4", "linear_delta"])
+def test_batched_newton_equals_one_solve_at_a_time(name):
+    """The second pass over the same readings runs the batched Newton from each row's last
+    solution; it must give what solve + frame_derivatives give row by row."""
+    kinematics, keys = _kinematics(name)
+    rng = np.random.default_rng(11)
+    home = kinematics.home_readings
+    readings = home + rng.uniform(-0.05, 0.05, (25, home.size)) * (0.1 if name == "linear_delta" else 1.0)
+    frame = "laser" if name == "delta4" else "effector"
+    kinematics.frame_derivatives_many(frame, readings, keys)
+    values = dict(zip(keys, rng.normal(size=len(keys)) * 1e-3))
+    kinematics.set_parameters(values)
+    assert kinematics.__dict__.get("_tree_batch") is not None
+    batch = kinematics.frame_derivatives_many(frame, readings, keys)
+    reference, _ = _kinematics(name)
+    reference.set_parameters(values)
+    for row, reading in enumerate(readings):
+        reference.solve(reading, warm_start=False)
+        single = reference.frame_derivatives(frame, keys)
+        got = batch[row]
+        assert np.allclose(got.position, single.position, atol=1e-11), row
+        assert np.allclose(got.rotation, single.rotation, atol=1e-11), row
+        for field in ("d_position_d_parameters", "d_rotation_d_parameters", "d_position_d_actuated",
+                      "d_rotation_d_actuated"):
+            assert np.allclose(getattr(got, field), getattr(single, field), atol=1e-8), (row, field)
+
+
+def test_batched_newton_falls_back_row_by_row_and_names_the_row():
+    kinematics, keys = _kinematics("delta4")
+    rng = np.random.default_rng(5)
+    readings = np.column_stack([rng.uniform(-0.2, 0.5, (10, 3)), rng.uniform(-3.0, 3.0, 10)])
+    first = kinematics.frame_derivatives_many("laser", readings, keys)
+    # spoil one row's warm start: the batched Newton leaves it, solve() recovers it from home
+    (stored,) = kinematics.__dict__["_row_solutions"].values()
+    stored[4] = kinematics.home + 0.5
+    solved_alone = []
+    solve = kinematics.solve
+    kinematics.solve = lambda reading: solved_alone.append(np.array(reading)) or solve(reading)
+    again = kinematics.frame_derivatives_many("laser", readings, keys)
+    del kinematics.solve
+    assert len(solved_alone) == 1 and np.array_equal(solved_alone[0], readings[4])
+    assert np.allclose(again.position, first.position, atol=1e-12)
+    assert np.allclose(again.d_position_d_parameters, first.d_position_d_parameters, atol=1e-9)
+    # the first arm 2 m longer: no row closes any more, and the first one is named
+    kinematics.set_parameters(to_si({"arm1_length_mm": 2000.0}))
+    with pytest.raises(RowError) as caught:
+        kinematics.frame_derivatives_many("laser", readings, keys)
+    assert caught.value.row == 0
