@@ -16,6 +16,7 @@ the placement origin ``c``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -47,6 +48,9 @@ _CONTINUATION_STEP = 0.2  # [rad] or [m]: largest reading change per continuatio
 _PATH_TOLERANCE = 1e-8  # [m]: constraint error accepted on the path's intermediate steps
 _SMALLEST_STEP = 1.0 / 4096.0  # of the whole path: below, the loops cannot follow
 _BATCH_ITERATIONS = 8  # Newton iterations of a batch before its slow rows are solved one by one
+_BATCH_ROWS = 8  # rows from which a batch without warm starts is solved together
+_BATCH_BLOCK = 512  # rows solved together at most
+_STORED_BATCHES = 16  # batches whose solutions are kept as warm starts
 
 
 @dataclass(frozen=True)
@@ -677,9 +681,11 @@ class ClosedChainKinematics:
         """The effects of the keys on the frames ``fids``, as arrays (cached per frames and keys).
 
         Returns:
-            ``(targets, target_of_effect (E,), coefficients (E, 9), moved (F, E), select (E, n))``
-            with one effect per (key, placement) pair: ``moved[f, e]`` is 1 when effect ``e``'s
-            placement carries frame ``f``, ``select[e, k]`` is 1 when effect ``e`` is key ``k``'s.
+            ``(targets, target_of_effect (E,), coefficients (E, 9), moved (F, E), select (E, n),
+            pairs)`` with one effect per (key, placement) pair: ``moved[f, e]`` is 1 when effect
+            ``e``'s placement carries frame ``f``, ``select[e, k]`` is 1 when effect ``e`` is key
+            ``k``'s; ``pairs`` lists the moving (frame, effect) pairs and a (pairs, F * n) matrix
+            that adds each pair's motion into its frame's column of its key.
         """
         cache = self.__dict__.setdefault("_affected_cache", {})
         entry = cache.get((fids, keys))
@@ -717,9 +723,13 @@ class ClosedChainKinematics:
                     moved[[k for k, f in enumerate(fids) if model.frames[f].parentJoint in subtree], e] = 1.0
             select = np.zeros((len(effect_target), len(keys)))
             select[np.arange(len(effect_target)), effect_column] = 1.0
+            # the (frame, effect) pairs that move, and where each adds: column f * n + key
+            pair_frame, pair_effect = np.nonzero(moved)
+            gather = np.zeros((pair_frame.size, len(fids) * len(keys)))
+            gather[np.arange(pair_frame.size), pair_frame * len(keys) + np.array(effect_column, dtype=int)[pair_effect]] = 1.0
             entry = (
                 tuple(targets), np.array(effect_target, dtype=int),
-                np.array(effect_coefficients).reshape(-1, 9), moved, select,
+                np.array(effect_coefficients).reshape(-1, 9), moved, select, (pair_frame, pair_effect, gather),
             )
             cache[(fids, keys)] = entry
         return entry
@@ -812,7 +822,7 @@ class ClosedChainKinematics:
         loop-open derivative). The loops then add ``J_p dq_p/dpi`` with
         ``dq_p/dpi = -C_p^+ (dr/dpi)`` (implicit function theorem).
         """
-        targets, target_of, coefficients, moved, select = affected
+        targets, target_of, coefficients, _, _, (pair_frame, pair_effect, gather) = affected
         points, rotation, parent_rotation, parent_translation, jacobian, loops = stacked
         n, size = len(keys), len(points)
         if targets:
@@ -824,18 +834,17 @@ class ClosedChainKinematics:
             c = coefficients
             velocity = (parent_rotation[:, target_of] @ c[:, :3, None])[..., 0]
             omega = (local_screw[:, target_of] @ c[:, 3:6, None] + parent_screw[:, target_of] @ c[:, 6:9, None])[..., 0]
-            d = points[:, :, None, :] - origin[:, None, target_of, :]
-            w = omega[:, None]
-            # omega x d for every solve, frame and effect, written out: np.cross costs more
-            moves = np.empty(d.shape)
-            moves[..., 0] = w[..., 1] * d[..., 2] - w[..., 2] * d[..., 1]
-            moves[..., 1] = w[..., 2] * d[..., 0] - w[..., 0] * d[..., 2]
-            moves[..., 2] = w[..., 0] * d[..., 1] - w[..., 1] * d[..., 0]
-            moves += velocity[:, None]
-            moves *= moved[None, :, :, None]
+            # only the (frame, effect) pairs that move: v + omega x (p - c), written out
+            d = points[:, pair_frame] - origin[:, target_of[pair_effect]]
+            w = omega[:, pair_effect]
+            moves = velocity[:, pair_effect].copy()
+            moves[..., 0] += w[..., 1] * d[..., 2] - w[..., 2] * d[..., 1]
+            moves[..., 1] += w[..., 2] * d[..., 0] - w[..., 0] * d[..., 2]
+            moves[..., 2] += w[..., 0] * d[..., 1] - w[..., 1] * d[..., 0]
             # several placements may carry one key (a combined key): their effects add
-            dps = moves.transpose(0, 1, 3, 2) @ select
-            dws = (moved[None, :, None, :] * omega.transpose(0, 2, 1)[:, None]) @ select
+            frames = len(fids)
+            dps = (moves.transpose(0, 2, 1) @ gather).reshape(size, 3, frames, n).transpose(0, 2, 1, 3)
+            dws = (w.transpose(0, 2, 1) @ gather).reshape(size, 3, frames, n).transpose(0, 2, 1, 3)
         else:
             dps = np.zeros((size, len(fids), 3, n))
             dws = np.zeros((size, len(fids), 3, n))
@@ -875,6 +884,16 @@ class ClosedChainKinematics:
             d_rotation_d_actuated=np.ascontiguousarray(dw_act), keys=keys,
         )
 
+    def _nearby_solutions(self, solutions: dict, readings: np.ndarray) -> np.ndarray:
+        """Starts for a new batch: the latest stored batch of as many rows whose readings are
+        each within ``_CONTINUATION_STEP`` of the new ones, else home for every row."""
+        for solved in reversed(solutions.values()):
+            if solved.shape[0] == len(readings):
+                change = (readings - solved[:, self._act_q])[:, self._act_in_loops]
+                if not change.size or float(np.abs(change).max()) <= _CONTINUATION_STEP:
+                    return solved
+        return np.broadcast_to(self._home, (len(readings), self.model.nq))
+
     def _tree(self) -> TreeBatch | None:
         """The batch evaluator, when the loops suit it: point loops (or none) whose passive
         system is square and regular, on one-coordinate passive joints."""
@@ -884,47 +903,55 @@ class ClosedChainKinematics:
             self.__dict__["_tree_batch"] = TreeBatch.build(self.model) if suits else None
         return self.__dict__["_tree_batch"]
 
-    def _batch_rows(self, tree: TreeBatch, fids: tuple[int, ...], targets, start: np.ndarray,
-                    readings: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
-        """Solve all rows at once and stack what the derivatives need (as :meth:`_snapshot`).
+    def _batch_evaluate(self, tree: TreeBatch, fids: tuple[int, ...], q: np.ndarray) -> tuple:
+        """Placements, frame points, joint axes, loop Jacobian (R, rows, nv) and loop errors
+        (R, rows) of every row of ``q``."""
+        placements = tree.forward(q)
+        points = tree.frame_points(placements, fids)
+        axes = tree.joint_axes(placements)
+        count = len(q)
+        if not self._loop_frames:
+            return placements, points, axes, np.zeros((count, 0, self.model.nv)), np.zeros((count, 0))
+        ends = tree.point_jacobians(axes, points[:, 1:], fids[1:])
+        loop_jacobian = (ends[:, 0::2] - ends[:, 1::2]).reshape(count, -1, self.model.nv)
+        error = (points[:, 1::2] - points[:, 2::2]).reshape(count, -1)
+        return placements, points, axes, loop_jacobian, error
 
-        Newton runs on every row together from ``start`` (each row's own last solution, at the
-        same readings), with the tree evaluated in numpy (:class:`TreeBatch`). A row that
-        diverges, does not converge within ``_BATCH_ITERATIONS`` or ends at a configuration
-        whose passive loop Jacobian fails :meth:`_regular`'s test is solved again by
-        :meth:`solve` (which follows the assembly from home if it must, or raises).
+    @staticmethod
+    def _solve_rows(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``solve(a[r], b[r])`` for every row; a singular row gives zeros and False."""
+        try:
+            return np.linalg.solve(a, b), np.ones(len(a), dtype=bool)
+        except np.linalg.LinAlgError:
+            x, ok = np.zeros(b.shape), np.ones(len(a), dtype=bool)
+            for r in range(len(a)):
+                try:
+                    x[r] = np.linalg.solve(a[r], b[r])
+                except np.linalg.LinAlgError:
+                    ok[r] = False
+            return x, ok
+
+    def _batch_newton(self, tree: TreeBatch, fids: tuple[int, ...], q: np.ndarray, usable: np.ndarray,
+                      tolerance: float) -> tuple[np.ndarray, tuple, np.ndarray]:
+        """Newton on every usable row of ``q`` at once, as :meth:`_newton` does on one.
 
         Returns:
-            The solutions (R, nq) and the stacked snapshot arrays.
+            The iterates, the last evaluation (:meth:`_batch_evaluate`, at the iterates) and
+            the rows that converged within ``tolerance`` [m].
         """
-        q = np.array(start, dtype=float)
-        q[:, self._act_q] = readings
-        if self.robot.free_flyer:
-            q[:, :7] = self._base_q
-        count = len(q)
         passive, passive_q = self._passive_v, self._passive_q
-        anchors = fids[1:]
-        loops = bool(self._loop_frames)
-        usable = np.ones(count, dtype=bool)
-        done = np.zeros(count, dtype=bool)
-        previous = np.full(count, math.inf)
+        usable = usable.copy()
+        done = np.zeros(len(q), dtype=bool)
+        previous = np.full(len(q), math.inf)
         for iteration in range(_BATCH_ITERATIONS + 1):
-            placements = tree.forward(q)
-            points = tree.frame_points(placements, fids)
-            axes = tree.joint_axes(placements)
-            jacobian = tree.point_jacobians(axes, points[:, :1], fids[:1], angular=True)[:, 0]
-            if not loops:
-                done[:] = True
-                loop_jacobian = np.zeros((count, 0, self.model.nv))
-                break
-            ends = tree.point_jacobians(axes, points[:, 1:], anchors)
-            loop_jacobian = (ends[:, 0::2] - ends[:, 1::2]).reshape(count, -1, self.model.nv)
-            error = (points[:, 1::2] - points[:, 2::2]).reshape(count, -1)
-            norm = np.abs(error).max(axis=1)
+            evaluation = self._batch_evaluate(tree, fids, q)
+            loop_jacobian, error = evaluation[3], evaluation[4]
+            norm = np.abs(error).max(axis=1) if error.shape[1] else np.zeros(len(q))
             waiting = usable & ~done
-            failing = waiting & (~np.isfinite(norm) | ((norm > previous) & (norm > _NOISE)))
+            with np.errstate(invalid="ignore"):
+                failing = waiting & (~np.isfinite(norm) | ((norm > previous) & (norm > _NOISE)))
             usable &= ~failing
-            done |= waiting & ~failing & (norm <= self.tolerance)
+            done |= waiting & ~failing & (norm <= tolerance)
             moving = np.flatnonzero(usable & ~done)
             if not moving.size:
                 break
@@ -932,16 +959,73 @@ class ClosedChainKinematics:
                 usable[moving] = False
                 break
             previous = norm
-            try:
-                step = np.linalg.solve(loop_jacobian[moving][..., passive], error[moving][..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                usable[moving] = False
-                break
-            q[moving[:, None], passive_q] -= step
-        if loops:
-            regular = pivot_ratios(loop_jacobian[..., passive]) > SINGULAR_TOLERANCE
-            usable &= regular
+            step, ok = self._solve_rows(loop_jacobian[moving][..., passive], error[moving][..., None])
+            usable[moving[~ok]] = False
+            q[moving[ok][:, None], passive_q] -= step[ok][..., 0]
+        return q, evaluation, usable & done
+
+    def _batch_sensitivity(self, evaluation: tuple, usable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``dq_p/dq_a = -C_p^{-1} C_a`` per row at an evaluation (zero on unusable rows)."""
+        loop_jacobian = evaluation[3]
+        sensitivity = np.zeros((len(loop_jacobian), self._passive_v.size, self._act_v.size))
+        rows = np.flatnonzero(usable)
+        solved, ok = self._solve_rows(loop_jacobian[rows][..., self._passive_v], loop_jacobian[rows][..., self._act_v])
+        sensitivity[rows] = -solved
+        usable = usable.copy()
+        usable[rows[~ok]] = False
+        return sensitivity, usable
+
+    def _batch_rows(self, tree: TreeBatch, fids: tuple[int, ...], targets, start: np.ndarray,
+                    readings: np.ndarray, derivatives: bool = True) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+        """Solve all rows at once and stack what the derivatives need (as :meth:`_snapshot`).
+
+        Every row starts from its row of ``start`` (a configuration closed at its own
+        readings: the row's last solution, a nearby batch's, or home). The readings move to
+        the targets in equal steps of at most ``_CONTINUATION_STEP``, all rows together, each
+        step predicted to first order by the passive sensitivity and corrected by Newton (as
+        :meth:`_continue` does for one row), with the tree evaluated in numpy
+        (:class:`TreeBatch`). A row that diverges, does not converge within
+        ``_BATCH_ITERATIONS``, or ends where the passive loop Jacobian fails :meth:`_regular`'s
+        test is solved again by :meth:`solve` (which follows the assembly from home if it must,
+        or raises).
+
+        Returns:
+            The solutions (R, nq) and the stacked snapshot arrays (only the frame points and
+            the measured frame's rotation without ``derivatives``).
+        """
+        q = np.array(start, dtype=float)
+        if self.robot.free_flyer:
+            q[:, :7] = self._base_q
+        count = len(q)
+        act_q, passive = self._act_q, self._passive_v
+        usable = np.ones(count, dtype=bool)
+        if not self._loop_frames:
+            q[:, act_q] = readings
+            evaluation = self._batch_evaluate(tree, fids, q)
+        else:
+            origin = q[:, act_q].copy()
+            delta = readings - origin
+            moving = delta[:, self._act_in_loops]
+            span = float(np.abs(moving).max()) if moving.size else 0.0
+            steps = max(1, math.ceil(span / _CONTINUATION_STEP)) if span > 0.0 else 1
+            sensitivity = None
+            if span > 0.0:
+                sensitivity, usable = self._batch_sensitivity(self._batch_evaluate(tree, fids, q), usable)
+            for k in range(1, steps + 1):
+                final = k == steps
+                q[:, act_q] = readings if final else origin + delta * (k / steps)
+                if sensitivity is not None:
+                    q[:, self._passive_q] += (sensitivity @ (delta / steps)[..., None])[..., 0]
+                q, evaluation, usable = self._batch_newton(
+                    tree, fids, q, usable, self.tolerance if final else _PATH_TOLERANCE)
+                if not final:
+                    sensitivity, usable = self._batch_sensitivity(evaluation, usable)
+            usable &= pivot_ratios(evaluation[3][..., passive]) > SINGULAR_TOLERANCE
+        placements, points, axes, loop_jacobian, _ = evaluation
         rotation = np.array(tree.frame_rotation(placements, fids[0]))
+        if not derivatives:
+            return self._batch_fallback(fids, targets, start, readings, q, usable, (points, rotation))
+        jacobian = tree.point_jacobians(axes, points[:, :1], fids[:1], angular=True)[:, 0]
         rotations, origins, _ = placements
         parent_rotation = np.empty((count, len(targets), 3, 3))
         parent_translation = np.empty((count, len(targets), 3))
@@ -953,7 +1037,11 @@ class ClosedChainKinematics:
                 parent_rotation[:, t] = rotations[b]
                 parent_translation[:, t] = origins[b]
         stacked = (points, rotation, parent_rotation, parent_translation, jacobian, loop_jacobian)
-        for row in np.flatnonzero(~(usable & done)):
+        return self._batch_fallback(fids, targets, start, readings, q, usable, stacked)
+
+    def _batch_fallback(self, fids, targets, start, readings, q, usable, stacked) -> tuple[np.ndarray, tuple]:
+        """Rows the batch left: :meth:`solve` one by one, written into ``q`` and ``stacked``."""
+        for row in np.flatnonzero(~usable):
             self._last = start[row]
             try:
                 q[row] = self.solve(readings[row])
@@ -994,6 +1082,102 @@ class ClosedChainKinematics:
         affected = self._affected(fids, keys)
         return self._derivatives([self._snapshot(fids, affected[0])], fids, keys, affected)[0]
 
+    def _row_solutions_of(self, readings: np.ndarray) -> tuple[dict, tuple, np.ndarray | None]:
+        """The store of each batch's solutions, this batch's key in it and its last solutions.
+
+        A fit solves the same rows at every evaluation with slightly moved parameters: each
+        row starts from its own last solution (a Newton step or two) instead of its neighbour's.
+        """
+        solutions = self.__dict__.setdefault("_row_solutions", {})
+        token = (readings.shape, readings.tobytes()) if readings.size <= 4096 else (readings.shape, hash(readings.tobytes()))
+        previous = solutions.pop(token, None)
+        if previous is not None:
+            solutions[token] = previous  # the latest used last: the oldest are dropped first
+        return solutions, token, previous
+
+    @staticmethod
+    def _store(solutions: dict, token: tuple, solved: np.ndarray) -> None:
+        solutions.pop(token, None)
+        solutions[token] = solved
+        while len(solutions) > _STORED_BATCHES:
+            solutions.pop(next(iter(solutions)))
+
+    def _solve_rows_one_by_one(self, readings: np.ndarray):
+        """:meth:`solve` each row (from its own last solution if this batch was solved before),
+        yielding after each so that the caller reads ``self.data``; raises :class:`RowError`."""
+        solutions, token, previous = self._row_solutions_of(readings)
+        solved = np.empty((len(readings), self.model.nq))
+        for row, reading in enumerate(readings):
+            if previous is not None:
+                self._last = previous[row]
+            try:
+                solved[row] = self.solve(reading)
+            except (UnreachablePoseError, InvalidInputError, ConvergenceError) as err:
+                raise RowError(row, err) from err
+            yield row
+        self._store(solutions, token, solved)
+
+    def _solve_rows_batched(self, fids: tuple[int, ...], targets, readings: np.ndarray,
+                            derivatives: bool) -> list[tuple[np.ndarray, ...]] | None:
+        """Solve every row together (:meth:`_batch_rows`), in blocks; the stacked snapshots of
+        each block, or None when the robot or the batch does not suit the batch evaluator."""
+        tree = self._tree()
+        if tree is None or not len(readings):
+            return None
+        solutions, token, previous = self._row_solutions_of(readings)
+        if previous is None and self._loop_frames and len(readings) < _BATCH_ROWS:
+            return None
+        if readings.ndim != 2 or readings.shape[1] != self._act_q.size or not np.all(np.isfinite(readings)):
+            bad = next((r for r, x in enumerate(np.atleast_2d(readings)) if x.size != self._act_q.size
+                        or not np.all(np.isfinite(x))), 0) if readings.ndim == 2 else 0
+            try:
+                self.solve(np.atleast_2d(readings)[bad])
+            except (InvalidInputError, UnreachablePoseError) as err:
+                raise RowError(bad, err) from err
+        start = previous if previous is not None else self._nearby_solutions(solutions, readings)
+        # blocks of rows small enough for the processor's cache: the cost stays linear
+        solved, blocks = [], []
+        for first in range(0, len(readings), _BATCH_BLOCK):
+            block = slice(first, first + _BATCH_BLOCK)
+            try:
+                q, stacked = self._batch_rows(tree, fids, targets, start[block], readings[block], derivatives)
+            except RowError as err:
+                raise RowError(first + err.row, err.cause) from err.cause
+            solved.append(q)
+            blocks.append(stacked)
+        self._store(solutions, token, np.concatenate(solved))
+        return blocks
+
+    def frame_placements_many(self, frame: str, readings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Solve at each row of readings; the frame's world positions and rotations.
+
+        The same as :meth:`solve` then :meth:`frame_placement` per row, with the rows solved
+        together when the robot suits it (as :meth:`frame_derivatives_many`).
+
+        Args:
+            frame: Frame name.
+            readings: (P, n_act) actuated readings, SI.
+
+        Returns:
+            Positions (P, 3) in [m] and rotations (P, 3, 3).
+
+        Raises:
+            RowError: A row whose loops cannot be closed (carries the row index and the cause).
+        """
+        fids = (self.robot.frame_id(frame), *self._anchor_list)
+        readings = np.asarray(readings, dtype=float)
+        blocks = self._solve_rows_batched(fids, (), readings, derivatives=False)
+        if blocks is not None:
+            return (np.concatenate([b[0][:, 0] for b in blocks]),
+                    np.concatenate([np.broadcast_to(b[1], (len(b[0]), 3, 3)) for b in blocks]))
+        positions = np.empty((len(readings), 3))
+        rotations = np.empty((len(readings), 3, 3))
+        for row in self._solve_rows_one_by_one(readings):
+            placement = pin.updateFramePlacement(self.model, self.data, fids[0])
+            positions[row] = placement.translation
+            rotations[row] = placement.rotation
+        return positions, rotations
+
     def frame_derivatives_many(
         self, frame: str, readings: np.ndarray, keys: Sequence[str] | None = None
     ) -> FrameDerivativesBatch:
@@ -1012,40 +1196,16 @@ class ClosedChainKinematics:
         """
         fids, keys = self._checked(frame, keys)
         affected = self._affected(fids, keys)
-        snapshots = []
         readings = np.asarray(readings, dtype=float)
-        # a fit solves the same rows at every evaluation with slightly moved parameters: each
-        # row starts from its own last solution (a Newton step or two) instead of its neighbour's
-        solutions = self.__dict__.setdefault("_row_solutions", {})
-        token = (readings.shape, readings.tobytes()) if readings.size <= 4096 else (readings.shape, hash(readings.tobytes()))
-        previous = solutions.get(token)
-        tree = self._tree()
-        if tree is not None and len(readings) and (previous is not None or not self._loop_frames):
-            if readings.ndim != 2 or readings.shape[1] != self._act_q.size or not np.all(np.isfinite(readings)):
-                bad = next(r for r, x in enumerate(np.atleast_2d(readings)) if x.size != self._act_q.size
-                           or not np.all(np.isfinite(x))) if readings.ndim == 2 else 0
-                try:
-                    self.solve(np.atleast_2d(readings)[bad])
-                except (InvalidInputError, UnreachablePoseError) as err:
-                    raise RowError(bad, err) from err
-            start = previous if previous is not None else np.broadcast_to(self._home, (len(readings), self.model.nq))
-            solved, stacked = self._batch_rows(tree, fids, affected[0], start, readings)
-            if len(solutions) > 16:
-                solutions.clear()
-            solutions[token] = solved
-            return self._stacked_derivatives(stacked, fids, keys, affected)
-        solved = np.empty((len(readings), self.model.nq))
-        for row, reading in enumerate(readings):
-            if previous is not None:
-                self._last = previous[row]
-            try:
-                solved[row] = self.solve(reading)
-            except (UnreachablePoseError, InvalidInputError, ConvergenceError) as err:
-                raise RowError(row, err) from err
-            snapshots.append(self._snapshot(fids, affected[0], fresh=True))
-        if len(solutions) > 16:
-            solutions.clear()
-        solutions[token] = solved
+        blocks = self._solve_rows_batched(fids, affected[0], readings, derivatives=True)
+        if blocks is not None:
+            parts = [self._stacked_derivatives(stacked, fids, keys, affected) for stacked in blocks]
+            if len(parts) == 1:
+                return parts[0]
+            return FrameDerivativesBatch(*(np.concatenate([getattr(p, field.name) for p in parts])
+                                           for field in dataclasses.fields(FrameDerivativesBatch)
+                                           if field.name != "keys"), keys=keys)
+        snapshots = [self._snapshot(fids, affected[0], fresh=True) for _ in self._solve_rows_one_by_one(readings)]
         if not snapshots:
             n = len(keys)
             empty = np.zeros((0, 3, n))

@@ -286,3 +286,32 @@ def delta_closed_form_ik(
             )
         angles.append(math.atan2(b, a) + math.acos(rhs / norm))
     return np.array(angles)
+
+
+def delta_closed_form_ik_many(geometry: DeltaGeometry, p_plate_in_base: np.ndarray) -> np.ndarray:
+    """:func:`delta_closed_form_ik` for rows of points (R, 3) at once; (R, 3) motor angles.
+
+    Raises:
+        UnreachablePoseError: No real solution for some leg (names the first such point).
+    """
+    p = np.asarray(p_plate_in_base, dtype=float).reshape(-1, 3)
+    if not np.all(np.isfinite(p)):
+        bad = p[np.argmax(~np.all(np.isfinite(p), axis=1))]
+        raise InvalidInputError(f"plate position must be finite, got {bad.tolist()}")
+    la, lb = geometry.arm_length, geometry.forearm_length
+    angles = np.empty((len(p), len(geometry.motor_azimuths)))
+    for i, phi in enumerate(geometry.motor_azimuths):
+        c, s = math.cos(phi), math.sin(phi)
+        d = p + (geometry.plate_radius - geometry.base_radius) * np.array([c, s, 0.0])
+        x, y, z = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]
+        a, b = -2.0 * la * x, 2.0 * la * z
+        rhs = lb**2 - la**2 - x * x - y * y - z * z
+        norm = np.hypot(a, b)
+        out = (norm == 0.0) | (np.abs(rhs) > norm)
+        if np.any(out):
+            k = int(np.argmax(out))
+            raise UnreachablePoseError(
+                f"plate point {np.round(p[k] * 1e3, 3).tolist()} mm is out of reach of leg {i + 1}"
+            )
+        angles[:, i] = np.arctan2(b, a) + np.arccos(rhs / norm)
+    return angles

@@ -69,21 +69,33 @@ def group_plane_readings(knot: np.ndarray, joints: np.ndarray, distance: np.ndar
         joints: (N, n_act) recorded joint angles, SI.
         distance: (N,) distances, in [m].
     """
-    groups: dict[tuple, list[int]] = {}
-    for row, (k, q) in enumerate(zip(knot, joints)):
-        groups.setdefault((int(k), *np.round(q, 12).tolist()), []).append(row)
-    visits = []
-    for (k, *_), rows in sorted(groups.items(), key=lambda item: (item[0][0], item[1][0])):
-        values = distance[rows]
-        visits.append(PlaneVisitData(
-            knot=k,
-            joints=np.asarray(joints[rows[0]], dtype=float),
-            mean=float(values.mean()),
-            std=float(values.std(ddof=1)) if values.size > 1 else 0.0,
-            count=int(values.size),
-            row=rows[0] + 1,
-        ))
-    return visits
+    knot = np.asarray(knot).reshape(-1)
+    joints = np.asarray(joints, dtype=float).reshape(len(knot), -1)
+    distance = np.asarray(distance, dtype=float).reshape(-1)
+    if not len(knot):
+        return []
+    # one key per reading: the knot and the joints rounded to 1e-12 rad (+ 0.0 makes -0.0 equal 0.0)
+    keys = np.column_stack([knot.astype(float), np.round(joints, 12) + 0.0])
+    _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    group = group.reshape(-1)
+    # visits in knot order, then in the order their first reading appears
+    order = np.lexsort((first, knot[first]))
+    count = np.bincount(group, minlength=len(first))
+    mean = np.bincount(group, weights=distance, minlength=len(first)) / count
+    squares = np.bincount(group, weights=(distance - mean[group]) ** 2, minlength=len(first))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        std = np.where(count > 1, np.sqrt(squares / (count - 1)), 0.0)
+    return [
+        PlaneVisitData(
+            knot=int(knot[first[g]]),
+            joints=joints[first[g]].copy(),
+            mean=float(mean[g]),
+            std=float(std[g]),
+            count=int(count[g]),
+            row=int(first[g]) + 1,
+        )
+        for g in order
+    ]
 
 
 def _weights(stds: np.ndarray, mode: str) -> np.ndarray:

@@ -15,7 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
-from delta_pin.delta_geometry import DeltaGeometry, delta_closed_form_ik
+from delta_pin.delta_geometry import DeltaGeometry, delta_closed_form_ik, delta_closed_form_ik_many
 
 from .campaign_setup import GridPlan, SweepPlan
 
@@ -26,11 +26,16 @@ __all__ = [
     "grid_knots",
     "plane_visits",
     "sweep_point",
+    "sweep_points",
 ]
 
 
 class CommandPlanner(Protocol):
-    """Maps a plate-centre target in the world [m] and a theta4 [rad] to joint commands."""
+    """Maps a plate-centre target in the world [m] and a theta4 [rad] to joint commands.
+
+    A planner may also offer ``commands_many(points (R, 3), theta4) -> (R, n)``, the same for
+    many targets at once; the simulator uses it when it is there.
+    """
 
     def commands(self, point_in_world: np.ndarray, theta4: float) -> np.ndarray:
         """Joint commands (actuated readings, rad) that put the plate centre at the point."""
@@ -62,6 +67,13 @@ class DeltaCommandPlanner:
         p_base = rotation.T @ (np.asarray(point_in_world, dtype=float) - np.asarray(self.base_position))
         true_angles = delta_closed_form_ik(self.geometry, p_base)
         return np.append(true_angles - np.asarray(self.offsets), theta4)
+
+    def commands_many(self, points_in_world: np.ndarray, theta4: float) -> np.ndarray:
+        """:meth:`commands` for rows of targets (R, 3) at one theta4; (R, 4) in [rad]."""
+        rotation = np.asarray(self.base_rotation)
+        p_base = (np.asarray(points_in_world, dtype=float).reshape(-1, 3) - np.asarray(self.base_position)) @ rotation
+        true_angles = delta_closed_form_ik_many(self.geometry, p_base)
+        return np.column_stack([true_angles - np.asarray(self.offsets), np.full(len(p_base), theta4)])
 
 
 @dataclass(frozen=True)
@@ -113,6 +125,16 @@ def plane_visits(
         for i, target in enumerate(targets)
         for theta4 in grid.theta4
     ]
+
+
+def sweep_points(sweep: SweepPlan, azimuths: np.ndarray, center_xy: Sequence[float] = (0.0, 0.0)) -> np.ndarray:
+    """Plate-centre targets on the circle ``C_k`` at azimuths (R,) [rad]; (R, 3) in [m]."""
+    azimuths = np.asarray(azimuths, dtype=float).reshape(-1)
+    return np.column_stack([
+        center_xy[0] + sweep.radius * np.cos(azimuths),
+        center_xy[1] + sweep.radius * np.sin(azimuths),
+        np.full(azimuths.size, sweep.height),
+    ])
 
 
 def sweep_point(sweep: SweepPlan, azimuth: float, center_xy: Sequence[float] = (0.0, 0.0)) -> np.ndarray:

@@ -3,27 +3,26 @@
 The controller drives the robot with the *nominal* model's commands; the robot responds with
 its true parameters. Stage 1 logs ``samples`` distances per knot and theta4 (true distance plus
 noise). Stage 2 moves the plate centre along ``C_k``; an edge is the azimuth where the true
-laser spot crosses a cylinder's rim, found by Brent's method on ``g = |s_xy - c| - rho`` after
-bracketing each sign change on a coarse scan; the logged joint angles are the commands at that
-instant plus noise.
+laser spot crosses a cylinder's rim, the root of ``g = |s_xy - c| - rho`` bracketed on a scan
+and refined by regula falsi (all cylinders of a sweep solved together); the logged joint
+angles are the commands at that instant plus noise.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 
 import numpy as np
-from scipy.optimize import brentq
 
-from delta_pin.closed_chain import ClosedChainKinematics
+from delta_pin.closed_chain import ClosedChainKinematics, RowError
 
 from .campaign_files import EdgeReadings, PlaneReadings
 from .campaign_setup import CampaignSetup
 from .errors import IdentificationError
 from .laser_measurements import LaserSensor
 from .noise_models import NoiseModel
-from .protocols import CommandPlanner, plane_visits, sweep_point
+from .protocols import CommandPlanner, plane_visits, sweep_point, sweep_points
 from .target_frame import TargetFrame
 
 __all__ = ["MAX_SIMULATED_READINGS", "SimulationError", "simulate_edges", "simulate_plane"]
@@ -31,17 +30,22 @@ __all__ = ["MAX_SIMULATED_READINGS", "SimulationError", "simulate_edges", "simul
 #: Most plane readings one simulation may produce (about 0.5 GB in memory and as plane.csv).
 MAX_SIMULATED_READINGS = 2_000_000
 _BYTES_PER_READING = 250
+_RIM_TOLERANCE = 1e-15  # [m]: a crossing's spot at most this far from the rim
 
 
 class SimulationError(IdentificationError):
     """The simulated campaign cannot be run (reading out of range, missing edge)."""
 
 
-def _laser_ray(kinematics: ClosedChainKinematics, sensor: LaserSensor, commands,
-               targets: TargetFrame | None = None) -> tuple[np.ndarray, np.ndarray]:
-    placement = kinematics.frame_placement(sensor.frame, commands)
-    o, u = placement.translation.copy(), -placement.rotation[:, 2]
-    return (o, u) if targets is None else targets.ray_to_targets(o, u)
+def _laser_rays(kinematics: ClosedChainKinematics, sensor: LaserSensor, commands: np.ndarray,
+                targets: TargetFrame | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The true laser rays ``(o, u)``, (R, 3) each, at rows of commands (solved together)."""
+    origins, rotations = kinematics.frame_placements_many(sensor.frame, np.asarray(commands, dtype=float))
+    directions = -rotations[:, :, 2]
+    if targets is not None:
+        for k in range(len(origins)):
+            origins[k], directions[k] = targets.ray_to_targets(origins[k], directions[k])
+    return origins, directions
 
 
 def simulate_plane(
@@ -78,14 +82,15 @@ def simulate_plane(
     visits = plane_visits(setup.grid, planner, setup.base_position[:2], knots)
     # each visit's exact distance and spot once; then the noise of all readings in one draw
     # (the same numbers, in the same order, as one draw per visit)
-    true_distance = np.empty(len(visits))
-    spots = np.empty((len(visits), 2))
-    for i, visit in enumerate(visits):
-        o, u = _laser_ray(kinematics, sensor, visit.commands, targets)
-        if u[2] >= 0.0:
-            raise SimulationError(f"knot {visit.knot}: the laser does not point down")
-        true_distance[i] = (setup.plane_height - o[2]) / u[2]
-        spots[i] = (o + true_distance[i] * u)[:2]
+    commands = np.array([visit.commands for visit in visits], dtype=float).reshape(len(visits), -1)
+    try:
+        o, u = _laser_rays(kinematics, sensor, commands, targets)
+    except RowError as err:
+        raise SimulationError(f"knot {visits[err.row].knot}: {err.cause}") from err
+    if np.any(u[:, 2] >= 0.0):
+        raise SimulationError(f"knot {visits[int(np.argmax(u[:, 2] >= 0.0))].knot}: the laser does not point down")
+    true_distance = (setup.plane_height - o[:, 2]) / u[:, 2]
+    spots = (o + true_distance[:, None] * u)[:, :2]
     count = setup.grid.samples
     if state.surface is None:
         samples = state.read(rng, true_distance[:, None], (len(visits), count)).reshape(len(visits), count)
@@ -100,7 +105,6 @@ def simulate_plane(
             f"knot {visits[i].knot}: distance {true_distance[i] * 1e3:.3f} mm is outside the "
             f"sensor range [{sensor.range[0] * 1e3:g}, {sensor.range[1] * 1e3:g}] mm"
         )
-    commands = np.array([visit.commands for visit in visits], dtype=float).reshape(len(visits), -1)
     return PlaneReadings(
         knot=np.repeat(np.array([visit.knot for visit in visits], dtype=int), count),
         joints=np.repeat(commands, count, axis=0),
@@ -123,60 +127,79 @@ def _check_size(setup: CampaignSetup, n_knots: int | None) -> None:
         )
 
 
-@dataclass(frozen=True)
+def _rim_gaps(o: np.ndarray, u: np.ndarray, cylinders: Sequence) -> np.ndarray:
+    """Signed distance [m] from each ray's spot on its cylinder's top plane to the rim."""
+    top = np.array([c.top for c in cylinders])
+    centre = np.array([c.center[:2] for c in cylinders], dtype=float)
+    radius = np.array([c.radius for c in cylinders])
+    spot = o[:, :2] + ((top - o[:, 2]) / u[:, 2])[:, None] * u[:, :2]
+    return np.hypot(spot[:, 0] - centre[:, 0], spot[:, 1] - centre[:, 1]) - radius
+
+
 class _Sweep:
-    kinematics: ClosedChainKinematics
-    sensor: LaserSensor
-    planner: CommandPlanner
-    setup: CampaignSetup
-    theta4: float
-    targets: TargetFrame | None = None
+    """The sweep at one theta4: commands and true rays at azimuths, many at a time."""
 
-    last: dict = field(default_factory=dict)
+    def __init__(self, kinematics, sensor, planner, setup, theta4, targets) -> None:
+        self.kinematics, self.sensor, self.planner = kinematics, sensor, planner
+        self.setup, self.theta4, self.targets = setup, theta4, targets
 
-    def commands(self, azimuth: float) -> np.ndarray:
-        target = sweep_point(self.setup.sweep, azimuth, self.setup.base_position[:2])
-        return self.planner.commands(target, self.theta4)
+    def commands(self, azimuths: np.ndarray) -> np.ndarray:
+        centre = self.setup.base_position[:2]
+        many = getattr(self.planner, "commands_many", None)
+        if many is not None:  # a planner that computes many commands at once
+            return np.asarray(many(sweep_points(self.setup.sweep, azimuths, centre), self.theta4), dtype=float)
+        return np.array([self.planner.commands(sweep_point(self.setup.sweep, float(a), centre), self.theta4)
+                         for a in azimuths], dtype=float)
 
-    def ray(self, azimuth: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The commands and the true laser ray ``(o, u)`` at an azimuth; the last one is kept,
-        so the crossing a root finder ends on is not solved again."""
-        if self.last.get("azimuth") != azimuth:
-            commands = self.commands(azimuth)
-            o, u = _laser_ray(self.kinematics, self.sensor, commands, self.targets)
-            self.last.update(azimuth=azimuth, ray=(commands, o, u))
-        commands, o, u = self.last["ray"]
-        return commands.copy(), o, u
+    def rays(self, azimuths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        commands = self.commands(azimuths)
+        o, u = _laser_rays(self.kinematics, self.sensor, commands, self.targets)
+        return commands, o, u
 
-    def rim_gap(self, azimuth: float, cylinder) -> float:
-        _, o, u = self.ray(azimuth)
-        spot = o + (cylinder.top - o[2]) / u[2] * u
-        return math.hypot(spot[0] - cylinder.center[0], spot[1] - cylinder.center[1]) - cylinder.radius
+    def gaps(self, azimuths: np.ndarray, cylinders: Sequence) -> np.ndarray:
+        _, o, u = self.rays(azimuths)
+        return _rim_gaps(o, u, cylinders)
 
-    def scan(self, grid: np.ndarray, cylinder, stride: int = 5) -> np.ndarray:
-        """Rim gaps [m] on ``grid`` wherever the rim may be crossed; NaN where it cannot be.
 
-        A coarse scan every ``stride`` points first. Between two coarse points ``w`` apart the
-        gap stays of one sign when ``|g0| + |g1| > L w`` for ``L`` a bound of its slope (the spot's
-        speed along the sweep, taken as twice the steepest coarse chord): only the other coarse
-        intervals are scanned point by point, so the crossings and their brackets are those of
-        the full scan.
-        """
-        coarse = list(range(0, len(grid), stride))
-        if coarse[-1] != len(grid) - 1:
-            coarse.append(len(grid) - 1)
-        gaps = np.full(len(grid), np.nan)
-        for i in coarse:
-            gaps[i] = self.rim_gap(grid[i], cylinder)
-        chords = np.abs(np.diff(gaps[coarse])) / np.diff(grid[coarse]) if len(coarse) > 1 else np.zeros(1)
-        slope = 2.0 * float(np.max(chords))
-        for i, j in zip(coarse[:-1], coarse[1:]):
-            g0, g1 = gaps[i], gaps[j]
-            if g0 * g1 > 0.0 and abs(g0) + abs(g1) > slope * (grid[j] - grid[i]):
-                continue
-            for k in range(i + 1, j):
-                gaps[k] = self.rim_gap(grid[k], cylinder)
-        return gaps
+def _crossings(sweep: _Sweep, lower: np.ndarray, upper: np.ndarray, g_lower: np.ndarray,
+               g_upper: np.ndarray, cylinders: Sequence) -> np.ndarray:
+    """The azimuths where each bracket's rim gap changes sign, all brackets at once.
+
+    Regula falsi with the Anderson-Bjorck correction (an end kept twice has its value scaled
+    down), and a bisection where four steps did not halve the bracket, until each bracket is
+    within ``4e-15 (1 + |a|)`` rad or the gap within ``_RIM_TOLERANCE`` (the spot a femtometre
+    from the rim: the azimuth within about 1e-14 rad, far below any joint noise).
+    """
+    a, b, fa, fb = lower.copy(), upper.copy(), g_lower.copy(), g_upper.copy()
+    root = np.where(fa == 0.0, a, np.where(fb == 0.0, b, np.nan))
+    reference = b - a  # the width four steps ago: a bracket that has not halved since is bisected
+    kept = np.zeros(len(a), dtype=int)  # the end the last step kept: 1 b, 2 a
+    for step in range(1, 400):
+        open_ = np.isnan(root) & (b - a > 4e-15 * (1.0 + np.abs(a)))
+        if not open_.any():
+            break
+        with np.errstate(invalid="ignore", divide="ignore"):
+            x = b - fb * (b - a) / (fb - fa)
+        slow = (step % 4 == 0) & ((b - a) > 0.5 * reference)
+        halve = ~np.isfinite(x) | (x <= a) | (x >= b) | slow
+        x = np.where(halve, 0.5 * (a + b), x)
+        if step % 4 == 0:
+            reference = b - a
+        # every bracket evaluated each time (closed ones at their middle): the batch keeps its
+        # rows, so each starts from its own last solution
+        fx = sweep.gaps(x, cylinders)
+        hit = open_ & (np.abs(fx) <= _RIM_TOLERANCE)
+        root[hit] = x[hit]
+        left = open_ & ~hit & (np.sign(fx) == np.sign(fa))  # the root is in (x, b): b is kept
+        right = open_ & ~hit & ~left
+        with np.errstate(invalid="ignore", divide="ignore"):
+            scale_b, scale_a = 1.0 - fx / fa, 1.0 - fx / fb
+        fb = np.where(left & (kept == 1), fb * np.where(scale_b > 0.0, scale_b, 0.5), fb)
+        fa = np.where(right & (kept == 2), fa * np.where(scale_a > 0.0, scale_a, 0.5), fa)
+        kept = np.where(left, 1, np.where(right, 2, 0))
+        a[left], fa[left] = x[left], fx[left]
+        b[right], fb[right] = x[right], fx[right]
+    return np.where(np.isnan(root), 0.5 * (a + b), root)
 
 
 def simulate_edges(
@@ -216,39 +239,54 @@ def simulate_edges(
     rows_cylinder, rows_joints = [], []
     for theta4 in setup.sweep.theta4:
         sweep = _Sweep(kinematics, sensor, planner, setup, theta4, targets)
-        for index, cylinder in enumerate(setup.cylinders):
+        # every cylinder's scan in one batch: scan_points azimuths around each
+        grids = []
+        for cylinder in setup.cylinders:
             rel = np.asarray(cylinder.center) - centre
             azimuth0 = math.atan2(rel[1], rel[0])
-            grid = np.linspace(azimuth0 - half_width, azimuth0 + half_width, scan_points)
-            gaps = sweep.scan(grid, cylinder)
-            crossings = []
-            for a0, a1, g0, g1 in zip(grid[:-1], grid[1:], gaps[:-1], gaps[1:]):
-                if g0 == 0.0:
-                    crossings.append(a0)
-                elif g0 * g1 < 0.0:
-                    # the bracket's ends are the scan's: brentq's first two calls are not solved again
-                    known = {float(a0): g0, float(a1): g1}
-
-                    def gap(a: float, known=known) -> float:
-                        return known[a] if a in known else sweep.rim_gap(a, cylinder)
-
-                    crossings.append(brentq(gap, float(a0), float(a1), xtol=1e-15, rtol=1e-15))
-            if len(crossings) != 2:
+            grids.append(np.linspace(azimuth0 - half_width, azimuth0 + half_width, scan_points))
+        scanned = np.concatenate(grids)
+        try:
+            gaps = sweep.gaps(scanned, [c for c in setup.cylinders for _ in range(scan_points)])
+        except RowError as err:
+            raise SimulationError(
+                f"cylinder {err.row // scan_points}: the sweep at theta4 = {math.degrees(theta4):g} deg "
+                f"leaves the workspace: {err.cause}") from err
+        gaps = gaps.reshape(len(setup.cylinders), scan_points)
+        brackets, exact = [], []
+        for index, (grid, g) in enumerate(zip(grids, gaps)):
+            found = 0
+            for k in range(scan_points - 1):
+                if g[k] == 0.0:
+                    exact.append((index, grid[k]))
+                    found += 1
+                elif g[k] * g[k + 1] < 0.0:
+                    brackets.append((index, grid[k], grid[k + 1], g[k], g[k + 1]))
+                    found += 1
+            if found != 2:
                 raise SimulationError(
-                    f"cylinder {index}: the laser spot crosses its rim {len(crossings)} times "
+                    f"cylinder {index}: the laser spot crosses its rim {found} times "
                     f"along the sweep at theta4 = {math.degrees(theta4):g} deg (2 expected)"
                 )
-            for azimuth in crossings:
-                joints, o, u = sweep.ray(azimuth)
-                stand_off = (cylinder.top - o[2]) / u[2]
-                if not sensor.in_range(stand_off):
-                    raise SimulationError(
-                        f"cylinder {index}: stand-off {stand_off * 1e3:.3f} mm is outside the "
-                        f"sensor range [{sensor.range[0] * 1e3:g}, {sensor.range[1] * 1e3:g}] mm"
-                    )
-                joints[:3] = joints[:3] + noise.sample(rng, 3)
-                rows_cylinder.append(index)
-                rows_joints.append(joints)
+        found_at = list(exact)
+        if brackets:
+            index, a0, a1, g0, g1 = (np.array(column) for column in zip(*brackets))
+            roots = _crossings(sweep, a0.astype(float), a1.astype(float), g0.astype(float), g1.astype(float),
+                               [setup.cylinders[i] for i in index])
+            found_at += list(zip(index.tolist(), roots.tolist()))
+        found_at.sort()
+        joints, o, u = sweep.rays(np.array([a for _, a in found_at]))
+        for (index, _), joint, origin, direction in zip(found_at, joints, o, u):
+            cylinder = setup.cylinders[index]
+            stand_off = (cylinder.top - origin[2]) / direction[2]
+            if not sensor.in_range(stand_off):
+                raise SimulationError(
+                    f"cylinder {index}: stand-off {stand_off * 1e3:.3f} mm is outside the "
+                    f"sensor range [{sensor.range[0] * 1e3:g}, {sensor.range[1] * 1e3:g}] mm"
+                )
+            joint[:3] = joint[:3] + noise.sample(rng, 3)
+            rows_cylinder.append(index)
+            rows_joints.append(joint)
     return EdgeReadings(
         cylinder=np.array(rows_cylinder, dtype=int),
         joints=np.array(rows_joints, dtype=float),

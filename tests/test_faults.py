@@ -347,7 +347,8 @@ def test_study_workers_die_with_their_parent(tmp_path, signum):
     out.mkdir()
     (out / "noise.csv").write_text("old\n")
     old = _snapshot(out)
-    proc = subprocess.Popen(_cli("study", "noise", "--trials", "2", "--workers", "2", "--out", str(out), "--quiet"),
+    # enough trials that the study is still running when the signal comes (about 10 s)
+    proc = subprocess.Popen(_cli("study", "noise", "--trials", "30", "--workers", "2", "--out", str(out), "--quiet"),
                             env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     workers: list[int] = []
     deadline = time.monotonic() + 60
@@ -356,6 +357,7 @@ def test_study_workers_die_with_their_parent(tmp_path, signum):
         time.sleep(0.1)
     assert len(workers) >= 2, "the pool did not start"
     time.sleep(random.Random(signum).uniform(0.2, 2.0))
+    assert proc.poll() is None, "the study ended before the signal: nothing was interrupted"
     proc.send_signal(signum)
     proc.wait(timeout=60)
     assert _wait_gone(workers) == [], "workers outlived the parent"
