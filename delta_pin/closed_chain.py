@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dgesv as _gesv
 from scipy.linalg.lapack import dgetrf as _getrf
 
 from .calibration_parameters import CalibrationParameter, ParameterSet, base_parameters
@@ -767,6 +768,22 @@ class ClosedChainKinematics:
             entry = cache[targets] = (rotation, translation, local, world)
         return entry
 
+    def _pair_constants(self, fids, keys, affected) -> tuple[np.ndarray, np.ndarray]:
+        """Per moving (frame, effect) pair: its placement's index and the (3, 3) matrix
+        ``[c_d | R_rel J_local c_own + J_world c_parent | t_rel]`` that the parent's world
+        rotation turns into the effect's world velocity, its world rotation and the placement
+        origin's offset from the parent (kept until the parameters change)."""
+        cache = self.__dict__.setdefault("_constants_cache", {})
+        entry = cache.get((fids, keys))
+        if entry is None:
+            targets, target_of, coefficients, _, _, (_, pair_effect, _) = affected
+            relative_rotation, relative_translation, local_jacobian, world_jacobian = self._target_constants(targets)
+            c = coefficients
+            turn = (relative_rotation @ local_jacobian)[target_of] @ c[:, 3:6, None] + world_jacobian[target_of] @ c[:, 6:9, None]
+            per_effect = np.concatenate([c[:, :3, None], turn, relative_translation[target_of][:, :, None]], axis=2)
+            entry = cache[(fids, keys)] = (target_of[pair_effect], per_effect[pair_effect])
+        return entry
+
     def _snapshot(self, fids: tuple[int, ...], targets, fresh: bool = False) -> tuple[np.ndarray, ...]:
         """What the derivatives need from the current solve, as arrays.
 
@@ -826,18 +843,14 @@ class ClosedChainKinematics:
         points, rotation, parent_rotation, parent_translation, jacobian, loops = stacked
         n, size = len(keys), len(points)
         if targets:
-            relative_rotation, relative_translation, local_jacobian, world_jacobian = self._target_constants(targets)
-            placement_rotation = parent_rotation @ relative_rotation
-            origin = parent_translation + (parent_rotation @ relative_translation[:, :, None])[..., 0]
-            local_screw = placement_rotation @ local_jacobian
-            parent_screw = parent_rotation @ world_jacobian
-            c = coefficients
-            velocity = (parent_rotation[:, target_of] @ c[:, :3, None])[..., 0]
-            omega = (local_screw[:, target_of] @ c[:, 3:6, None] + parent_screw[:, target_of] @ c[:, 6:9, None])[..., 0]
-            # only the (frame, effect) pairs that move: v + omega x (p - c), written out
-            d = points[:, pair_frame] - origin[:, target_of[pair_effect]]
-            w = omega[:, pair_effect]
-            moves = velocity[:, pair_effect].copy()
+            pair_target, constants = self._pair_constants(fids, keys, affected)
+            # per moving (frame, effect) pair, R_parent [c_d | R_rel J_local c_own + J_world c_parent
+            # | t_rel]: the screw's velocity and rotation, and the placement origin less the parent's
+            screws = parent_rotation[:, pair_target] @ constants
+            w = screws[..., 1]
+            d = points[:, pair_frame] - parent_translation[:, pair_target] - screws[..., 2]
+            moves = screws[..., 0].copy()
+            # v + omega x (p - c), written out: np.cross costs more
             moves[..., 0] += w[..., 1] * d[..., 2] - w[..., 2] * d[..., 1]
             moves[..., 1] += w[..., 2] * d[..., 0] - w[..., 0] * d[..., 2]
             moves[..., 2] += w[..., 0] * d[..., 1] - w[..., 1] * d[..., 0]
@@ -852,20 +865,29 @@ class ClosedChainKinematics:
         dp_param, dw_param = dps[:, 0], dws[:, 0]
         dp_act, dw_act = jacobian[:, :3][..., act], jacobian[:, 3:][..., act]
         if self._loop_frames:
-            rows_param = []
-            for k, (_, _, rows) in enumerate(self._loop_frames):
-                d_param = dps[:, 1 + 2 * k] - dps[:, 2 + 2 * k]
-                if rows == 6:
-                    d_param = np.concatenate([d_param, dws[:, 1 + 2 * k] - dws[:, 2 + 2 * k]], axis=1)
-                rows_param.append(d_param)
+            rhs = np.empty((size, self._loop_rows, n + act.size))
+            if self._points_only:
+                rhs[..., :n] = (dps[:, 1::2] - dps[:, 2::2]).reshape(size, self._loop_rows, n)
+            else:
+                row = 0
+                for k, (_, _, rows) in enumerate(self._loop_frames):
+                    rhs[:, row:row + 3, :n] = dps[:, 1 + 2 * k] - dps[:, 2 + 2 * k]
+                    if rows == 6:
+                        rhs[:, row + 3:row + 6, :n] = dws[:, 1 + 2 * k] - dws[:, 2 + 2 * k]
+                    row += rows
             cp = loops[..., passive]
-            rhs = np.concatenate([np.concatenate(rows_param, axis=1), loops[..., act]], axis=2)
+            rhs[..., n:] = loops[..., act]
             sensitivity = None
             if cp.shape[1] == cp.shape[2]:
-                try:
-                    sensitivity = -np.linalg.solve(cp, rhs)
-                except np.linalg.LinAlgError:
-                    sensitivity = None
+                if size == 1:
+                    # one solve: LAPACK's gesv straight, without numpy's batch checks
+                    lu, _, solution, info = _gesv(cp[0], rhs[0])
+                    sensitivity = None if info != 0 else -solution[None]
+                else:
+                    try:
+                        sensitivity = -np.linalg.solve(cp, rhs)
+                    except np.linalg.LinAlgError:
+                        sensitivity = None
             if sensitivity is None:
                 # redundant loops: the minimum-norm motion of the passive joints
                 sensitivity = -np.linalg.pinv(cp, rcond=1e-10) @ rhs
@@ -873,11 +895,11 @@ class ClosedChainKinematics:
                 raise ConvergenceError(
                     f"loop Jacobian is singular at this configuration of {self.robot.name}", 0.0
                 )
-            jp = jacobian[..., passive]
-            dp_param = dp_param + jp[:, :3] @ sensitivity[..., :n]
-            dw_param = dw_param + jp[:, 3:] @ sensitivity[..., :n]
-            dp_act = dp_act + jp[:, :3] @ sensitivity[..., n:]
-            dw_act = dw_act + jp[:, 3:] @ sensitivity[..., n:]
+            moved = jacobian[..., passive] @ sensitivity
+            dp_param = dp_param + moved[:, :3, :n]
+            dw_param = dw_param + moved[:, 3:, :n]
+            dp_act = dp_act + moved[:, :3, n:]
+            dw_act = dw_act + moved[:, 3:, n:]
         return FrameDerivativesBatch(
             position=points[:, 0].copy(), rotation=rotation, d_position_d_parameters=dp_param,
             d_rotation_d_parameters=dw_param, d_position_d_actuated=np.ascontiguousarray(dp_act),

@@ -154,3 +154,15 @@ def test_batched_newton_falls_back_row_by_row_and_names_the_row():
     with pytest.raises(RowError) as caught:
         kinematics.frame_derivatives_many("laser", readings, keys)
     assert caught.value.row == 0
+
+
+def test_derivatives_without_parameter_columns():
+    """No key: only the readings' columns (a planner's or a simulator's question)."""
+    kinematics, _ = _kinematics("delta4")
+    readings = np.column_stack([np.linspace(0.1, 0.3, 10)[:, None].repeat(3, axis=1), np.zeros(10)])
+    for batch in (kinematics.frame_derivatives_many("laser", readings, ()),
+                  kinematics.frame_derivatives_many("laser", readings[:2], ())):
+        assert batch.d_position_d_parameters.shape == (len(batch), 3, 0)
+        kinematics.solve(readings[len(batch) - 1], warm_start=False)
+        single = kinematics.frame_derivatives("laser", ())
+        assert np.allclose(batch[len(batch) - 1].d_position_d_actuated, single.d_position_d_actuated, atol=1e-9)
