@@ -37,6 +37,7 @@ import contextlib
 import contextvars
 import csv
 import ctypes
+import importlib
 import io
 import math
 import os
@@ -260,7 +261,8 @@ def dask_executor(scheduler: str | None = None, workers: int | None = None) -> I
 
     The cluster is the scheduler at ``scheduler`` (its workers need this package importable), or
     a ``LocalCluster`` of ``workers`` single-threaded worker processes on this machine, bound to
-    127.0.0.1, no dashboard. Leaving the block closes the client and a cluster it started, with
+    127.0.0.1, no dashboard. Every worker imports the trial code before the executor is given
+    (part of the start-up). Leaving the block closes the client and a cluster it started, with
     its processes, also on an error or Ctrl-C.
 
     Args:
@@ -281,6 +283,12 @@ def dask_executor(scheduler: str | None = None, workers: int | None = None) -> I
         ) from err
     with contextlib.ExitStack() as stack:
         if scheduler is None:
+            # dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, which switches off
+            # glibc's adaptive mmap threshold: every array above 128 kB is then mapped and
+            # unmapped afresh, and a trial runs about 20 % slower; glibc's default is kept
+            import dask
+
+            stack.enter_context(dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}))
             address = stack.enter_context(LocalCluster(
                 n_workers=workers or os.cpu_count(), threads_per_worker=1, processes=True,
                 host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR,
@@ -291,6 +299,9 @@ def dask_executor(scheduler: str | None = None, workers: int | None = None) -> I
             client = stack.enter_context(Client(address, timeout=SCHEDULER_TIMEOUT_S))
         except (OSError, TimeoutError) as err:
             raise IdentificationError(f"cannot reach the dask scheduler at {scheduler}: {err}") from err
+        # the workers are fresh processes: they load the trial code now, as part of the
+        # cluster's start-up, rather than in their first trials
+        client.run(importlib.import_module, __name__)
         # not pure: dask would merge two submissions of equal arguments into one
         yield client.get_executor(pure=False)
 

@@ -120,3 +120,19 @@ def test_without_dask_the_error_gives_the_install_command(monkeypatch):
     with pytest.raises(IdentificationError, match=r"pip install 'delta-pin\[distributed\]'"):
         with dask_executor():
             pass
+
+
+def test_local_cluster_workers_keep_glibc_default_allocator(monkeypatch):
+    """dask's nanny would start workers with MALLOC_TRIM_THRESHOLD_=65536 (trials 20 % slower)."""
+    import functools
+    import os
+
+    require("distributed", 'pip install "delta-pin[distributed]"')
+    # a plain LocalCluster earlier in this process (a test above) leaves the variable in
+    # os.environ, where every later child inherits it; a command starts without it
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    before = _children()
+    with dask_executor(workers=1) as executor:
+        assert executor.submit(functools.partial(os.getenv, "MALLOC_TRIM_THRESHOLD_", "unset")).result() == "unset"
+        assert executor.submit(functools.partial(os.getenv, "OMP_NUM_THREADS", "unset")).result() == "1"
+    assert _children() <= before
