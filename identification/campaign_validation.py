@@ -16,12 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from delta_pin import ClosedChainKinematics, to_si
+from delta_pin import ClosedChainKinematics, RowError, to_si
 
 from .campaign_files import EdgeReadings, PlaneReadings
 from .campaign_setup import CampaignSetup
 from .errors import InputFileError
-from .laser_measurements import LaserSensor, edge_residual, plane_distance
+from .laser_measurements import LaserSensor, edge_residuals, plane_distances
+from .measurements import RimTarget
 
 __all__ = ["CampaignValidation", "held_out_prediction", "split_campaign"]
 
@@ -115,17 +116,23 @@ def held_out_prediction(
     for label, values in (("nominal", {}), ("calibrated", dict(identified_mm_deg))):
         kinematics.set_parameters(to_si(values))
         out = {}
-        if plane is not None:
-            out["plane_rms_mm"] = _rms([
-                plane_distance(kinematics, sensor, setup.plane_height, q, ()).value - d
-                for q, d in zip(plane.joints, plane.distance)
-            ])
-        if edges is not None:
-            out["edges_rms_mm"] = _rms([
-                edge_residual(kinematics, sensor, setup.cylinders[c].center, setup.cylinders[c].radius,
-                              setup.cylinders[c].top, q, ()).value
-                for c, q in zip(edges.cylinder, edges.joints)
-            ])
+        try:
+            if plane is not None:
+                readings = plane
+                predicted = plane_distances(kinematics, sensor, setup.plane_height,
+                                            np.asarray(plane.joints, dtype=float), ())[0]
+                out["plane_rms_mm"] = _rms(list(predicted - np.asarray(plane.distance, dtype=float)))
+            if edges is not None:
+                readings = edges
+                targets = [RimTarget((float(c.center[0]), float(c.center[1]), float(c.top)), float(c.radius))
+                           for c in setup.cylinders]
+                residual = edge_residuals(kinematics, sensor, targets, edges.cylinder,
+                                          np.asarray(edges.joints, dtype=float), ())
+                out["edges_rms_mm"] = _rms(list(residual.value.reshape(-1)))
+        except RowError as err:
+            raise InputFileError(
+                readings.source, f"held-out reading {err.row + 1}: the {label} robot cannot take its "
+                f"joint angles: {err.cause}") from err
         figures[label] = out
     kinematics.set_parameters(to_si(dict(identified_mm_deg)))
     return CampaignValidation(

@@ -32,7 +32,8 @@ from .calibration_procedure import calibration_kinematics, campaign_planner, cam
 from .campaign_setup import CampaignSetup
 from .edge_stage import EDGE_KEYS
 from .errors import IdentificationError
-from .laser_measurements import LaserSensor, edge_residual, plane_distance
+from .laser_measurements import LaserSensor, edge_residuals, plane_distances
+from .measurements import RimTarget
 from .noise_models import NoiseModel
 from .plane_stage import PLANE_KEYS, PlaneStage, PlaneVisitData
 from .protocols import DeltaCommandPlanner, plane_visits
@@ -217,10 +218,11 @@ def plane_stage_design(
     truth = {k: v for k, v in truth_si.items() if k in kinematics.parameters}
     kinematics.set_parameters(truth)
     samples = setup.grid.samples
-    visits = []
-    for visit in plane_visits(setup.grid, nominal_planner(setup), setup.base_position[:2], knots):
-        distance = plane_distance(kinematics, sensor, setup.plane_height, visit.commands, ()).value
-        visits.append(PlaneVisitData(visit.knot, visit.commands, distance, 1.0, samples))
+    planned = plane_visits(setup.grid, nominal_planner(setup), setup.base_position[:2], knots)
+    commands = np.array([visit.commands for visit in planned], dtype=float).reshape(len(planned), -1)
+    distances = plane_distances(kinematics, sensor, setup.plane_height, commands, ())[0]
+    visits = [PlaneVisitData(visit.knot, visit.commands, float(distance), 1.0, samples)
+              for visit, distance in zip(planned, distances)]
     stage = PlaneStage(
         kinematics, visits, setup.plane_height, keys,
         {k: v for k, v in truth.items() if k not in keys}, sensor, combine,
@@ -275,13 +277,12 @@ def edge_stage_design(
         kinematics, setup, compensating_planner(setup, truth), np.random.default_rng(0), NoiseModel(), sensor
     )
     kinematics.set_parameters(truth)
-    rows, sensitivity = [], []
-    for index, joints in zip(edges.cylinder, edges.joints):
-        cylinder = setup.cylinders[index]
-        m = edge_residual(kinematics, sensor, cylinder.center, cylinder.radius, cylinder.top, joints, keys)
-        rows.append(m.d_parameters)
-        sensitivity.append(float(np.linalg.norm(m.d_actuated[:3])))
-    return np.array(rows), np.array(sensitivity)
+    targets = [RimTarget((float(c.center[0]), float(c.center[1]), float(c.top)), float(c.radius))
+               for c in setup.cylinders]
+    residual = edge_residuals(kinematics, sensor, targets, edges.cylinder, edges.joints, keys)
+    rows = residual.d_parameters.reshape(len(edges.joints), -1)
+    sensitivity = np.linalg.norm(residual.d_actuated.reshape(len(edges.joints), -1)[:, :3], axis=1)
+    return rows, sensitivity
 
 
 def edge_stage_bound(
