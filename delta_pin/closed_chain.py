@@ -38,7 +38,7 @@ from .loop_assembly import (
     system_rank,
 )
 from .robot_model import RobotModel
-from .tree_batch import TreeBatch, pivot_ratios
+from .tree_batch import TreeBatch, log3_many, pivot_ratios
 
 __all__ = ["ClosedChainKinematics", "FrameDerivatives", "FrameDerivativesBatch", "RowError"]
 
@@ -685,8 +685,9 @@ class ClosedChainKinematics:
             ``(targets, target_of_effect (E,), coefficients (E, 9), moved (F, E), select (E, n),
             pairs)`` with one effect per (key, placement) pair: ``moved[f, e]`` is 1 when effect
             ``e``'s placement carries frame ``f``, ``select[e, k]`` is 1 when effect ``e`` is key
-            ``k``'s; ``pairs`` lists the moving (frame, effect) pairs and a (pairs, F * n) matrix
-            that adds each pair's motion into its frame's column of its key.
+            ``k``'s; ``pairs`` lists the moving (frame, effect) pairs and where each pair's motion
+            goes: its column ``f * n + key`` when no two pairs share one, else a (pairs, F * n)
+            matrix that adds the motions of a combined key's placements.
         """
         cache = self.__dict__.setdefault("_affected_cache", {})
         entry = cache.get((fids, keys))
@@ -726,8 +727,12 @@ class ClosedChainKinematics:
             select[np.arange(len(effect_target)), effect_column] = 1.0
             # the (frame, effect) pairs that move, and where each adds: column f * n + key
             pair_frame, pair_effect = np.nonzero(moved)
-            gather = np.zeros((pair_frame.size, len(fids) * len(keys)))
-            gather[np.arange(pair_frame.size), pair_frame * len(keys) + np.array(effect_column, dtype=int)[pair_effect]] = 1.0
+            columns = pair_frame * len(keys) + np.array(effect_column, dtype=int)[pair_effect]
+            if np.unique(columns).size == columns.size:
+                gather = columns  # one pair per column: the motions are written in place
+            else:
+                gather = np.zeros((pair_frame.size, len(fids) * len(keys)))
+                gather[np.arange(pair_frame.size), columns] = 1.0
             entry = (
                 tuple(targets), np.array(effect_target, dtype=int),
                 np.array(effect_coefficients).reshape(-1, 9), moved, select, (pair_frame, pair_effect, gather),
@@ -854,10 +859,18 @@ class ClosedChainKinematics:
             moves[..., 0] += w[..., 1] * d[..., 2] - w[..., 2] * d[..., 1]
             moves[..., 1] += w[..., 2] * d[..., 0] - w[..., 0] * d[..., 2]
             moves[..., 2] += w[..., 0] * d[..., 1] - w[..., 1] * d[..., 0]
-            # several placements may carry one key (a combined key): their effects add
             frames = len(fids)
-            dps = (moves.transpose(0, 2, 1) @ gather).reshape(size, 3, frames, n).transpose(0, 2, 1, 3)
-            dws = (w.transpose(0, 2, 1) @ gather).reshape(size, 3, frames, n).transpose(0, 2, 1, 3)
+            if gather.ndim == 1:
+                dps = np.zeros((size, 3, frames * n))
+                dws = np.zeros((size, 3, frames * n))
+                dps[..., gather] = moves.transpose(0, 2, 1)
+                dws[..., gather] = w.transpose(0, 2, 1)
+            else:
+                # several placements carry one key (a combined key): their effects add
+                dps = moves.transpose(0, 2, 1) @ gather
+                dws = w.transpose(0, 2, 1) @ gather
+            dps = dps.reshape(size, 3, frames, n).transpose(0, 2, 1, 3)
+            dws = dws.reshape(size, 3, frames, n).transpose(0, 2, 1, 3)
         else:
             dps = np.zeros((size, len(fids), 3, n))
             dws = np.zeros((size, len(fids), 3, n))
@@ -877,25 +890,28 @@ class ClosedChainKinematics:
                     row += rows
             cp = loops[..., passive]
             rhs[..., n:] = loops[..., act]
-            sensitivity = None
+            jp = jacobian[..., passive]
+            # J_p dq_p/dpi = -(J_p C_p^-1) rhs: the six rows of J_p C_p^-1 come from one solve
+            # with C_p^T (six right-hand sides, not one per key and reading)
+            through = None
             if cp.shape[1] == cp.shape[2]:
                 if size == 1:
                     # one solve: LAPACK's gesv straight, without numpy's batch checks
-                    lu, _, solution, info = _gesv(cp[0], rhs[0])
-                    sensitivity = None if info != 0 else -solution[None]
+                    _, _, solution, info = _gesv(cp[0].T, jp[0].T)
+                    through = None if info != 0 else solution.T[None]
                 else:
                     try:
-                        sensitivity = -np.linalg.solve(cp, rhs)
+                        through = np.linalg.solve(cp.transpose(0, 2, 1), jp.transpose(0, 2, 1)).transpose(0, 2, 1)
                     except np.linalg.LinAlgError:
-                        sensitivity = None
-            if sensitivity is None:
+                        through = None
+            if through is None:
                 # redundant loops: the minimum-norm motion of the passive joints
-                sensitivity = -np.linalg.pinv(cp, rcond=1e-10) @ rhs
-            if not np.all(np.isfinite(sensitivity)):
+                through = jp @ np.linalg.pinv(cp, rcond=1e-10)
+            moved = -(through @ rhs)
+            if not np.all(np.isfinite(moved)):
                 raise ConvergenceError(
                     f"loop Jacobian is singular at this configuration of {self.robot.name}", 0.0
                 )
-            moved = jacobian[..., passive] @ sensitivity
             dp_param = dp_param + moved[:, :3, :n]
             dw_param = dw_param + moved[:, 3:, :n]
             dp_act = dp_act + moved[:, :3, n:]
@@ -917,27 +933,56 @@ class ClosedChainKinematics:
         return np.broadcast_to(self._home, (len(readings), self.model.nq))
 
     def _tree(self) -> TreeBatch | None:
-        """The batch evaluator, when the loops suit it: point loops (or none) whose passive
-        system is square and regular, on one-coordinate passive joints."""
+        """The batch evaluator, when the loops suit it: no loops, or point and frame loops whose
+        passive system is square and regular, on one-coordinate passive joints."""
         if "_tree_batch" not in self.__dict__:
-            suits = self._points_only and self._passive_q is not None and (
+            suits = self._passive_q is not None and (
                 not self._loop_frames or (self._square and self._rank == self._passive_v.size))
             self.__dict__["_tree_batch"] = TreeBatch.build(self.model) if suits else None
         return self.__dict__["_tree_batch"]
 
     def _batch_evaluate(self, tree: TreeBatch, fids: tuple[int, ...], q: np.ndarray) -> tuple:
-        """Placements, frame points, joint axes, loop Jacobian (R, rows, nv) and loop errors
-        (R, rows) of every row of ``q``."""
+        """What one Newton iteration needs of every row of ``q``.
+
+        Returns:
+            Placements, frame points, joint axes, the loops' world Jacobian ``J1 - J2``
+            (R, rows, nv; the derivatives' form), the loop errors (R, rows: ``p1 - p2`` and, for
+            a frame loop, ``log3(R2^T R1)``), their Jacobian (Newton's; for a frame loop its
+            rotation rows are ``Jlog3 R1^T (w1 - w2)``) and the rows Newton cannot use (a frame
+            loop near half a turn).
+        """
         placements = tree.forward(q)
         points = tree.frame_points(placements, fids)
         axes = tree.joint_axes(placements)
-        count = len(q)
+        count, nv = len(q), self.model.nv
         if not self._loop_frames:
-            return placements, points, axes, np.zeros((count, 0, self.model.nv)), np.zeros((count, 0))
-        ends = tree.point_jacobians(axes, points[:, 1:], fids[1:])
-        loop_jacobian = (ends[:, 0::2] - ends[:, 1::2]).reshape(count, -1, self.model.nv)
-        error = (points[:, 1::2] - points[:, 2::2]).reshape(count, -1)
-        return placements, points, axes, loop_jacobian, error
+            empty = np.zeros((count, 0, nv))
+            return placements, points, axes, empty, np.zeros((count, 0)), empty, np.zeros(count, dtype=bool)
+        if self._points_only:
+            ends = tree.point_jacobians(axes, points[:, 1:], fids[1:])
+            loop_jacobian = (ends[:, 0::2] - ends[:, 1::2]).reshape(count, -1, nv)
+            error = (points[:, 1::2] - points[:, 2::2]).reshape(count, -1)
+            return placements, points, axes, loop_jacobian, error, loop_jacobian, np.zeros(count, dtype=bool)
+        ends = tree.point_jacobians(axes, points[:, 1:], fids[1:], angular=True)
+        rotations = tree.frame_rotations(placements, fids[1:])
+        loop_jacobian = np.empty((count, self._loop_rows, nv))
+        newton_jacobian = np.empty((count, self._loop_rows, nv))
+        error = np.empty((count, self._loop_rows))
+        far = np.zeros(count, dtype=bool)
+        row = 0
+        for k, (_, _, size) in enumerate(self._loop_frames):
+            difference = ends[:, 2 * k, :size] - ends[:, 2 * k + 1, :size]
+            loop_jacobian[:, row:row + size] = difference
+            newton_jacobian[:, row:row + 3] = difference[:, :3]
+            error[:, row:row + 3] = points[:, 1 + 2 * k] - points[:, 2 + 2 * k]
+            if size == 6:
+                r1, r2 = rotations[:, 2 * k], rotations[:, 2 * k + 1]
+                w, jlog, half_turn = log3_many(r2.transpose(0, 2, 1) @ r1)
+                error[:, row + 3:row + 6] = w
+                newton_jacobian[:, row + 3:row + 6] = jlog @ r1.transpose(0, 2, 1) @ difference[:, 3:]
+                far |= half_turn
+            row += size
+        return placements, points, axes, loop_jacobian, error, newton_jacobian, far
 
     @staticmethod
     def _solve_rows(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -954,26 +999,37 @@ class ClosedChainKinematics:
             return x, ok
 
     def _batch_newton(self, tree: TreeBatch, fids: tuple[int, ...], q: np.ndarray, usable: np.ndarray,
-                      tolerance: float) -> tuple[np.ndarray, tuple, np.ndarray]:
-        """Newton on every usable row of ``q`` at once, as :meth:`_newton` does on one.
+                      tolerance: float | None) -> tuple[np.ndarray, tuple, np.ndarray]:
+        """Newton on every usable row of ``q`` at once, as :meth:`_newton` does on one: within
+        ``tolerance`` on every loop row, or by default positions within ``tolerance`` [m] and
+        angles within ``angle_tolerance`` [rad].
 
         Returns:
             The iterates, the last evaluation (:meth:`_batch_evaluate`, at the iterates) and
             the rows that converged within ``tolerance`` [m].
         """
         passive, passive_q = self._passive_v, self._passive_q
+        explicit = tolerance is not None
+        tolerance = self.tolerance if tolerance is None else tolerance
         usable = usable.copy()
         done = np.zeros(len(q), dtype=bool)
         previous = np.full(len(q), math.inf)
+        rotation_rows = self._rotation_rows
         for iteration in range(_BATCH_ITERATIONS + 1):
             evaluation = self._batch_evaluate(tree, fids, q)
-            loop_jacobian, error = evaluation[3], evaluation[4]
-            norm = np.abs(error).max(axis=1) if error.shape[1] else np.zeros(len(q))
+            error, loop_jacobian = evaluation[4], evaluation[5]
+            magnitude = np.abs(error)
+            norm = magnitude.max(axis=1) if error.shape[1] else np.zeros(len(q))
+            if explicit or self._points_only:
+                within = norm <= tolerance
+            else:
+                within = (magnitude[:, ~rotation_rows].max(axis=1) <= self.tolerance) & (
+                    magnitude[:, rotation_rows].max(axis=1, initial=0.0) <= self.angle_tolerance)
             waiting = usable & ~done
             with np.errstate(invalid="ignore"):
-                failing = waiting & (~np.isfinite(norm) | ((norm > previous) & (norm > _NOISE)))
+                failing = waiting & (evaluation[6] | ~np.isfinite(norm) | ((norm > previous) & (norm > _NOISE)))
             usable &= ~failing
-            done |= waiting & ~failing & (norm <= tolerance)
+            done |= waiting & ~failing & within
             moving = np.flatnonzero(usable & ~done)
             if not moving.size:
                 break
@@ -988,7 +1044,7 @@ class ClosedChainKinematics:
 
     def _batch_sensitivity(self, evaluation: tuple, usable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``dq_p/dq_a = -C_p^{-1} C_a`` per row at an evaluation (zero on unusable rows)."""
-        loop_jacobian = evaluation[3]
+        loop_jacobian = evaluation[5]
         sensitivity = np.zeros((len(loop_jacobian), self._passive_v.size, self._act_v.size))
         rows = np.flatnonzero(usable)
         solved, ok = self._solve_rows(loop_jacobian[rows][..., self._passive_v], loop_jacobian[rows][..., self._act_v])
@@ -1039,11 +1095,12 @@ class ClosedChainKinematics:
                 if sensitivity is not None:
                     q[:, self._passive_q] += (sensitivity @ (delta / steps)[..., None])[..., 0]
                 q, evaluation, usable = self._batch_newton(
-                    tree, fids, q, usable, self.tolerance if final else _PATH_TOLERANCE)
+                    tree, fids, q, usable, None if final else _PATH_TOLERANCE)
                 if not final:
                     sensitivity, usable = self._batch_sensitivity(evaluation, usable)
-            usable &= pivot_ratios(evaluation[3][..., passive]) > SINGULAR_TOLERANCE
-        placements, points, axes, loop_jacobian, _ = evaluation
+            # the regularity test of _regular, on Newton's last loop Jacobian
+            usable &= pivot_ratios(evaluation[5][..., passive]) > SINGULAR_TOLERANCE
+        placements, points, axes, loop_jacobian = evaluation[:4]
         rotation = np.array(tree.frame_rotation(placements, fids[0]))
         if not derivatives:
             return self._batch_fallback(fids, targets, start, readings, q, usable, (points, rotation))

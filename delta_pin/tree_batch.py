@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["TreeBatch", "pivot_ratios"]
+__all__ = ["TreeBatch", "log3_many", "pivot_ratios"]
 
 _ALIGNED = {
     "JointModelRX": ("R", 0), "JointModelRY": ("R", 1), "JointModelRZ": ("R", 2),
@@ -146,6 +146,15 @@ class TreeBatch:
         frame = self.model.frames[fid]
         return np.broadcast_to(rotations[frame.parentJoint] @ frame.placement.rotation, (rows, 3, 3))
 
+    def frame_rotations(self, placements: tuple[list, list, int], fids: Sequence[int]) -> np.ndarray:
+        """World rotations (R, F, 3, 3) of frames ``fids``."""
+        rotations, _, rows = placements
+        out = np.empty((rows, len(fids), 3, 3))
+        for k, f in enumerate(fids):
+            frame = self.model.frames[f]
+            out[:, k] = rotations[frame.parentJoint] @ frame.placement.rotation
+        return out
+
     def _supports(self, fids: tuple[int, ...]) -> tuple:
         entry = self._support_cache.get(fids)
         if entry is None:
@@ -232,3 +241,32 @@ def pivot_ratios(matrices: np.ndarray) -> np.ndarray:
         magnitude = np.abs(pivots)
         ratio = magnitude.min(axis=1) / magnitude.max(axis=1)
     return np.where(np.isfinite(ratio) & np.all(np.isfinite(pivots), axis=1), ratio, 0.0)
+
+
+def log3_many(rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``pin.log3`` and ``pin.Jlog3`` of stacked rotations (R, 3, 3), and the rows near half a
+    turn (angle above 3 rad), where both are left to Pinocchio.
+
+    ``log3(E) = theta / (2 sin theta) vee(E - E^T)`` and
+    ``Jlog3 = alpha I + beta w w^T + [w]x / 2`` with ``alpha = (theta / 2) / tan(theta / 2)`` and
+    ``beta = (1 - alpha) / theta^2``, by their series below 1e-4 rad. (Pinocchio's own Jlog3 loses
+    about 1e-9 between 1e-4 and 1e-3 rad to the cancellation in ``1 - cos theta``.)
+    """
+    e = np.asarray(rotations, dtype=float)
+    cosine = np.clip((np.trace(e, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    theta = np.arccos(cosine)
+    vee = np.stack([e[:, 2, 1] - e[:, 1, 2], e[:, 0, 2] - e[:, 2, 0], e[:, 1, 0] - e[:, 0, 1]], axis=1)
+    small = theta < 1e-4
+    sine = np.sin(theta)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        factor = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * sine))
+        w = factor[:, None] * vee
+        t2 = theta**2
+        # alpha = theta sin / (2 (1 - cos)) = (theta / 2) / tan(theta / 2), free of 1 - cos
+        alpha = np.where(small, 1.0 - t2 / 12.0 - t2**2 / 720.0, 0.5 * theta / np.tan(0.5 * theta))
+        beta = np.where(small, 1.0 / 12.0 + t2 / 720.0, (1.0 - alpha) / t2)
+    skew = np.zeros(e.shape)
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    jacobian = alpha[:, None, None] * np.eye(3) + beta[:, None, None] * (w[:, :, None] * w[:, None, :]) + 0.5 * skew
+    return w, jacobian, theta > 3.0

@@ -15,7 +15,7 @@ import pytest
 from scipy.linalg.lapack import dgetrf
 
 from delta_pin import ClosedChainKinematics, RowError, load_robot, robot_parameters, to_si
-from delta_pin.tree_batch import TreeBatch, pivot_ratios
+from delta_pin.tree_batch import TreeBatch, log3_many, pivot_ratios
 
 
 def _moved(model: pin.Model, rng) -> pin.Model:
@@ -106,15 +106,15 @@ def _kinematics(name: str) -> tuple[ClosedChainKinematics, tuple[str, ...]]:
     return ClosedChainKinematics(robot, parameters), keys
 
 
-@pytest.mark.parametrize("name", ["delta4", "linear_delta"])
+@pytest.mark.parametrize("name", ["delta4", "linear_delta", "hexapod"])
 def test_batched_newton_equals_one_solve_at_a_time(name):
     """The second pass over the same readings runs the batched Newton from each row's last
     solution; it must give what solve + frame_derivatives give row by row."""
     kinematics, keys = _kinematics(name)
     rng = np.random.default_rng(11)
     home = kinematics.home_readings
-    readings = home + rng.uniform(-0.05, 0.05, (25, home.size)) * (0.1 if name == "linear_delta" else 1.0)
-    frame = "laser" if name == "delta4" else "effector"
+    readings = home + rng.uniform(-0.05, 0.05, (25, home.size)) * (1.0 if name == "delta4" else 0.1)
+    frame = {"delta4": "laser", "linear_delta": "effector", "hexapod": "platform"}[name]
     kinematics.frame_derivatives_many(frame, readings, keys)
     values = dict(zip(keys, rng.normal(size=len(keys)) * 1e-3))
     kinematics.set_parameters(values)
@@ -166,3 +166,22 @@ def test_derivatives_without_parameter_columns():
         kinematics.solve(readings[len(batch) - 1], warm_start=False)
         single = kinematics.frame_derivatives("laser", ())
         assert np.allclose(batch[len(batch) - 1].d_position_d_actuated, single.d_position_d_actuated, atol=1e-9)
+
+
+def test_log3_many_equals_pinocchio():
+    rng = np.random.default_rng(4)
+    angles = [0.0, 1e-9, 3e-5, 2e-4, 0.3, 1.5, 2.9]
+    axes = rng.normal(size=(len(angles), 3))
+    rotations = np.array([pin.exp3(a * u / np.linalg.norm(u)) for a, u in zip(angles, axes)])
+    w, jacobian, far = log3_many(rotations)
+    assert not far.any()
+    for k, r in enumerate(rotations):
+        assert np.allclose(w[k], pin.log3(r), atol=1e-14), angles[k]
+        # Pinocchio's Jlog3 itself is off by up to 2e-9 near 1e-4 rad (1 - cos cancels); the
+        # series alpha = 1 - theta^2 / 12 is checked there instead
+        assert np.allclose(jacobian[k], pin.Jlog3(r), atol=1e-12 if angles[k] >= 1e-2 or angles[k] < 1e-6 else 5e-9)
+        theta = np.linalg.norm(w[k])
+        series = (1 - theta**2 / 12) * np.eye(3) + np.outer(w[k], w[k]) / 12 + 0.5 * pin.skew(w[k])
+        if theta < 1e-3:
+            assert np.allclose(jacobian[k], series, atol=1e-13), angles[k]
+    assert log3_many(pin.exp3(np.array([0.0, 0.0, 3.1]))[None])[2].all()
