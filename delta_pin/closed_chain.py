@@ -52,6 +52,10 @@ _BATCH_ITERATIONS = 8  # Newton iterations of a batch before its slow rows are s
 _BATCH_ROWS = 8  # rows from which a batch without warm starts is solved together
 _BATCH_BLOCK = 512  # rows solved together at most
 _STORED_BATCHES = 16  # batches whose solutions are kept as warm starts
+_NEARBY_BATCHES = _STORED_BATCHES  # latest batches searched for a new batch's starts
+_COARSE_ROWS = 64  # rows from which a batch far from known solutions is first solved coarsely
+_COARSE_STRIDE = 8  # every this many rows solved first
+_NEARBY_PAIRS = 2_000_000  # (new row, stored row) pairs compared at most per stored batch
 
 
 @dataclass(frozen=True)
@@ -295,6 +299,9 @@ class ClosedChainKinematics:
         self._values = checked
         self._errors = errors
         self.__dict__.pop("_constants_cache", None)
+        tree = self.__dict__.get("_tree_batch")
+        if tree is not None:
+            tree.refresh()
         self._base_q = pin.SE3ToXYZQUAT(self.base_placement())
         if anchors_moved:
             self._build_constraints()
@@ -922,15 +929,28 @@ class ClosedChainKinematics:
             d_rotation_d_actuated=np.ascontiguousarray(dw_act), keys=keys,
         )
 
+    def _far(self, start: np.ndarray, readings: np.ndarray) -> bool:
+        """Whether some row's readings lie more than one continuation step from its start."""
+        change = (readings - start[:, self._act_q])[:, self._act_in_loops]
+        return bool(change.size) and float(np.abs(change).max()) > _CONTINUATION_STEP
+
     def _nearby_solutions(self, solutions: dict, readings: np.ndarray) -> np.ndarray:
-        """Starts for a new batch: the latest stored batch of as many rows whose readings are
-        each within ``_CONTINUATION_STEP`` of the new ones, else home for every row."""
-        for solved in reversed(solutions.values()):
-            if solved.shape[0] == len(readings):
-                change = (readings - solved[:, self._act_q])[:, self._act_in_loops]
-                if not change.size or float(np.abs(change).max()) <= _CONTINUATION_STEP:
-                    return solved
-        return np.broadcast_to(self._home, (len(readings), self.model.nq))
+        """Starts for a new batch: per row, the stored solution (of the latest batches) whose
+        readings are nearest, when that is nearer than home, else home (a continuation from
+        either follows the same assembly: every stored solution was reached from home)."""
+        loops = self._act_in_loops
+        target = readings[:, loops]
+        start = np.array(np.broadcast_to(self._home, (len(readings), self.model.nq)))
+        gap = np.abs(target - self._home[self._act_q][loops]).max(axis=1, initial=0.0)
+        for solved in list(reversed(solutions.values()))[:_NEARBY_BATCHES]:
+            if solved.shape[0] * len(readings) > _NEARBY_PAIRS:
+                continue
+            distance = np.abs(target[:, None, :] - solved[None, :, self._act_q][..., loops]).max(axis=2, initial=0.0)
+            nearest = distance.argmin(axis=1)
+            closer = distance[np.arange(len(readings)), nearest] < gap
+            start[closer] = solved[nearest[closer]]
+            gap[closer] = distance[np.arange(len(readings)), nearest][closer]
+        return start
 
     def _tree(self) -> TreeBatch | None:
         """The batch evaluator, when the loops suit it: no loops, or point and frame loops whose
@@ -1213,7 +1233,20 @@ class ClosedChainKinematics:
                 self.solve(np.atleast_2d(readings)[bad])
             except (InvalidInputError, UnreachablePoseError) as err:
                 raise RowError(bad, err) from err
-        start = previous if previous is not None else self._nearby_solutions(solutions, readings)
+        if previous is not None:
+            start = previous
+        else:
+            start = self._nearby_solutions(solutions, readings)
+            if self._loop_frames and len(readings) >= _COARSE_ROWS and self._far(start, readings):
+                # far from every known solution: the continuation takes several steps. Take
+                # them on every _COARSE_STRIDE-th row only, and start all rows from the nearest
+                # of those (most then need one step)
+                try:
+                    self._solve_rows_batched(fids, (), readings[::_COARSE_STRIDE], derivatives=False)
+                except RowError:
+                    pass  # the whole batch reports its own rows
+                else:
+                    start = self._nearby_solutions(solutions, readings)
         # blocks of rows small enough for the processor's cache: the cost stays linear
         solved, blocks = [], []
         for first in range(0, len(readings), _BATCH_BLOCK):

@@ -29,6 +29,9 @@ _ALIGNED = {
 _UNALIGNED = {"JointModelRevoluteUnaligned": "R", "JointModelPrismaticUnaligned": "P"}
 # the two other columns of a rotation about axis i, in the right-handed order (j, k)
 _OTHERS = ((1, 2), (2, 0), (0, 1))
+_EYE = np.eye(3)
+_EYE.flags.writeable = False
+_EYE_BYTES = _EYE.tobytes()
 
 
 def _skew(u: np.ndarray) -> np.ndarray:
@@ -38,8 +41,9 @@ def _skew(u: np.ndarray) -> np.ndarray:
 class TreeBatch:
     """Placements and point Jacobians of a Pinocchio tree for stacked configurations.
 
-    Build it with :meth:`build`. Joint and frame placements are read from the model at each
-    call, so it follows the model's parameter changes.
+    Build it with :meth:`build`. It keeps the model's joint and frame placements as they were
+    at the build; call :meth:`refresh` after changing them (``ClosedChainKinematics`` does,
+    on every parameter change).
     """
 
     def __init__(self, model: pin.Model, kinds: list[tuple[str, int | None, np.ndarray | None]]) -> None:
@@ -55,6 +59,20 @@ class TreeBatch:
             ancestors[j] = ancestors[self._parents[j]] + ([j] if kinds[j][0] in ("R", "P") else [])
         self._support = ancestors
         self._support_cache: dict[tuple[int, ...], tuple] = {}
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Read the model's joint and frame placements again (after they changed)."""
+        model = self.model
+        joints = []
+        for j in range(model.njoints):
+            placement = model.jointPlacements[j]
+            rotation = np.array(placement.rotation)
+            joints.append((placement, rotation, np.array(placement.translation),
+                           rotation.tobytes() == _EYE_BYTES))
+        self._joints = joints
+        self._frames = [(f.parentJoint, np.array(f.placement.rotation), np.array(f.placement.translation))
+                        for f in model.frames]
 
     @classmethod
     def build(cls, model: pin.Model) -> TreeBatch | None:
@@ -87,12 +105,12 @@ class TreeBatch:
         """
         model = self.model
         rows = q.shape[0]
-        rotations: list = [np.eye(3)]
+        rotations: list = [_EYE]
         origins: list = [np.zeros(3)]
         for j in range(1, model.njoints):
             kind, axis, unit = self._kinds[j]
             parent = self._parents[j]
-            placement = model.jointPlacements[j]
+            placement, local_r, local_t, identity = self._joints[j]
             if kind == "root":
                 base = pin.XYZQUATToSE3(q[0, self._idx_q[j]:self._idx_q[j] + 7]) if rows else pin.SE3.Identity()
                 world = pin.SE3(rotations[parent], origins[parent]) * placement * base
@@ -100,13 +118,8 @@ class TreeBatch:
                 origins.append(world.translation.copy())
                 continue
             above_r, above_t = rotations[parent], origins[parent]
-            local_r, local_t = placement.rotation, placement.translation
-            if above_r.ndim == 2:
-                a = above_r @ local_r
-                t = above_t + above_r @ local_t
-            else:
-                a = above_r if np.array_equal(local_r, np.eye(3)) else above_r @ local_r
-                t = above_t + above_r @ local_t
+            a = above_r if identity else above_r @ local_r
+            t = above_t + above_r @ local_t
             x = q[:, self._idx_q[j]]
             if kind == "R":
                 c, s = np.cos(x), np.sin(x)
@@ -132,27 +145,25 @@ class TreeBatch:
     def frame_points(self, placements: tuple[list, list, int], fids: Sequence[int]) -> np.ndarray:
         """World points (R, F, 3) of frames ``fids``."""
         rotations, origins, rows = placements
-        model = self.model
         out = np.empty((rows, len(fids), 3))
         for k, f in enumerate(fids):
-            frame = model.frames[f]
-            i = frame.parentJoint
-            out[:, k] = origins[i] + rotations[i] @ frame.placement.translation
+            i, _, translation = self._frames[f]
+            out[:, k] = origins[i] + rotations[i] @ translation
         return out
 
     def frame_rotation(self, placements: tuple[list, list, int], fid: int) -> np.ndarray:
         """World rotation (R, 3, 3) of frame ``fid``."""
         rotations, _, rows = placements
-        frame = self.model.frames[fid]
-        return np.broadcast_to(rotations[frame.parentJoint] @ frame.placement.rotation, (rows, 3, 3))
+        i, rotation, _ = self._frames[fid]
+        return np.broadcast_to(rotations[i] @ rotation, (rows, 3, 3))
 
     def frame_rotations(self, placements: tuple[list, list, int], fids: Sequence[int]) -> np.ndarray:
         """World rotations (R, F, 3, 3) of frames ``fids``."""
         rotations, _, rows = placements
         out = np.empty((rows, len(fids), 3, 3))
         for k, f in enumerate(fids):
-            frame = self.model.frames[f]
-            out[:, k] = rotations[frame.parentJoint] @ frame.placement.rotation
+            i, rotation, _ = self._frames[f]
+            out[:, k] = rotations[i] @ rotation
         return out
 
     def _supports(self, fids: tuple[int, ...]) -> tuple:
