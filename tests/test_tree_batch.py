@@ -185,3 +185,14 @@ def test_log3_many_equals_pinocchio():
         if theta < 1e-3:
             assert np.allclose(jacobian[k], series, atol=1e-13), angles[k]
     assert log3_many(pin.exp3(np.array([0.0, 0.0, 3.1]))[None])[2].all()
+
+
+def test_the_speed_page_example_runs():
+    import re
+    from pathlib import Path
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "speed.md").read_text()
+    (code,) = re.findall(r"```python\n(.*?)```", page, re.S)
+    scope: dict = {}
+    exec(compile(code, "docs/speed.md", "exec"), scope)
+    assert scope["positions"].shape == (50, 3) and scope["batch"].d_position_d_parameters.shape == (50, 3, 9)
