@@ -55,7 +55,7 @@ _STORED_BATCHES = 16  # batches whose solutions are kept as warm starts
 _NEARBY_BATCHES = _STORED_BATCHES  # latest batches searched for a new batch's starts
 _COARSE_ROWS = 64  # rows from which a batch far from known solutions is first solved coarsely
 _COARSE_STRIDE = 8  # every this many rows solved first
-_NEARBY_PAIRS = 2_000_000  # (new row, stored row) pairs compared at most per stored batch
+_NEARBY_PAIRS = 2_000_000  # (new row, stored row) pairs compared at most for one new batch
 
 
 @dataclass(frozen=True)
@@ -815,14 +815,19 @@ class ClosedChainKinematics:
         rotation = data.oMf[fids[0]].rotation.copy()
         parent_rotation = np.empty((len(targets), 3, 3))
         parent_translation = np.empty((len(targets), 3))
+        seen: dict[int, int] = {}
         for t, (kind, _, _, b) in enumerate(targets):
             if kind == "base":
                 parent_rotation[t] = np.eye(3)
                 parent_translation[t] = 0.0
+            elif b in seen:  # placements under one joint: read its placement once
+                parent_rotation[t] = parent_rotation[seen[b]]
+                parent_translation[t] = parent_translation[seen[b]]
             else:
                 above = data.oMi[b]
                 parent_rotation[t] = above.rotation
                 parent_translation[t] = above.translation
+                seen[b] = t
         get = pin.getFrameJacobian
         jacobian = get(model, data, fids[0], _LWA)
         if fresh and self._points_only and self._loop_frames:
@@ -940,11 +945,20 @@ class ClosedChainKinematics:
         either follows the same assembly: every stored solution was reached from home)."""
         loops = self._act_in_loops
         target = readings[:, loops]
+        latest = list(reversed(solutions.values()))[:_NEARBY_BATCHES]
+        # the cheap case first: a batch of as many rows, each within a step of its new readings
+        for solved in latest:
+            if solved.shape[0] == len(readings):
+                change = target - solved[:, self._act_q][:, loops]
+                if not change.size or float(np.abs(change).max()) <= _CONTINUATION_STEP:
+                    return solved
         start = np.array(np.broadcast_to(self._home, (len(readings), self.model.nq)))
         gap = np.abs(target - self._home[self._act_q][loops]).max(axis=1, initial=0.0)
-        for solved in list(reversed(solutions.values()))[:_NEARBY_BATCHES]:
-            if solved.shape[0] * len(readings) > _NEARBY_PAIRS:
-                continue
+        budget = _NEARBY_PAIRS
+        for solved in latest:
+            budget -= solved.shape[0] * len(readings)
+            if budget < 0:
+                break
             distance = np.abs(target[:, None, :] - solved[None, :, self._act_q][..., loops]).max(axis=2, initial=0.0)
             nearest = distance.argmin(axis=1)
             closer = distance[np.arange(len(readings)), nearest] < gap
@@ -1179,7 +1193,11 @@ class ClosedChainKinematics:
         """
         fids, keys = self._checked(frame, keys)
         affected = self._affected(fids, keys)
-        return self._derivatives([self._snapshot(fids, affected[0])], fids, keys, affected)[0]
+        snapshot = self._snapshot(fids, affected[0])
+        one = self._stacked_derivatives(tuple(x[None] for x in snapshot), fids, keys, affected)
+        return FrameDerivatives(one.position[0], one.rotation[0], one.d_position_d_parameters[0],
+                                one.d_rotation_d_parameters[0], one.d_position_d_actuated[0],
+                                one.d_rotation_d_actuated[0], keys)
 
     def _row_solutions_of(self, readings: np.ndarray) -> tuple[dict, tuple, np.ndarray | None]:
         """The store of each batch's solutions, this batch's key in it and its last solutions.
