@@ -44,6 +44,7 @@ __all__ = ["ClosedChainKinematics", "FrameDerivatives", "FrameDerivativesBatch",
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _XYZ = np.arange(3)
+_EYE3 = np.eye(3)
 _NOISE = 1e-10  # [m]: below, a growing Newton error is rounding, not divergence
 _CONTINUATION_STEP = 0.2  # [rad] or [m]: largest reading change per continuation step
 _PATH_TOLERANCE = 1e-8  # [m]: constraint error accepted on the path's intermediate steps
@@ -298,6 +299,7 @@ class ClosedChainKinematics:
                 anchors_moved |= fid in self._anchor_frames
         self._values = checked
         self._errors = errors
+        self._fresh = False
         self.__dict__.pop("_constants_cache", None)
         tree = self.__dict__.get("_tree_batch")
         if tree is not None:
@@ -319,6 +321,7 @@ class ClosedChainKinematics:
     # ----------------------------------------------------------------- solving
     def _constraint_error(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pinocchio's constraint errors and Jacobian at ``q`` (joint Jacobians refreshed)."""
+        self._fresh = False
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)
         if not self._loop_frames:
@@ -336,6 +339,7 @@ class ClosedChainKinematics:
         straight from the frame Jacobians: the same zero set as Pinocchio's constraint errors,
         which differ by a rotation, at a fraction of the cost.
         """
+        self._fresh = False
         if not self._points_only:
             pin.computeJointJacobians(self.model, self.data, q)
             loop_errors(self.model, self.data, self._loop_frames, self._error_buffer,
@@ -649,6 +653,7 @@ class ClosedChainKinematics:
             if q is not None:
                 self._last = q
                 self._sensitivity_at = q
+                self._fresh = True  # Newton's buffers hold this solution's loop Jacobian
                 return q.copy()
             best = min(best, norm)
         self._last = self._home
@@ -818,7 +823,7 @@ class ClosedChainKinematics:
         seen: dict[int, int] = {}
         for t, (kind, _, _, b) in enumerate(targets):
             if kind == "base":
-                parent_rotation[t] = np.eye(3)
+                parent_rotation[t] = _EYE3
                 parent_translation[t] = 0.0
             elif b in seen:  # placements under one joint: read its placement once
                 parent_rotation[t] = parent_rotation[seen[b]]
@@ -920,7 +925,7 @@ class ClosedChainKinematics:
                 # redundant loops: the minimum-norm motion of the passive joints
                 through = jp @ np.linalg.pinv(cp, rcond=1e-10)
             moved = -(through @ rhs)
-            if not np.all(np.isfinite(moved)):
+            if not math.isfinite(float(moved.sum())):  # a NaN or an infinity anywhere
                 raise ConvergenceError(
                     f"loop Jacobian is singular at this configuration of {self.robot.name}", 0.0
                 )
@@ -1164,17 +1169,21 @@ class ClosedChainKinematics:
                 array[row] = value
         self._last = q[-1].copy()
         self._sensitivity_at = None
+        self._fresh = False
         pin.computeJointJacobians(self.model, self.data, self._last)
         return q, stacked
 
     def _checked(self, frame: str, keys: Sequence[str] | None) -> tuple[tuple[int, ...], tuple[str, ...]]:
         keys = tuple(self.parameters.keys if keys is None else keys)
-        checked = self.__dict__.setdefault("_checked_keys", set())
-        if keys not in checked:
+        cache = self.__dict__.setdefault("_checked_cache", {})
+        entry = cache.get((frame, keys))
+        if entry is None:
             for key in keys:
                 self.parameters[key]
-            checked.add(keys)
-        return (self.robot.frame_id(frame), *self._anchor_list), keys
+            if len(cache) > 64:
+                cache.clear()
+            entry = cache[(frame, keys)] = ((self.robot.frame_id(frame), *self._anchor_list), keys)
+        return entry
 
     def frame_derivatives(
         self, frame: str, keys: Sequence[str] | None = None
@@ -1193,7 +1202,8 @@ class ClosedChainKinematics:
         """
         fids, keys = self._checked(frame, keys)
         affected = self._affected(fids, keys)
-        snapshot = self._snapshot(fids, affected[0])
+        # right after solve(), Newton's last loop Jacobian is the solution's
+        snapshot = self._snapshot(fids, affected[0], fresh=self.__dict__.get("_fresh", False))
         one = self._stacked_derivatives(tuple(x[None] for x in snapshot), fids, keys, affected)
         return FrameDerivatives(one.position[0], one.rotation[0], one.d_position_d_parameters[0],
                                 one.d_rotation_d_parameters[0], one.d_position_d_actuated[0],
