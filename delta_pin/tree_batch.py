@@ -15,10 +15,12 @@ returns None for a model with any other joint, and the caller keeps Pinocchio.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
 import pinocchio as pin
+import scipy.linalg
 
 __all__ = ["TreeBatch", "log3_many", "pivot_ratios"]
 
@@ -32,6 +34,7 @@ _OTHERS = ((1, 2), (2, 0), (0, 1))
 _EYE = np.eye(3)
 _EYE.flags.writeable = False
 _EYE_BYTES = _EYE.tobytes()
+_SMALL_LU = 16  # up to this size the batched pivots are computed here, above by LAPACK
 
 
 def _skew(u: np.ndarray) -> np.ndarray:
@@ -233,6 +236,16 @@ def pivot_ratios(matrices: np.ndarray) -> np.ndarray:
     0 for a matrix with a zero or non-finite pivot."""
     u = np.array(matrices, dtype=float)
     count, n = u.shape[0], u.shape[-1]
+    if n > _SMALL_LU and count:
+        # larger systems (a hexapod's 36 passive joints): LAPACK's own getrf on each matrix
+        # (scipy batches it), faster than the column loop below
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            factors, _ = scipy.linalg.lu_factor(u, check_finite=False)
+        magnitude = np.abs(np.diagonal(factors, axis1=-2, axis2=-1))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = magnitude.min(axis=1) / magnitude.max(axis=1)
+        return np.where(np.isfinite(ratio) & np.all(np.isfinite(magnitude), axis=1), ratio, 0.0)
     pivots = np.empty((count, n))
     rows = np.arange(count)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -84,9 +84,10 @@ def test_tree_batch_declines_joints_it_cannot_do():
     assert TreeBatch.build(model) is None
 
 
-def test_pivot_ratios_match_lapack_getrf():
+@pytest.mark.parametrize("size", [9, 36])
+def test_pivot_ratios_match_lapack_getrf(size):
     rng = np.random.default_rng(2)
-    matrices = rng.normal(size=(40, 9, 9))
+    matrices = rng.normal(size=(40, size, size))
     matrices[3, :, 4] = matrices[3, :, 1] * 2.0  # singular
     matrices[5] = 0.0
     matrices[7, 2] *= 1e-9  # badly scaled row
