@@ -972,11 +972,10 @@ class ClosedChainKinematics:
         return start
 
     def _tree(self) -> TreeBatch | None:
-        """The batch evaluator, when the loops suit it: no loops, or point and frame loops whose
-        passive system is square and regular, on one-coordinate passive joints."""
+        """The batch evaluator, when the passive joints have one coordinate each (and every
+        joint is one it can do, see :meth:`TreeBatch.build`)."""
         if "_tree_batch" not in self.__dict__:
-            suits = self._passive_q is not None and (
-                not self._loop_frames or (self._square and self._rank == self._passive_v.size))
+            suits = self._passive_q is not None
             self.__dict__["_tree_batch"] = TreeBatch.build(self.model) if suits else None
         return self.__dict__["_tree_batch"]
 
@@ -1022,6 +1021,57 @@ class ClosedChainKinematics:
                 far |= half_turn
             row += size
         return placements, points, axes, loop_jacobian, error, newton_jacobian, far
+
+    def _passive_steps(self, q: np.ndarray | None, jacobian: np.ndarray,
+                       rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Solve the passive loop system of each row, as :meth:`_newton` does for one.
+
+        Args:
+            q: The rows' configurations (R, nq): Newton's step holds the free passive
+                directions at home's; None for a sensitivity (they do not move).
+            jacobian: The rows' loop Jacobians by the passive joints (R, rows, np).
+            rhs: Right-hand sides (R, rows, k).
+
+        Returns:
+            The solutions (R, np, k) and the rows solved (False where singular).
+        """
+        if self._square and self._rank == self._passive_v.size:
+            return self._solve_rows(jacobian, rhs)
+        count = len(jacobian)
+        if self._hold is not None:
+            extra = np.zeros((count, self._hold.shape[0], rhs.shape[2]))
+            if q is not None:
+                extra[:, :, 0] = (q[:, self._passive_q] - self._home[self._passive_q]) @ self._hold.T
+            jacobian = np.concatenate([jacobian, np.broadcast_to(self._hold, (count, *self._hold.shape))], axis=1)
+            rhs = np.concatenate([rhs, extra], axis=1)
+            kept = self._passive_v.size
+        else:
+            kept = self._rank
+        # the minimum-norm least-squares solution on the kept singular directions
+        try:
+            u, singular, vt = np.linalg.svd(jacobian, full_matrices=False)
+        except np.linalg.LinAlgError:
+            return np.zeros((count, self._passive_v.size, rhs.shape[2])), np.zeros(count, dtype=bool)
+        kept = min(kept, singular.shape[1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            coefficients = (u[..., :kept].transpose(0, 2, 1) @ rhs) / singular[:, :kept, None]
+        solution = vt[:, :kept].transpose(0, 2, 1) @ coefficients
+        return solution, np.all(np.isfinite(solution), axis=(1, 2))
+
+    def _batch_regular(self, newton_jacobian: np.ndarray) -> np.ndarray:
+        """:meth:`_regular`'s test for every row of Newton's last loop Jacobian."""
+        jacobian = newton_jacobian[..., self._passive_v]
+        if self._square and self._rank == self._passive_v.size:
+            return pivot_ratios(jacobian) > SINGULAR_TOLERANCE
+        if self._hold is not None:
+            jacobian = np.concatenate([jacobian, np.broadcast_to(self._hold, (len(jacobian), *self._hold.shape))], axis=1)
+            needed = self._passive_v.size
+        else:
+            needed = self._rank
+        if needed == 0:
+            return np.ones(len(jacobian), dtype=bool)
+        singular = np.linalg.svd(jacobian, compute_uv=False)
+        return singular[:, needed - 1] > SINGULAR_TOLERANCE * singular[:, 0]
 
     @staticmethod
     def _solve_rows(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1076,7 +1126,7 @@ class ClosedChainKinematics:
                 usable[moving] = False
                 break
             previous = norm
-            step, ok = self._solve_rows(loop_jacobian[moving][..., passive], error[moving][..., None])
+            step, ok = self._passive_steps(q[moving], loop_jacobian[moving][..., passive], error[moving][..., None])
             usable[moving[~ok]] = False
             q[moving[ok][:, None], passive_q] -= step[ok][..., 0]
         return q, evaluation, usable & done
@@ -1086,7 +1136,8 @@ class ClosedChainKinematics:
         loop_jacobian = evaluation[5]
         sensitivity = np.zeros((len(loop_jacobian), self._passive_v.size, self._act_v.size))
         rows = np.flatnonzero(usable)
-        solved, ok = self._solve_rows(loop_jacobian[rows][..., self._passive_v], loop_jacobian[rows][..., self._act_v])
+        solved, ok = self._passive_steps(None, loop_jacobian[rows][..., self._passive_v],
+                                         loop_jacobian[rows][..., self._act_v])
         sensitivity[rows] = -solved
         usable = usable.copy()
         usable[rows[~ok]] = False
@@ -1114,7 +1165,7 @@ class ClosedChainKinematics:
         if self.robot.free_flyer:
             q[:, :7] = self._base_q
         count = len(q)
-        act_q, passive = self._act_q, self._passive_v
+        act_q = self._act_q
         usable = np.ones(count, dtype=bool)
         if not self._loop_frames:
             q[:, act_q] = readings
@@ -1138,7 +1189,7 @@ class ClosedChainKinematics:
                 if not final:
                     sensitivity, usable = self._batch_sensitivity(evaluation, usable)
             # the regularity test of _regular, on Newton's last loop Jacobian
-            usable &= pivot_ratios(evaluation[5][..., passive]) > SINGULAR_TOLERANCE
+            usable &= self._batch_regular(evaluation[5])
         placements, points, axes, loop_jacobian = evaluation[:4]
         rotation = np.array(tree.frame_rotation(placements, fids[0]))
         if not derivatives:

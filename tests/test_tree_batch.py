@@ -197,3 +197,35 @@ def test_the_speed_page_example_runs():
     scope: dict = {}
     exec(compile(code, "docs/speed.md", "exec"), scope)
     assert scope["positions"].shape == (50, 3) and scope["batch"].d_position_d_parameters.shape == (50, 3, 9)
+
+
+@pytest.mark.parametrize("name", ["robot_delta", "cassie_like", "digit_like_2legs"])
+def test_batched_newton_on_gepetto_robots_equals_one_solve_at_a_time(name):
+    """Redundant loop equations (robot_delta: 18 for rank 9) and passive directions the loops
+    leave free (cassie_like: held at home): the batch takes the same minimum-norm steps."""
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parent / "data" / name
+    robot = load_robot(folder / "robot.urdf", loops=folder / "robot.yaml")
+    parameters = robot_parameters(robot, ("offsets",))
+    kinematics = ClosedChainKinematics(robot, parameters)
+    assert kinematics._tree() is not None
+    frame = robot.model.frames[robot.model.nframes - 1].name
+    readings = kinematics.home_readings + np.random.default_rng(0).uniform(-0.02, 0.02, (20, kinematics.home_readings.size))
+    alone = []
+    solve = kinematics.solve
+    kinematics.solve = lambda reading, **options: alone.append(reading) or solve(reading, **options)
+    kinematics.frame_derivatives_many(frame, readings)
+    values = {parameters.keys[0]: 1e-3}
+    kinematics.set_parameters(values)
+    batch = kinematics.frame_derivatives_many(frame, readings)
+    assert not alone, "every row was solved in the batch"
+    reference = ClosedChainKinematics(robot, parameters)
+    reference.set_parameters(values)
+    for row, reading in enumerate(readings):
+        q = reference.solve(reading, warm_start=False)
+        single = reference.frame_derivatives(frame)
+        assert np.allclose(batch.position[row], single.position, atol=1e-11), row
+        assert np.allclose(batch.d_position_d_actuated[row], single.d_position_d_actuated, atol=1e-8), row
+        assert np.allclose(batch.d_position_d_parameters[row], single.d_position_d_parameters, atol=1e-8), row
+        assert np.abs(reference.loop_residual(q)).max() < 1e-9
