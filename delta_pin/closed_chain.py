@@ -45,6 +45,7 @@ __all__ = ["ClosedChainKinematics", "FrameDerivatives", "FrameDerivativesBatch",
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _XYZ = np.arange(3)
 _EYE3 = np.eye(3)
+_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])  # (w x d)_i = w_j d_k - w_k d_j
 _NOISE = 1e-10  # [m]: below, a growing Newton error is rounding, not divergence
 _CONTINUATION_STEP = 0.2  # [rad] or [m]: largest reading change per continuation step
 _PATH_TOLERANCE = 1e-8  # [m]: constraint error accepted on the path's intermediate steps
@@ -786,18 +787,22 @@ class ClosedChainKinematics:
         return entry
 
     def _pair_constants(self, fids, keys, affected) -> tuple[np.ndarray, np.ndarray]:
-        """Per moving (frame, effect) pair: its placement's index and the (3, 3) matrix
-        ``[c_d | R_rel J_local c_own + J_world c_parent | t_rel]`` that the parent's world
-        rotation turns into the effect's world velocity, its world rotation and the placement
-        origin's offset from the parent (kept until the parameters change)."""
+        """Per moving (frame, effect) pair: its placement's index and the (3, 2) matrix
+        ``[c_d - g x t_rel | g]`` with ``g = R_rel J_local c_own + J_world c_parent``, which the
+        parent's world rotation ``R`` turns into the effect's motion about the parent's origin
+        ``o``: a point ``p`` moves by ``R (c_d - g x t_rel) + (R g) x (p - o)``, the same as
+        ``R c_d + (R g) x (p - c)`` about the placement's origin ``c = o + R t_rel`` (kept until the
+        parameters change)."""
         cache = self.__dict__.setdefault("_constants_cache", {})
         entry = cache.get((fids, keys))
         if entry is None:
             targets, target_of, coefficients, _, _, (_, pair_effect, _) = affected
             relative_rotation, relative_translation, local_jacobian, world_jacobian = self._target_constants(targets)
             c = coefficients
-            turn = (relative_rotation @ local_jacobian)[target_of] @ c[:, 3:6, None] + world_jacobian[target_of] @ c[:, 6:9, None]
-            per_effect = np.concatenate([c[:, :3, None], turn, relative_translation[target_of][:, :, None]], axis=2)
+            turn = ((relative_rotation @ local_jacobian)[target_of] @ c[:, 3:6, None]
+                    + world_jacobian[target_of] @ c[:, 6:9, None])[..., 0]
+            shift = c[:, :3] - np.cross(turn, relative_translation[target_of])
+            per_effect = np.stack([shift, turn], axis=2)
             entry = cache[(fids, keys)] = (target_of[pair_effect], per_effect[pair_effect])
         return entry
 
@@ -866,16 +871,13 @@ class ClosedChainKinematics:
         n, size = len(keys), len(points)
         if targets:
             pair_target, constants = self._pair_constants(fids, keys, affected)
-            # per moving (frame, effect) pair, R_parent [c_d | R_rel J_local c_own + J_world c_parent
-            # | t_rel]: the screw's velocity and rotation, and the placement origin less the parent's
+            # per moving (frame, effect) pair, the motion about the parent joint's origin o:
+            # v + w x (p - o), with [v | w] = R_parent [c_d - g x t_rel | g] (_pair_constants)
             screws = parent_rotation[:, pair_target] @ constants
             w = screws[..., 1]
-            d = points[:, pair_frame] - parent_translation[:, pair_target] - screws[..., 2]
-            moves = screws[..., 0].copy()
-            # v + omega x (p - c), written out: np.cross costs more
-            moves[..., 0] += w[..., 1] * d[..., 2] - w[..., 2] * d[..., 1]
-            moves[..., 1] += w[..., 2] * d[..., 0] - w[..., 0] * d[..., 2]
-            moves[..., 2] += w[..., 0] * d[..., 1] - w[..., 1] * d[..., 0]
+            d = points[:, pair_frame] - parent_translation[:, pair_target]
+            # w x d by rolled components (one product each way; np.cross costs more)
+            moves = screws[..., 0] + w[..., _NEXT] * d[..., _AFTER] - w[..., _AFTER] * d[..., _NEXT]
             frames = len(fids)
             if gather.ndim == 1:
                 dps = np.zeros((size, 3, frames * n))
