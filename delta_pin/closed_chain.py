@@ -820,9 +820,11 @@ class ClosedChainKinematics:
         model, data = self.model, self.data
         update = pin.updateFramePlacement
         points = np.empty((len(fids), 3))
-        for k, f in enumerate(fids):
-            points[k] = update(model, data, f).translation
-        rotation = data.oMf[fids[0]].rotation.copy()
+        measured = update(model, data, fids[0])
+        rotation = np.array(measured.rotation)
+        points[0] = measured.translation
+        for k in range(1, len(fids)):
+            points[k] = update(model, data, fids[k]).translation
         parent_rotation = np.empty((len(targets), 3, 3))
         parent_translation = np.empty((len(targets), 3))
         seen: dict[int, int] = {}
@@ -894,8 +896,9 @@ class ClosedChainKinematics:
             dps = np.zeros((size, len(fids), 3, n))
             dws = np.zeros((size, len(fids), 3, n))
         passive, act = self._passive_v, self._act_v
-        dp_param, dw_param = dps[:, 0], dws[:, 0]
-        dp_act, dw_act = jacobian[:, :3][..., act], jacobian[:, 3:][..., act]
+        # the measured frame's six rows: by the parameters, then by the readings
+        by_parameters = np.concatenate([dps[:, 0], dws[:, 0]], axis=1)
+        by_readings = jacobian[..., act]
         if self._loop_frames:
             rhs = np.empty((size, self._loop_rows, n + act.size))
             if self._points_only:
@@ -931,14 +934,12 @@ class ClosedChainKinematics:
                 raise ConvergenceError(
                     f"loop Jacobian is singular at this configuration of {self.robot.name}", 0.0
                 )
-            dp_param = dp_param + moved[:, :3, :n]
-            dw_param = dw_param + moved[:, 3:, :n]
-            dp_act = dp_act + moved[:, :3, n:]
-            dw_act = dw_act + moved[:, 3:, n:]
+            by_parameters += moved[..., :n]
+            by_readings += moved[..., n:]
         return FrameDerivativesBatch(
-            position=points[:, 0].copy(), rotation=rotation, d_position_d_parameters=dp_param,
-            d_rotation_d_parameters=dw_param, d_position_d_actuated=np.ascontiguousarray(dp_act),
-            d_rotation_d_actuated=np.ascontiguousarray(dw_act), keys=keys,
+            position=points[:, 0].copy(), rotation=rotation, d_position_d_parameters=by_parameters[:, :3],
+            d_rotation_d_parameters=by_parameters[:, 3:], d_position_d_actuated=by_readings[:, :3],
+            d_rotation_d_actuated=by_readings[:, 3:], keys=keys,
         )
 
     def _far(self, start: np.ndarray, readings: np.ndarray) -> bool:
