@@ -21,8 +21,7 @@ from delta_pin import ClosedChainKinematics, RowError, to_si
 from .campaign_files import EdgeReadings, PlaneReadings
 from .campaign_setup import CampaignSetup
 from .errors import InputFileError
-from .laser_measurements import LaserSensor, edge_residuals, plane_distances
-from .measurements import RimTarget
+from .laser_measurements import LaserSensor, edge_residuals, plane_distances, rim_targets
 
 __all__ = ["CampaignValidation", "held_out_prediction", "split_campaign"]
 
@@ -124,8 +123,7 @@ def held_out_prediction(
                 out["plane_rms_mm"] = _rms(list(predicted - np.asarray(plane.distance, dtype=float)))
             if edges is not None:
                 readings = edges
-                targets = [RimTarget((float(c.center[0]), float(c.center[1]), float(c.top)), float(c.radius))
-                           for c in setup.cylinders]
+                targets = rim_targets(setup.cylinders)
                 residual = edge_residuals(kinematics, sensor, targets, edges.cylinder,
                                           np.asarray(edges.joints, dtype=float), ())
                 out["edges_rms_mm"] = _rms(list(residual.value.reshape(-1)))

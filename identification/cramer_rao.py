@@ -32,8 +32,7 @@ from .calibration_procedure import calibration_kinematics, campaign_planner, cam
 from .campaign_setup import CampaignSetup
 from .edge_stage import EDGE_KEYS
 from .errors import IdentificationError
-from .laser_measurements import LaserSensor, edge_residuals, plane_distances
-from .measurements import RimTarget
+from .laser_measurements import LaserSensor, edge_residuals, plane_distances, rim_targets
 from .noise_models import NoiseModel
 from .plane_stage import PLANE_KEYS, PlaneStage, PlaneVisitData
 from .protocols import DeltaCommandPlanner, plane_visits
@@ -277,8 +276,7 @@ def edge_stage_design(
         kinematics, setup, compensating_planner(setup, truth), np.random.default_rng(0), NoiseModel(), sensor
     )
     kinematics.set_parameters(truth)
-    targets = [RimTarget((float(c.center[0]), float(c.center[1]), float(c.top)), float(c.radius))
-               for c in setup.cylinders]
+    targets = rim_targets(setup.cylinders)
     residual = edge_residuals(kinematics, sensor, targets, edges.cylinder, edges.joints, keys)
     rows = residual.d_parameters.reshape(len(edges.joints), -1)
     sensitivity = np.linalg.norm(residual.d_actuated.reshape(len(edges.joints), -1)[:, :3], axis=1)

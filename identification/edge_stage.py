@@ -22,9 +22,8 @@ from delta_pin.closed_chain import ClosedChainKinematics, RowError
 
 from .campaign_setup import Cylinder
 from .errors import InputFileError, SolverError
-from .laser_measurements import LaserSensor, edge_residuals
+from .laser_measurements import LaserSensor, edge_residuals, rim_targets
 from .least_squares_fit import FitResult, fit_problem
-from .measurements.edge import RimTarget
 
 __all__ = ["EDGE_KEYS", "EDGE_KEYS_WITH_OFFSETS", "EdgeStage"]
 
@@ -100,7 +99,7 @@ class EdgeStage:
         return residual.origin, residual.hit
 
     def _residuals(self, keys: Sequence[str]):
-        targets = [RimTarget((float(c.center[0]), float(c.center[1]), float(c.top)), float(c.radius)) for c in self.cylinders]
+        targets = rim_targets(self.cylinders)
         try:
             return edge_residuals(self.kinematics, self.sensor, targets, self.cylinder_index, self.joints, keys)
         except RowError as err:

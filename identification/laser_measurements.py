@@ -24,7 +24,10 @@ from .measurements.distance import DistanceMeasurement
 from .measurements.edge import EdgeMeasurement, RimTarget
 from .measurements.measurement import Residual, one
 
-__all__ = ["LaserSensor", "Measurement", "edge_residual", "edge_residuals", "plane_distance", "plane_distances"]
+__all__ = [
+    "LaserSensor", "Measurement", "edge_residual", "edge_residuals", "plane_distance", "plane_distances",
+    "rim_targets",
+]
 
 
 @dataclass(frozen=True)
@@ -79,6 +82,12 @@ def plane_distance(
     model = DistanceMeasurement("plane", sensor.frame, (0.0, 0.0, plane_height), (0.0, 0.0, 1.0))
     t, dt_p, dt_a, o, u = model.rays(one(kinematics.frame_derivatives(sensor.frame, keys)))
     return Measurement(float(t[0]), dt_p[0], dt_a[0], o[0], o[0] + t[0] * u[0])
+
+
+def rim_targets(cylinders: Sequence) -> list[RimTarget]:
+    """The ``edge`` kind's targets of the campaign's vertical cylinders (``Cylinder``: centre
+    ``(x, y)``, radius and top height, [m])."""
+    return [RimTarget((float(c.center[0]), float(c.center[1]), float(c.top)), float(c.radius)) for c in cylinders]
 
 
 def edge_residual(

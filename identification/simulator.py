@@ -11,7 +11,6 @@ angles are the commands at that instant plus noise.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 
@@ -20,7 +19,8 @@ from delta_pin.closed_chain import ClosedChainKinematics, RowError
 from .campaign_files import EdgeReadings, PlaneReadings
 from .campaign_setup import CampaignSetup
 from .errors import IdentificationError
-from .laser_measurements import LaserSensor
+from .laser_measurements import LaserSensor, rim_targets
+from .measurements import EdgeMeasurement
 from .noise_models import NoiseModel
 from .protocols import CommandPlanner, plane_visits, sweep_point, sweep_points
 from .target_frame import TargetFrame
@@ -127,21 +127,14 @@ def _check_size(setup: CampaignSetup, n_knots: int | None) -> None:
         )
 
 
-def _rim_gaps(o: np.ndarray, u: np.ndarray, cylinders: Sequence) -> np.ndarray:
-    """Signed distance [m] from each ray's spot on its cylinder's top plane to the rim."""
-    top = np.array([c.top for c in cylinders])
-    centre = np.array([c.center[:2] for c in cylinders], dtype=float)
-    radius = np.array([c.radius for c in cylinders])
-    spot = o[:, :2] + ((top - o[:, 2]) / u[:, 2])[:, None] * u[:, :2]
-    return np.hypot(spot[:, 0] - centre[:, 0], spot[:, 1] - centre[:, 1]) - radius
-
-
 class _Sweep:
     """The sweep at one theta4: commands and true rays at azimuths, many at a time."""
 
     def __init__(self, kinematics, sensor, planner, setup, theta4, targets) -> None:
         self.kinematics, self.sensor, self.planner = kinematics, sensor, planner
         self.setup, self.theta4, self.targets = setup, theta4, targets
+        # the rim model of the edge measurements: a crossing is where its residual vanishes
+        self.rims = EdgeMeasurement("edges", sensor.frame, rim_targets(setup.cylinders))
 
     def commands(self, azimuths: np.ndarray) -> np.ndarray:
         centre = self.setup.base_position[:2]
@@ -156,13 +149,14 @@ class _Sweep:
         o, u = _laser_rays(self.kinematics, self.sensor, commands, self.targets)
         return commands, o, u
 
-    def gaps(self, azimuths: np.ndarray, cylinders: Sequence) -> np.ndarray:
+    def gaps(self, azimuths: np.ndarray, cylinders: np.ndarray) -> np.ndarray:
+        """Rim gaps [m] of the true spots at azimuths, each on its cylinder (indices)."""
         _, o, u = self.rays(azimuths)
-        return _rim_gaps(o, u, cylinders)
+        return self.rims.rim_gaps(o, u, cylinders)
 
 
 def _crossings(sweep: _Sweep, lower: np.ndarray, upper: np.ndarray, g_lower: np.ndarray,
-               g_upper: np.ndarray, cylinders: Sequence) -> np.ndarray:
+               g_upper: np.ndarray, cylinders: np.ndarray) -> np.ndarray:
     """The azimuths where each bracket's rim gap changes sign, all brackets at once.
 
     Regula falsi with the Anderson-Bjorck correction (an end kept twice has its value scaled
@@ -247,7 +241,7 @@ def simulate_edges(
             grids.append(np.linspace(azimuth0 - half_width, azimuth0 + half_width, scan_points))
         scanned = np.concatenate(grids)
         try:
-            gaps = sweep.gaps(scanned, [c for c in setup.cylinders for _ in range(scan_points)])
+            gaps = sweep.gaps(scanned, np.repeat(np.arange(len(setup.cylinders)), scan_points))
         except RowError as err:
             raise SimulationError(
                 f"cylinder {err.row // scan_points}: the sweep at theta4 = {math.degrees(theta4):g} deg "
@@ -272,7 +266,7 @@ def simulate_edges(
         if brackets:
             index, a0, a1, g0, g1 = (np.array(column) for column in zip(*brackets))
             roots = _crossings(sweep, a0.astype(float), a1.astype(float), g0.astype(float), g1.astype(float),
-                               [setup.cylinders[i] for i in index])
+                               index.astype(int))
             found_at += list(zip(index.tolist(), roots.tolist()))
         found_at.sort()
         joints, o, u = sweep.rays(np.array([a for _, a in found_at]))

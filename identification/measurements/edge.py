@@ -76,9 +76,7 @@ class EdgeMeasurement(Measurement):
         o, u, do_p, du_p, do_a, du_a = laser_rays(frames)
         tau, dtau_p = rays_to_planes(o, u, c, n, do_p, du_p)
         _, dtau_a = rays_to_planes(o, u, c, n, do_a, du_a)
-        s = o + tau[:, None] * u
-        offset = s - c
-        rim = np.linalg.norm(offset, axis=1)
+        s, offset, rim = _spots(o, u, tau, c)
         direction = np.divide(offset, rim[:, None], out=np.zeros_like(offset), where=rim[:, None] > 0.0)
         ds_p = do_p + u[:, :, None] * dtau_p[:, None, :] + tau[:, None, None] * du_p
         ds_a = do_a + u[:, :, None] * dtau_a[:, None, :] + tau[:, None, None] * du_a
@@ -89,5 +87,22 @@ class EdgeMeasurement(Measurement):
             o, s,
         )
 
+    def rim_gaps(self, origins: np.ndarray, directions: np.ndarray, index: np.ndarray) -> np.ndarray:
+        """The residual's value for rays given as they are, without derivatives: how far [m]
+        the spot of ray ``k`` (origin, unit direction, (P, 3) each) on cylinder ``index[k]``'s
+        top plane lies outside its rim (a simulator's search for the crossings)."""
+        index = np.asarray(index, dtype=int)
+        c, n = self._centers[index], self._axes[index]
+        none = np.zeros((len(index), 3, 0))
+        tau, _ = rays_to_planes(origins, directions, c, n, none, none)
+        return _spots(origins, directions, tau, c)[2] - self._radii[index]
+
     def _reading_offset(self, observed: np.ndarray) -> np.ndarray:
         return np.zeros(1)
+
+
+def _spots(o: np.ndarray, u: np.ndarray, tau: np.ndarray, centers: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The spots ``s = o + tau u``, their offsets from the top-face centres and their distances."""
+    s = o + tau[:, None] * u
+    offset = s - centers
+    return s, offset, np.linalg.norm(offset, axis=1)
