@@ -695,12 +695,11 @@ class ClosedChainKinematics:
         """The effects of the keys on the frames ``fids``, as arrays (cached per frames and keys).
 
         Returns:
-            ``(targets, target_of_effect (E,), coefficients (E, 9), moved (F, E), select (E, n),
-            pairs)`` with one effect per (key, placement) pair: ``moved[f, e]`` is 1 when effect
-            ``e``'s placement carries frame ``f``, ``select[e, k]`` is 1 when effect ``e`` is key
-            ``k``'s; ``pairs`` lists the moving (frame, effect) pairs and where each pair's motion
-            goes: its column ``f * n + key`` when no two pairs share one, else a (pairs, F * n)
-            matrix that adds the motions of a combined key's placements.
+            ``(targets, target_of_effect (E,), coefficients (E, 9), pairs)`` with one effect per
+            (key, placement) pair; ``pairs`` lists the (frame, effect) pairs in which the effect's
+            placement carries the frame, and where each pair's motion goes: its column
+            ``f * n + key`` when no two pairs share one, else a (pairs, F * n) matrix that adds
+            the motions of a combined key's placements.
         """
         cache = self.__dict__.setdefault("_affected_cache", {})
         entry = cache.get((fids, keys))
@@ -736,8 +735,6 @@ class ClosedChainKinematics:
                 else:
                     subtree = set(model.subtrees[a])
                     moved[[k for k, f in enumerate(fids) if model.frames[f].parentJoint in subtree], e] = 1.0
-            select = np.zeros((len(effect_target), len(keys)))
-            select[np.arange(len(effect_target)), effect_column] = 1.0
             # the (frame, effect) pairs that move, and where each adds: column f * n + key
             pair_frame, pair_effect = np.nonzero(moved)
             columns = pair_frame * len(keys) + np.array(effect_column, dtype=int)[pair_effect]
@@ -748,7 +745,7 @@ class ClosedChainKinematics:
                 gather[np.arange(pair_frame.size), columns] = 1.0
             entry = (
                 tuple(targets), np.array(effect_target, dtype=int),
-                np.array(effect_coefficients).reshape(-1, 9), moved, select, (pair_frame, pair_effect, gather),
+                np.array(effect_coefficients).reshape(-1, 9), (pair_frame, pair_effect, gather),
             )
             cache[(fids, keys)] = entry
         return entry
@@ -796,7 +793,7 @@ class ClosedChainKinematics:
         cache = self.__dict__.setdefault("_constants_cache", {})
         entry = cache.get((fids, keys))
         if entry is None:
-            targets, target_of, coefficients, _, _, (_, pair_effect, _) = affected
+            targets, target_of, coefficients, (_, pair_effect, _) = affected
             relative_rotation, relative_translation, local_jacobian, world_jacobian = self._target_constants(targets)
             c = coefficients
             turn = ((relative_rotation @ local_jacobian)[target_of] @ c[:, 3:6, None]
@@ -868,7 +865,7 @@ class ClosedChainKinematics:
         loop-open derivative). The loops then add ``J_p dq_p/dpi`` with
         ``dq_p/dpi = -C_p^+ (dr/dpi)`` (implicit function theorem).
         """
-        targets, target_of, coefficients, _, _, (pair_frame, pair_effect, gather) = affected
+        targets, target_of, coefficients, (pair_frame, pair_effect, gather) = affected
         points, rotation, parent_rotation, parent_translation, jacobian, loops = stacked
         n, size = len(keys), len(points)
         if targets:
