@@ -21,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -261,12 +261,17 @@ def edge_stage_design(
     setup: CampaignSetup,
     truth_si: Mapping[str, float],
     keys: Sequence[str] = EDGE_KEYS,
+    detections: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Jacobian (SI) of stage 2's rim residuals and each residual's sensitivity to the joints.
 
     The detections are simulated without noise under ``truth_si`` with the sweep commanded by
     the controller compensating the true stage-1 values; the residual ``j``'s error is
     ``dr_j/dtheta_{1..3} . e_theta``, so its std is ``|dr_j/dtheta_{1..3}|`` times the joint std.
+
+    Args:
+        detections: What the stage is fed of the detections: ``(cylinder index, joints)`` to
+            ``(cylinder index, joints)`` (for example their averages), or None for all of them.
     """
     kinematics = model_kinematics(setup)
     truth = {k: v for k, v in truth_si.items() if k in kinematics.parameters}
@@ -275,11 +280,11 @@ def edge_stage_design(
     edges = simulate_edges(
         kinematics, setup, compensating_planner(setup, truth), np.random.default_rng(0), NoiseModel(), sensor
     )
+    cylinder, joints = (edges.cylinder, edges.joints) if detections is None else detections(edges.cylinder, edges.joints)
     kinematics.set_parameters(truth)
-    targets = rim_targets(setup.cylinders)
-    residual = edge_residuals(kinematics, sensor, targets, edges.cylinder, edges.joints, keys)
-    rows = residual.d_parameters.reshape(len(edges.joints), -1)
-    sensitivity = np.linalg.norm(residual.d_actuated.reshape(len(edges.joints), -1)[:, :3], axis=1)
+    residual = edge_residuals(kinematics, sensor, rim_targets(setup.cylinders), cylinder, joints, keys)
+    rows = residual.d_parameters.reshape(len(joints), -1)
+    sensitivity = np.linalg.norm(residual.d_actuated.reshape(len(joints), -1)[:, :3], axis=1)
     return rows, sensitivity
 
 

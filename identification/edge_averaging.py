@@ -23,12 +23,11 @@ import numpy as np
 from delta_pin.closed_chain import ClosedChainKinematics
 
 from .campaign_setup import CampaignSetup, Cylinder
-from .cramer_rao import Observability, compensating_planner, model_kinematics, observability
+from .cramer_rao import Observability, edge_stage_design, observability
 from .edge_stage import EDGE_KEYS, EdgeStage
 from .errors import InvalidValueError
-from .laser_measurements import LaserSensor, edge_residual
+from .laser_measurements import LaserSensor
 from .noise_models import NoiseModel
-from .simulator import simulate_edges
 
 __all__ = ["average_edge_detections", "averaged_edge_bound", "averaged_edge_stage", "pair_edge_detections"]
 
@@ -120,19 +119,5 @@ def averaged_edge_bound(
     Raises:
         InvalidValueError: A sweep plan without theta4 and theta4 + pi.
     """
-    kinematics = model_kinematics(setup)
-    truth = {k: v for k, v in truth_si.items() if k in kinematics.parameters}
-    kinematics.set_parameters(truth)
-    sensor = LaserSensor(range=tuple(setup.sensor_range))
-    edges = simulate_edges(
-        kinematics, setup, compensating_planner(setup, truth), np.random.default_rng(0), NoiseModel(), sensor
-    )
-    index, averaged = average_edge_detections(edges.cylinder, edges.joints)
-    kinematics.set_parameters(truth)
-    rows, sensitivity = [], []
-    for cylinder_index, q in zip(index, averaged):
-        cylinder = setup.cylinders[cylinder_index]
-        m = edge_residual(kinematics, sensor, cylinder.center, cylinder.radius, cylinder.top, q, EDGE_KEYS)
-        rows.append(m.d_parameters)
-        sensitivity.append(float(np.linalg.norm(m.d_actuated[:3])))
-    return observability(np.array(rows), EDGE_KEYS, np.array(sensitivity) * joint_noise.std / math.sqrt(2.0))
+    rows, sensitivity = edge_stage_design(setup, truth_si, EDGE_KEYS, average_edge_detections)
+    return observability(rows, EDGE_KEYS, sensitivity * joint_noise.std / math.sqrt(2.0))
