@@ -43,6 +43,7 @@ __all__ = [
     "write_edges_csv",
     "write_json",
     "write_plane_csv",
+    "write_bytes_atomic",
     "write_text_atomic",
 ]
 
@@ -141,6 +142,15 @@ def write_text_atomic(path: str | PathLike[str], text: str) -> None:
     Raises:
         IdentificationError: The file cannot be written; the target is left as it was.
     """
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_bytes_atomic(path: str | PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in its folder and ``os.replace``.
+
+    Raises:
+        IdentificationError: The file cannot be written; the target is left as it was.
+    """
     path = Path(path)
     try:
         mode = path.stat().st_mode & 0o777
@@ -151,8 +161,8 @@ def write_text_atomic(path: str | PathLike[str], text: str) -> None:
     except OSError as err:
         raise IdentificationError(f"cannot write {path}: {err.strerror}") from err
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as file:
-            file.write(text)
+        with os.fdopen(fd, "wb") as file:
+            file.write(data)
             file.flush()
             os.fsync(file.fileno())
         os.chmod(tmp, mode)

@@ -27,7 +27,7 @@ import numpy as np
 
 from delta_pin import to_si
 
-from .campaign_files import write_text_atomic
+from .campaign_files import write_bytes_atomic, write_text_atomic
 from .campaign_setup import CampaignSetup
 from .cramer_rao import (
     compensating_planner,
@@ -244,7 +244,6 @@ def _slopes(scaled_results) -> dict[str, float]:
 
 def _plot(scaled_results: Sequence[dict], path: Path, bound: Mapping[str, float]) -> None:
     import io
-    import os
 
     import matplotlib
 
@@ -277,6 +276,4 @@ def _plot(scaled_results: Sequence[dict], path: Path, bound: Mapping[str, float]
     png = io.BytesIO()
     figure.savefig(png, dpi=100, format="png")
     plt.close(figure)
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_bytes(png.getvalue())
-    os.replace(temporary, path)
+    write_bytes_atomic(path, png.getvalue())

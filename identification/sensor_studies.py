@@ -23,7 +23,6 @@ predicts its spread.
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Executor
 from os import PathLike
@@ -33,7 +32,7 @@ import numpy as np
 
 from delta_pin import to_si
 
-from .campaign_files import write_text_atomic
+from .campaign_files import write_bytes_atomic, write_text_atomic
 from .campaign_setup import CampaignSetup
 from .cramer_rao import model_kinematics, nominal_planner, plane_stage_bound, with_grid
 from .errors import IdentificationError
@@ -224,6 +223,4 @@ def _plot(rows: list[dict], path: Path, trials: int) -> None:
     png = io.BytesIO()
     figure.savefig(png, dpi=100, format="png")
     plt.close(figure)
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_bytes(png.getvalue())
-    os.replace(temporary, path)
+    write_bytes_atomic(path, png.getvalue())
