@@ -25,7 +25,8 @@ import numpy as np
 import pinocchio as pin
 from scipy.optimize import least_squares
 
-from delta_pin import ClosedChainKinematics, load_robot, robot_parameters, unit_scale
+from delta_pin import ClosedChainKinematics, robot_parameters, unit_scale
+from delta_pin.robots import load_robot
 from identification.calibration_project import CalibrationProblem
 from identification.measurement_files import MeasurementData
 from identification.measurements import PointMeasurement

@@ -23,7 +23,8 @@ import time
 
 import numpy as np
 
-from delta_pin import SENSOR_KEYS, to_si
+from delta_pin import to_si
+from delta_pin.robots import SENSOR_KEYS
 from identification.calibration_procedure import calibration_kinematics, campaign_planner, campaign_robot
 from identification.campaign_setup import paper_setup
 from identification.cli import DEMO_TRUTH

@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 
-from delta_pin import (
+from delta_pin import ClosedChainKinematics
+from delta_pin.robots import (
     DELTA_CALIBRATION_KEYS,
-    ClosedChainKinematics,
     DeltaGeometry,
     delta_closed_form_ik,
     delta_parameters,
@@ -54,7 +54,7 @@ def main() -> None:
     parser.add_argument("--poses", type=int, default=500)
     args = parser.parse_args()
     geometry = DeltaGeometry()
-    robot = load_robot()
+    robot = load_robot("delta4")
     kinematics = ClosedChainKinematics(robot, delta_parameters(robot))
     rng = np.random.default_rng(0)
 

@@ -27,9 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from delta_pin import ClosedChainKinematics, load_robot, robot_parameters
+from delta_pin import ClosedChainKinematics, robot_parameters
 from delta_pin.inverse_kinematics import solve_inverse_kinematics
-from delta_pin.linear_delta import LINEAR_DELTA_FACTOR_KEYS, LinearDeltaGeometry
+from delta_pin.robots import load_robot
+from delta_pin.robots.linear_delta import LINEAR_DELTA_FACTOR_KEYS, LinearDeltaGeometry
 
 GEOMETRY = LinearDeltaGeometry()
 D0, L0 = GEOMETRY.delta_radius, GEOMETRY.rod_length

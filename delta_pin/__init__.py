@@ -1,10 +1,16 @@
 """Robot models, loop closures, closed-chain kinematics and calibration parameters on Pinocchio.
 
+The core names no robot: it loads a URDF (loops declared in it or in a ``robot.yaml`` sidecar)
+or a :class:`BuiltinRobot` record. The built-in robots (the Delta 4, the linear delta printer,
+the hexapod) are :mod:`delta_pin.robots`, a client of this core.
+
 Lengths are in [m] and angles in [rad] throughout; parameter keys name their boundary unit
 (``_mm``, ``_deg``) and :func:`to_si` / :func:`from_si` convert.
 """
 
-from .builtin_robots import BUILTIN_ROBOTS, BuiltinRobot
+from typing import Any
+
+from . import _moved
 from .calibration_parameters import (
     BASE_KEYS,
     GROUPS,
@@ -20,11 +26,10 @@ from .calibration_parameters import (
     robot_parameter,
     robot_parameters,
     to_si,
+    unit_direction,
     unit_scale,
 )
 from .closed_chain import ClosedChainKinematics, FrameDerivatives, FrameDerivativesBatch, RowError
-from .delta_geometry import DeltaGeometry, delta_closed_form_ik, delta_urdf
-from .delta_parameters import DELTA_CALIBRATION_KEYS, OFFSET_KEYS, SENSOR_KEYS, delta_parameters
 from .errors import (
     ConvergenceError,
     DeltaPinError,
@@ -33,50 +38,37 @@ from .errors import (
     UnknownNameError,
     UnreachablePoseError,
 )
-from .hexapod import HexapodGeometry, hexapod_urdf
 from .inverse_kinematics import solve_inverse_kinematics, solve_pose_inverse_kinematics
-from .linear_delta import LinearDeltaGeometry, linear_delta_urdf
 from .loop_closure import LoopClosure
-from .robot_model import RobotModel, load_robot
+from .robot_model import BuiltinRobot, RobotModel, load_robot, load_robot_file
 from .sidecar_loops import Sidecar, read_sidecar
 
 __all__ = [
     "BASE_KEYS",
-    "BUILTIN_ROBOTS",
     "BuiltinRobot",
     "CalibrationParameter",
     "ClosedChainKinematics",
     "ConvergenceError",
-    "DELTA_CALIBRATION_KEYS",
-    "DeltaGeometry",
     "DeltaPinError",
     "FrameDerivatives",
     "FrameDerivativesBatch",
     "GROUPS",
-    "HexapodGeometry",
     "InvalidInputError",
-    "LinearDeltaGeometry",
     "LoopClosure",
     "ModelFileError",
-    "OFFSET_KEYS",
     "ParameterSet",
     "RobotModel",
     "RowError",
-    "SENSOR_KEYS",
     "Sidecar",
     "UnknownNameError",
     "UnreachablePoseError",
     "base_parameters",
-    "delta_closed_form_ik",
-    "delta_parameters",
-    "delta_urdf",
     "expand_keys",
     "from_si",
     "group_keys",
-    "hexapod_urdf",
     "joint_offset",
-    "linear_delta_urdf",
     "load_robot",
+    "load_robot_file",
     "offset_key",
     "placement_parameters",
     "read_sidecar",
@@ -85,5 +77,11 @@ __all__ = [
     "solve_inverse_kinematics",
     "solve_pose_inverse_kinematics",
     "to_si",
+    "unit_direction",
     "unit_scale",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    # the built-in robots' names, imported from here before they moved to delta_pin.robots
+    return _moved.moved_name(__name__, name)

@@ -43,6 +43,7 @@ __all__ = [
     "robot_parameter",
     "robot_parameters",
     "to_si",
+    "unit_direction",
     "unit_scale",
 ]
 
@@ -129,7 +130,13 @@ class CalibrationParameter:
         return unit_scale(self.key)
 
 
-def _unit(k: int, sign: float = 1.0) -> tuple[float, ...]:
+def unit_direction(k: int, sign: float = 1.0) -> tuple[float, ...]:
+    """The motion ``(v, w)`` of a placement along one of its six components.
+
+    Args:
+        k: Component: 0-2 the translation x, y, z; 3-5 the rotation about x, y, z.
+        sign: +1 or -1 (a key that grows along the negative axis).
+    """
     c = [0.0] * 6
     c[k] = sign
     return tuple(c)
@@ -141,7 +148,7 @@ def base_parameters(keys: Sequence[str] = BASE_KEYS) -> tuple[CalibrationParamet
     Args:
         keys: Names for ``d_x, d_y, d_z`` (mm) and ``delta_x, delta_y, delta_z`` (deg).
     """
-    return tuple(CalibrationParameter(key, "base", "", _unit(k)) for k, key in enumerate(keys))
+    return tuple(CalibrationParameter(key, "base", "", unit_direction(k)) for k, key in enumerate(keys))
 
 
 def placement_parameters(
@@ -149,7 +156,7 @@ def placement_parameters(
 ) -> tuple[CalibrationParameter, ...]:
     """Six parameters ``[d_x, d_y, d_z, delta_x, delta_y, delta_z]`` on one placement."""
     return tuple(
-        CalibrationParameter(key, target_kind, target_name, _unit(k)) for k, key in enumerate(keys)
+        CalibrationParameter(key, target_kind, target_name, unit_direction(k)) for k, key in enumerate(keys)
     )
 
 
@@ -180,7 +187,7 @@ def joint_offset(robot: RobotModel, key: str, joint: str) -> CalibrationParamete
     if axis < 3:
         rotation = robot.model.jointPlacements[jid].rotation
         return CalibrationParameter(key, "joint", joint, (*rotation[:, axis], 0.0, 0.0, 0.0))
-    return CalibrationParameter(key, "joint", joint, _unit(axis))
+    return CalibrationParameter(key, "joint", joint, unit_direction(axis))
 
 
 class ParameterSet:

@@ -1,19 +1,23 @@
-"""A robot as Pinocchio sees it: the open tree, its visual geometry, its loops and motors."""
+"""A robot as Pinocchio sees it: the open tree, its visual geometry, its loops and motors.
+
+The core loads a URDF file, or a :class:`BuiltinRobot` record (a robot whose URDF is written by
+code, with keys of its own); the built-in robots themselves live in :mod:`delta_pin.robots`.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import pinocchio as pin
 
-from .builtin_robots import BUILTIN_ROBOTS, builtin_robot
 from .errors import ModelFileError, UnknownNameError
 from .loop_closure import LoopClosure, parse_robot_extensions
 from .sidecar_loops import apply_sidecar, read_sidecar
 
-__all__ = ["BUILTIN_ROBOTS", "RobotModel", "load_robot"]
+__all__ = ["BuiltinRobot", "RobotModel", "load_robot", "load_robot_file"]
 
 
 @dataclass(frozen=True)
@@ -71,6 +75,28 @@ class RobotModel:
         return tuple(self.model.names[1:])
 
 
+@dataclass(frozen=True)
+class BuiltinRobot:
+    """A robot the loader knows by name.
+
+    Attributes:
+        name: The robot's name (``source`` of the models loaded from it).
+        description: One line for listings.
+        urdf: ``geometry record or None -> URDF text`` (loops and actuated joints declared).
+        parameters: ``RobotModel -> CalibrationParameter tuple``: the robot's own keys.
+        groups: ``(group, keys)`` pairs that replace or add parameter groups.
+        home: ``geometry record or None -> (joint, value) pairs`` (SI) near which the loops
+            close, for a robot whose zero configuration is not assembled.
+    """
+
+    name: str
+    description: str
+    urdf: Callable[[Any], str]
+    parameters: Callable[[Any], tuple]
+    groups: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    home: Callable[[Any], tuple] | None = None
+
+
 def _build(xml: str, source: str, free_flyer: bool, package_dirs: list[str]) -> RobotModel:
     loops, actuated = parse_robot_extensions(xml, source)
     try:
@@ -122,24 +148,26 @@ def _build(xml: str, source: str, free_flyer: bool, package_dirs: list[str]) -> 
     return robot
 
 
-def load_robot(
-    source: str | Path = BUILTIN_ROBOTS[0],
+def load_robot_file(
+    source: str | Path | BuiltinRobot,
     *,
     free_flyer: bool = True,
     geometry: Any = None,
     package_dirs: list[str] | None = None,
     loops: str | Path | None = None,
+    known_names: Sequence[str] = (),
 ) -> RobotModel:
-    """Load a built-in robot or a URDF file with loop closures.
+    """Load a URDF file with loop closures, or a built-in robot's record.
 
     Args:
-        source: A built-in name (``BUILTIN_ROBOTS``) or the path of a URDF file.
+        source: The path of a URDF file, or a :class:`BuiltinRobot`.
         free_flyer: Give the model a free-flyer root that carries the base placement.
         geometry: Dimensions for a built-in robot (its geometry record; default: nominal).
         package_dirs: Where ``package://`` mesh paths are resolved.
         loops: A ``robot.yaml`` sidecar (Gepetto's example-parallel-robots format) declaring
             the loops, the actuated joints and joint replacements of a URDF file without
             ``<loop_closure>`` elements; see :mod:`delta_pin.sidecar_loops`.
+        known_names: Robot names the caller also takes, listed when the file does not exist.
 
     Returns:
         The robot. Without ``<actuated_joint>`` elements, every joint but the root is actuated.
@@ -147,20 +175,18 @@ def load_robot(
     Raises:
         ModelFileError: Unreadable file, or a loop naming a frame the model lacks.
     """
-    if isinstance(source, str) and source in BUILTIN_ROBOTS:
+    if isinstance(source, BuiltinRobot):
         if loops is not None:
-            raise ModelFileError(f"{source}: a built-in robot declares its own loops; no sidecar")
-        builtin = builtin_robot(source)
-        robot = _build(builtin.urdf(geometry), source, free_flyer, package_dirs or [])
+            raise ModelFileError(f"{source.name}: a built-in robot declares its own loops; no sidecar")
+        robot = _build(source.urdf(geometry), source.name, free_flyer, package_dirs or [])
         return replace(
-            robot, named_parameters=tuple(builtin.parameters(robot)), groups=tuple(builtin.groups),
-            home=tuple(builtin.home(geometry)) if builtin.home is not None else (),
+            robot, named_parameters=tuple(source.parameters(robot)), groups=tuple(source.groups),
+            home=tuple(source.home(geometry)) if source.home is not None else (),
         )
     path = Path(source)
     if not path.is_file():
-        raise ModelFileError(
-            f"{path}: no such file (built-in robots: {', '.join(BUILTIN_ROBOTS)})"
-        )
+        names = f" (built-in robots: {', '.join(known_names)})" if known_names else ""
+        raise ModelFileError(f"{path}: no such file{names}")
     try:
         xml = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
@@ -170,3 +196,25 @@ def load_robot(
     # package://NAME/... resolves against a folder holding NAME: the file's and its ancestors'
     default_dirs = [str(folder) for folder in (path.parent, *path.parent.parents)]
     return _build(xml, str(path), free_flyer, package_dirs or default_dirs)
+
+
+def load_robot(
+    source: str | Path | BuiltinRobot,
+    *,
+    free_flyer: bool = True,
+    geometry: Any = None,
+    package_dirs: list[str] | None = None,
+    loops: str | Path | None = None,
+) -> RobotModel:
+    """Load a URDF file with loop closures, or a built-in robot's record.
+
+    The same as :func:`load_robot_file`. A name the core once knew (a built-in robot's) still loads,
+    with a :class:`DeprecationWarning`: names are :func:`delta_pin.robots.load_robot`'s.
+    """
+    if isinstance(source, str) and not Path(source).is_file():
+        from ._moved import former_builtin
+
+        source = former_builtin(source) or source
+    return load_robot_file(
+        source, free_flyer=free_flyer, geometry=geometry, package_dirs=package_dirs, loops=loops,
+    )

@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from delta_pin import DeltaGeometry, load_robot, to_si
+from delta_pin import to_si
+from delta_pin.robots import DeltaGeometry, load_robot
 from identification.calibration_procedure import calibration_kinematics
 from identification.calibration_report import WHOLE_ROBOT_VIEW_JS
 from identification.campaign_setup import paper_setup

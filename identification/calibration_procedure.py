@@ -18,9 +18,9 @@ import pinocchio as pin
 
 from delta_pin.calibration_parameters import ParameterSet, from_si, to_si, unit_scale
 from delta_pin.closed_chain import ClosedChainKinematics
-from delta_pin.delta_parameters import DELTA_CALIBRATION_KEYS, SENSOR_KEYS, delta_parameters
 from delta_pin.inverse_kinematics import solve_inverse_kinematics
 from delta_pin.robot_model import RobotModel
+from delta_pin.robots.delta4 import DELTA_CALIBRATION_KEYS, SENSOR_KEYS, delta_parameters
 
 from .campaign_files import EdgeReadings, PlaneReadings
 from .campaign_setup import CampaignSetup
@@ -656,8 +656,8 @@ def campaign_robot(setup: CampaignSetup) -> RobotModel:
     The built-in ``delta4`` is generated with that offset; a URDF file keeps its own laser
     frame, moved to the offset when it differs.
     """
-    from delta_pin.delta_geometry import DeltaGeometry
-    from delta_pin.robot_model import BUILTIN_ROBOTS, load_robot
+    from delta_pin.robots import BUILTIN_ROBOTS, load_robot
+    from delta_pin.robots.delta4 import DeltaGeometry
 
     if setup.robot in BUILTIN_ROBOTS:
         return load_robot(setup.robot, geometry=DeltaGeometry(sensor_offset=tuple(setup.sensor_offset)))
@@ -675,8 +675,8 @@ def campaign_planner(setup: CampaignSetup, robot: RobotModel, known: Mapping[str
     ``known`` may hold stage-1 values (tilt, height, offsets): stage 2's sweep is then
     commanded so the spot passes over the cylinders.
     """
-    from delta_pin.delta_geometry import DeltaGeometry
-    from delta_pin.robot_model import BUILTIN_ROBOTS
+    from delta_pin.robots import BUILTIN_ROBOTS
+    from delta_pin.robots.delta4 import DeltaGeometry
 
     from .protocols import DeltaCommandPlanner
 

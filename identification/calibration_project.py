@@ -26,16 +26,10 @@ from typing import Any
 
 import numpy as np
 
-from delta_pin import (
-    ClosedChainKinematics,
-    DeltaPinError,
-    RobotModel,
-    load_robot,
-    robot_parameters,
-    unit_scale,
-)
+from delta_pin import ClosedChainKinematics, DeltaPinError, RobotModel, robot_parameters, unit_scale
 from delta_pin.calibration_parameters import GROUPS, expand_keys
 from delta_pin.closed_chain import RowError
+from delta_pin.robots import load_robot
 
 from .errors import InputFileError, SetupError, SolverError, UnobservableError
 from .least_squares_fit import FitResult, fit
@@ -221,7 +215,7 @@ def load_project(path: str | PathLike[str]) -> CalibrationProject:
 
 
 def _read_robot(reader: _Reader, table: Any, folder: Path) -> tuple[RobotModel, np.ndarray]:
-    from delta_pin.builtin_robots import BUILTIN_ROBOTS
+    from delta_pin.robots.registry import BUILTIN_ROBOTS
 
     reader.table(table, "robot", _ROBOT_KEYS)
     if "model" not in table:

@@ -16,7 +16,7 @@ from os import PathLike
 from pathlib import Path
 from typing import Any
 
-from delta_pin.robot_model import BUILTIN_ROBOTS
+from delta_pin.robots import BUILTIN_ROBOTS
 
 from .campaign_files import read_text, write_text_atomic
 from .errors import IdentificationError, InputFileError, SetupError

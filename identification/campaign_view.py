@@ -32,8 +32,9 @@ from pathlib import Path
 import numpy as np
 
 import viz
-from delta_pin import SENSOR_KEYS, ClosedChainKinematics, RobotModel, load_robot, to_si
-from delta_pin.delta_parameters import DELTA_CALIBRATION_KEYS
+from delta_pin import ClosedChainKinematics, RobotModel, to_si
+from delta_pin.robots import SENSOR_KEYS, load_robot
+from delta_pin.robots.delta4 import DELTA_CALIBRATION_KEYS
 
 from .calibration_procedure import IterationState, calibration_kinematics
 from .campaign_files import EdgeReadings, PlaneReadings, read_edges_csv, read_parameters_json, read_plane_csv

@@ -75,7 +75,7 @@ class _Progress:
 
 
 def _keys():
-    from delta_pin.delta_parameters import DELTA_CALIBRATION_KEYS, SENSOR_KEYS
+    from delta_pin.robots.delta4 import DELTA_CALIBRATION_KEYS, SENSOR_KEYS
 
     return DELTA_CALIBRATION_KEYS, SENSOR_KEYS
 
@@ -483,7 +483,7 @@ def _cmd_fk(args) -> int:
 
 
 def _cmd_ik(args) -> int:
-    from delta_pin.delta_geometry import DeltaGeometry, delta_closed_form_ik
+    from delta_pin.robots.delta4 import DeltaGeometry, delta_closed_form_ik
 
     from .calibration_procedure import compensated_commands
 

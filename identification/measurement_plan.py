@@ -23,8 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from delta_pin import DeltaGeometry, delta_closed_form_ik, unit_scale
+from delta_pin import unit_scale
 from delta_pin.errors import DeltaPinError
+from delta_pin.robots import DeltaGeometry, delta_closed_form_ik
 
 from .campaign_setup import CampaignSetup, Cylinder, SweepPlan, write_setup
 from .cramer_rao import Observability, edge_stage_bound, observability, plane_stage_design

@@ -15,7 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
-from delta_pin.delta_geometry import DeltaGeometry, delta_closed_form_ik, delta_closed_form_ik_many
+from delta_pin.robots.delta4 import DeltaGeometry, delta_closed_form_ik, delta_closed_form_ik_many
 
 from .campaign_setup import GridPlan, SweepPlan
 

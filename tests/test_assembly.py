@@ -13,9 +13,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from delta_pin import ClosedChainKinematics, ConvergenceError, UnreachablePoseError, load_robot
+from delta_pin import ClosedChainKinematics, ConvergenceError, UnreachablePoseError
 from delta_pin.inverse_kinematics import solve_pose_inverse_kinematics
 from delta_pin.loop_assembly import min_norm_solve, system_rank
+from delta_pin.robots import load_robot
 
 DATA = Path(__file__).parent / "data"
 

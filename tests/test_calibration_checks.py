@@ -16,7 +16,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from delta_pin import ClosedChainKinematics, load_robot, robot_parameters
+from delta_pin import ClosedChainKinematics, robot_parameters
+from delta_pin.robots import load_robot
 from identification.calibration_project import CalibrationProblem
 from identification.cli import main
 from identification.measurement_files import MeasurementData

@@ -19,7 +19,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from delta_pin import load_robot
+from delta_pin.robots import load_robot
 from identification.calibration_project import load_project
 from identification.cli import main
 from identification.errors import SetupError

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from delta_pin import BASE_KEYS, OFFSET_KEYS, SENSOR_KEYS
+from delta_pin import BASE_KEYS
+from delta_pin.robots import OFFSET_KEYS, SENSOR_KEYS
 from identification.campaign_files import (
     EdgeReadings,
     PlaneReadings,

@@ -15,7 +15,8 @@ from conftest import CHROMIUM_FLAGS, chromium_executable, count_colour, require,
 require("meshcat")
 
 import viz  # noqa: E402
-from delta_pin import load_robot, to_si  # noqa: E402
+from delta_pin import to_si  # noqa: E402
+from delta_pin.robots import load_robot  # noqa: E402
 from identification import campaign_view as cv  # noqa: E402
 from identification.calibration_procedure import calibrate, calibration_kinematics  # noqa: E402
 from identification.campaign_files import write_edges_csv, write_json, write_plane_csv  # noqa: E402

@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from delta_pin import DELTA_CALIBRATION_KEYS, ClosedChainKinematics, load_robot, to_si
+from delta_pin import ClosedChainKinematics, to_si
+from delta_pin.robots import DELTA_CALIBRATION_KEYS, load_robot
 from identification.calibration_procedure import calibration_kinematics, campaign_robot
 from identification.campaign_files import write_json
 from identification.campaign_setup import paper_setup, write_setup

@@ -12,17 +12,14 @@ import pytest
 from conftest import rot_x, rot_y, rot_z
 from delta_pin import (
     ClosedChainKinematics,
-    DeltaGeometry,
     InvalidInputError,
     UnknownNameError,
     UnreachablePoseError,
     base_parameters,
-    delta_closed_form_ik,
-    delta_parameters,
     joint_offset,
-    load_robot,
     solve_inverse_kinematics,
 )
+from delta_pin.robots import DeltaGeometry, delta_closed_form_ik, delta_parameters, load_robot
 
 AZIMUTHS = np.radians([0.0, 120.0, 240.0])
 GRID = list(itertools.product(np.radians(np.linspace(-30.0, 80.0, 5)), repeat=3))
@@ -61,7 +58,7 @@ NOMINAL_LEGS = dict(base_r=[0.2] * 3, arm=[0.3] * 3, forearm=[0.7] * 3, plate_r=
 
 @pytest.fixture(scope="module")
 def delta():
-    robot = load_robot()
+    robot = load_robot("delta4")
     return ClosedChainKinematics(robot, delta_parameters(robot))
 
 
@@ -83,7 +80,7 @@ def test_plate_matches_three_spheres_with_joint_offsets(delta):
 
 
 def test_plate_and_laser_under_base_and_sensor_errors():
-    robot = load_robot()
+    robot = load_robot("delta4")
     base_position = np.array([0.1, -0.2, 1.5])
     kinematics = ClosedChainKinematics(robot, delta_parameters(robot), base_position=base_position)
     base = dict(d_x_mm=1.2, d_y_mm=-0.8, d_z_mm=2.0, delta_x_deg=0.3, delta_y_deg=-0.5,
@@ -172,7 +169,7 @@ def test_fk_of_ik_is_the_target_numerical_and_closed_form(delta):
 
 
 def test_ik_of_the_laser_under_parameters():
-    robot = load_robot()
+    robot = load_robot("delta4")
     kinematics = ClosedChainKinematics(robot, delta_parameters(robot))
     kinematics.set_parameters({"delta_x_deg": 0.01, "d_z_mm": 0.003, "theta1_off_deg": -0.02,
                                "sensor_d_y_mm": 0.002})

@@ -12,13 +12,8 @@ import pytest
 import yourdfpy
 
 import delta_pin
-from delta_pin import (
-    ClosedChainKinematics,
-    DeltaGeometry,
-    ModelFileError,
-    delta_urdf,
-    load_robot,
-)
+from delta_pin import ClosedChainKinematics, ModelFileError
+from delta_pin.robots import DeltaGeometry, delta_urdf, load_robot
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -42,7 +37,7 @@ def test_checked_in_urdf_equals_generator_output(tmp_path):
 
 
 def test_home_plate_height_matches_spec():
-    kinematics = ClosedChainKinematics(load_robot())
+    kinematics = ClosedChainKinematics(load_robot("delta4"))
     kinematics.solve([0.0, 0.0, 0.0, 0.0])
     p_plate = kinematics.frame_placement("plate").translation
     np.testing.assert_allclose(p_plate * 1e3, [0.0, 0.0, -536.190], atol=1e-3)
@@ -51,7 +46,7 @@ def test_home_plate_height_matches_spec():
 
 
 def test_pinocchio_and_yourdfpy_agree_on_the_open_tree(tmp_path):
-    robot = load_robot(free_flyer=False)
+    robot = load_robot("delta4", free_flyer=False)
     path = tmp_path / "delta4.urdf"
     path.write_text(robot.urdf, encoding="utf-8")
     reference = yourdfpy.URDF.load(str(path), load_meshes=False, build_scene_graph=True)

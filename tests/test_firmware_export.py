@@ -287,7 +287,8 @@ def round_trip_errors(firmware: str, p: dict, rng: np.random.Generator, origin=n
 
 def test_spec_probe_agrees_with_the_builtin_linear_delta():
     """The closed form above is the built-in model's: its readings put the effector on the bed."""
-    from delta_pin import ClosedChainKinematics, load_robot, robot_parameters
+    from delta_pin import ClosedChainKinematics, robot_parameters
+    from delta_pin.robots import load_robot
 
     rng = np.random.default_rng(2)
     p = random_parameters(rng, tilt=True, unequal_radii=True)

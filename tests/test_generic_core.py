@@ -17,7 +17,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from delta_pin import ClosedChainKinematics, load_robot, robot_parameters, to_si, unit_scale
+from delta_pin import ClosedChainKinematics, robot_parameters, to_si, unit_scale
+from delta_pin.robots import load_robot
 from identification.calibration_project import CalibrationProblem
 from identification.errors import UnobservableError
 from identification.measurement_files import MeasurementData
@@ -395,7 +396,7 @@ def test_a_prior_holds_a_weak_key_and_shows_as_such(ur5, ur5_urdf):
 
 def test_batched_derivatives_equal_one_solve_at_a_time_through_the_loops():
     """The Delta 4 (three point loops): the batched pass against solve + frame_derivatives per row."""
-    from delta_pin import DELTA_CALIBRATION_KEYS, SENSOR_KEYS
+    from delta_pin.robots import DELTA_CALIBRATION_KEYS, SENSOR_KEYS
 
     robot = load_robot("delta4")
     keys = (*DELTA_CALIBRATION_KEYS, *SENSOR_KEYS, "arm1_length_mm", "forearm2_length_mm")

@@ -14,15 +14,14 @@ import pinocchio as pin
 import pytest
 
 from delta_pin import (
-    SENSOR_KEYS,
     ClosedChainKinematics,
     ParameterSet,
     base_parameters,
     joint_offset,
-    load_robot,
     placement_parameters,
     to_si,
 )
+from delta_pin.robots import SENSOR_KEYS, load_robot
 from identification.errors import SolverError
 from identification.laser_measurements import LaserSensor, plane_distance
 from identification.plane_stage import PlaneStage, PlaneVisitData

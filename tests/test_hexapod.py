@@ -8,8 +8,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from delta_pin import ClosedChainKinematics, load_robot, robot_parameters
+from delta_pin import ClosedChainKinematics, robot_parameters
 from delta_pin.inverse_kinematics import solve_pose_inverse_kinematics
+from delta_pin.robots import load_robot
 
 LEGS = range(1, 7)
 B_AZIMUTHS = np.radians([15, 105, 135, 225, 255, 345])

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from conftest import simulate_campaign, small_setup
-from delta_pin import DELTA_CALIBRATION_KEYS, ClosedChainKinematics, load_robot, to_si
+from delta_pin import ClosedChainKinematics, to_si
 from delta_pin.calibrated_urdf import calibrated_urdf
+from delta_pin.robots import DELTA_CALIBRATION_KEYS, load_robot
 from identification.calibration_procedure import (
     calibrate,
     calibration_kinematics,

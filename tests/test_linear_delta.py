@@ -8,7 +8,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from delta_pin import ClosedChainKinematics, load_robot, robot_parameters, solve_inverse_kinematics
+from delta_pin import ClosedChainKinematics, robot_parameters, solve_inverse_kinematics
+from delta_pin.robots import load_robot
 
 R, E, L = 0.140, 0.035, 0.215
 D = R - E

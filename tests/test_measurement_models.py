@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from conftest import rot_x, rot_y, rot_z
-from delta_pin import DELTA_CALIBRATION_KEYS, SENSOR_KEYS, to_si
+from delta_pin import to_si
+from delta_pin.robots import DELTA_CALIBRATION_KEYS, SENSOR_KEYS
 from identification.calibration_procedure import calibration_kinematics, campaign_robot
 from identification.campaign_setup import paper_setup
 from identification.laser_measurements import LaserSensor, edge_residual, plane_distance

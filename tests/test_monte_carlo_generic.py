@@ -24,7 +24,8 @@ import math
 import numpy as np
 import pytest
 
-from delta_pin import ClosedChainKinematics, load_robot, robot_parameters, to_si, unit_scale
+from delta_pin import ClosedChainKinematics, robot_parameters, to_si, unit_scale
+from delta_pin.robots import load_robot
 from identification.calibration_project import CalibrationProblem
 from identification.measurement_files import MeasurementData
 from identification.measurements import ContactMeasurement, DistanceMeasurement, PointMeasurement

@@ -6,17 +6,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from delta_pin import (
-    DELTA_CALIBRATION_KEYS,
-    OFFSET_KEYS,
-    ClosedChainKinematics,
-    ParameterSet,
-    UnknownNameError,
-    delta_parameters,
-    from_si,
-    load_robot,
-    to_si,
-)
+from delta_pin import ClosedChainKinematics, ParameterSet, UnknownNameError, from_si, to_si
+from delta_pin.robots import DELTA_CALIBRATION_KEYS, OFFSET_KEYS, delta_parameters, load_robot
 
 READINGS = [
     np.radians([0.0, 0.0, 0.0, 0.0]),
@@ -28,7 +19,7 @@ STEP = 1e-5  # [m] or [rad]: central differences, error ~ STEP^2 against Newton'
 
 @pytest.fixture(scope="module")
 def delta():
-    robot = load_robot()
+    robot = load_robot("delta4")
     kinematics = ClosedChainKinematics(robot, delta_parameters(robot), tolerance=1e-14)
     return kinematics
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from delta_pin import to_si
-from delta_pin.delta_geometry import DeltaGeometry, delta_closed_form_ik
+from delta_pin.robots.delta4 import DeltaGeometry, delta_closed_form_ik
 from identification.calibration_procedure import calibration_kinematics, campaign_planner, campaign_robot
 from identification.campaign_setup import load_setup, paper_setup
 from identification.cli import main

@@ -11,7 +11,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from delta_pin import ClosedChainKinematics, load_robot, robot_parameters
+from delta_pin import ClosedChainKinematics, robot_parameters
+from delta_pin.robots import load_robot
 from identification.calibration_project import CalibrationProblem, load_project
 from identification.errors import SetupError
 from identification.measurement_files import MeasurementData, render_measurement_csv

@@ -15,7 +15,8 @@ import pinocchio as pin
 import pytest
 import yaml
 
-from delta_pin import ClosedChainKinematics, ModelFileError, load_robot, robot_parameters
+from delta_pin import ClosedChainKinematics, ModelFileError, robot_parameters
+from delta_pin.robots import load_robot
 
 DATA = Path(__file__).parent / "data"
 ROBOTS = ("5bar_linkage_iso3d", "robot_delta", "cassie_like", "digit_like_2legs")

@@ -26,8 +26,9 @@ import pinocchio as pin
 import pytest
 
 from conftest import simulate_campaign, small_setup
-from delta_pin import ClosedChainKinematics, load_robot, to_si, unit_scale
+from delta_pin import ClosedChainKinematics, to_si, unit_scale
 from delta_pin.calibrated_urdf import calibrated_urdf
+from delta_pin.robots import load_robot
 from identification.calibration_procedure import calibrate, calibration_kinematics
 from identification.campaign_files import PlaneReadings
 from identification.edge_stage import EDGE_KEYS, EdgeStage

@@ -14,7 +14,8 @@ import pinocchio as pin
 import pytest
 from scipy.linalg.lapack import dgetrf
 
-from delta_pin import ClosedChainKinematics, RowError, load_robot, robot_parameters, to_si
+from delta_pin import ClosedChainKinematics, RowError, robot_parameters, to_si
+from delta_pin.robots import load_robot
 from delta_pin.tree_batch import TreeBatch, log3_many, pivot_ratios
 
 

@@ -9,7 +9,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from delta_pin import DeltaGeometry, delta_urdf
+from delta_pin.robots import DeltaGeometry, delta_urdf
 
 DEFAULT_OUTPUT = Path(__file__).with_name("delta4.urdf")
 

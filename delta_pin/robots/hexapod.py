@@ -29,10 +29,10 @@ import numpy as np
 import pinocchio as pin
 from lxml import etree
 
-from .calibration_parameters import CalibrationParameter, joint_offset
-from .delta_geometry import _joint, _link, _visual
-from .errors import InvalidInputError
-from .robot_model import RobotModel
+from ..calibration_parameters import CalibrationParameter, joint_offset, unit_direction
+from ..errors import InvalidInputError
+from ..robot_model import RobotModel
+from .urdf_writer import add_joint, add_link, add_visual
 
 __all__ = ["HexapodGeometry", "hexapod_home", "hexapod_named_parameters", "hexapod_urdf"]
 
@@ -117,34 +117,34 @@ def hexapod_urdf(geometry: HexapodGeometry = HexapodGeometry()) -> str:
         f"{g.platform_radius} m, home height {g.home_height} m. The loops are closed by the "
         "<loop_closure> elements; the leg readings are the leg lengths. "
     ))
-    base = _link(robot, "base", mass=5.0)
-    _visual(base, "cylinder", {"radius": g.base_radius * 1.1, "length": 0.01},
+    base = add_link(robot, "base", mass=5.0)
+    add_visual(base, "cylinder", {"radius": g.base_radius * 1.1, "length": 0.01},
             xyz=(0, 0, -0.005), rgba=_GREY)
     for i in _LEGS:
         rotation = _leg_rotation(g.home_leg(i))
         rpy = pin.rpy.matrixToRpy(rotation)
-        _link(robot, f"leg_{i}_cross", mass=0.0)
-        _joint(robot, f"base_joint_{i}_a", "revolute", "base", f"leg_{i}_cross",
+        add_link(robot, f"leg_{i}_cross", mass=0.0)
+        add_joint(robot, f"base_joint_{i}_a", "revolute", "base", f"leg_{i}_cross",
                xyz=g.base_joint(i), rpy=rpy, axis=(1, 0, 0), limits=(-1.5, 1.5))
-        lower = _link(robot, f"leg_{i}_lower", mass=0.3)
-        _visual(lower, "cylinder", {"radius": 0.012, "length": 0.15}, xyz=(0, 0, 0.075),
+        lower = add_link(robot, f"leg_{i}_lower", mass=0.3)
+        add_visual(lower, "cylinder", {"radius": 0.012, "length": 0.15}, xyz=(0, 0, 0.075),
                 material=f"leg_{i}_lower_color", rgba=_LEG)
-        _joint(robot, f"base_joint_{i}_b", "revolute", f"leg_{i}_cross", f"leg_{i}_lower",
+        add_joint(robot, f"base_joint_{i}_b", "revolute", f"leg_{i}_cross", f"leg_{i}_lower",
                axis=(0, 1, 0), limits=(-1.5, 1.5))
-        upper = _link(robot, f"leg_{i}_upper", mass=0.2)
-        _visual(upper, "cylinder", {"radius": 0.007, "length": 0.15}, xyz=(0, 0, -0.075),
+        upper = add_link(robot, f"leg_{i}_upper", mass=0.2)
+        add_visual(upper, "cylinder", {"radius": 0.007, "length": 0.15}, xyz=(0, 0, -0.075),
                 material=f"leg_{i}_upper_color", rgba=_ROD)
-        _joint(robot, f"leg_{i}", "prismatic", f"leg_{i}_lower", f"leg_{i}_upper",
+        add_joint(robot, f"leg_{i}", "prismatic", f"leg_{i}_lower", f"leg_{i}_upper",
                axis=(0, 0, 1), limits=g.leg_range)
         parent = f"leg_{i}_upper"
         for axis, vector in (("x", (1, 0, 0)), ("y", (0, 1, 0)), ("z", (0, 0, 1))):
             child = f"leg_{i}_top_{axis}"
-            _link(robot, child, mass=0.0)
-            _joint(robot, f"top_joint_{i}_{axis}", "revolute", parent, child, axis=vector,
+            add_link(robot, child, mass=0.0)
+            add_joint(robot, f"top_joint_{i}_{axis}", "revolute", parent, child, axis=vector,
                    limits=(-1.5, 1.5))
             parent = child
-        _link(robot, f"leg_end_{i}", mass=0.0)
-        _joint(robot, f"leg_end_{i}_mount", "fixed", parent, f"leg_end_{i}",
+        add_link(robot, f"leg_end_{i}", mass=0.0)
+        add_joint(robot, f"leg_end_{i}_mount", "fixed", parent, f"leg_end_{i}",
                rpy=pin.rpy.matrixToRpy(rotation.T))
     span = 2.0 * g.leg_range[1]
     chain = (
@@ -155,17 +155,17 @@ def hexapod_urdf(geometry: HexapodGeometry = HexapodGeometry()) -> str:
     parent = "base"
     for n, (name, kind, axis) in enumerate(chain):
         child = "platform" if n == len(chain) - 1 else f"{name}_slide"
-        link = _link(robot, child, mass=1.0 if child == "platform" else 0.0)
+        link = add_link(robot, child, mass=1.0 if child == "platform" else 0.0)
         if child == "platform":
-            _visual(link, "cylinder", {"radius": g.platform_radius * 1.15, "length": 0.012},
+            add_visual(link, "cylinder", {"radius": g.platform_radius * 1.15, "length": 0.012},
                     rgba=_PLATFORM)
         limits = (-span, span) if kind == "prismatic" else (-1.2, 1.2)
-        _joint(robot, name, kind, parent, child, axis=axis, limits=limits,
+        add_joint(robot, name, kind, parent, child, axis=axis, limits=limits,
                xyz=(0, 0, g.home_height) if n == 0 else (0, 0, 0))
         parent = child
     for i in _LEGS:
-        _link(robot, f"platform_joint_{i}", mass=0.0)
-        _joint(robot, f"platform_joint_{i}_mount", "fixed", "platform", f"platform_joint_{i}",
+        add_link(robot, f"platform_joint_{i}", mass=0.0)
+        add_joint(robot, f"platform_joint_{i}_mount", "fixed", "platform", f"platform_joint_{i}",
                xyz=g.platform_joint(i))
     for i in _LEGS:
         etree.SubElement(robot, "loop_closure", name=f"leg_{i}", type="frame",
@@ -181,24 +181,18 @@ def hexapod_home(geometry: HexapodGeometry = HexapodGeometry()) -> tuple[tuple[s
     return tuple((f"leg_{i}", float(np.linalg.norm(geometry.home_leg(i)))) for i in _LEGS)
 
 
-def _unit(k: int) -> tuple[float, ...]:
-    c = [0.0] * 6
-    c[k] = 1.0
-    return tuple(c)
-
-
 def hexapod_named_parameters(robot: RobotModel) -> tuple[CalibrationParameter, ...]:
     """The hexapod's 42 keys: leg offsets, base joint and platform joint positions."""
     params = [joint_offset(robot, f"leg_{i}_off_mm", f"leg_{i}") for i in _LEGS]
     for i in _LEGS:
         params += [
-            CalibrationParameter(f"base_joint_{i}_{axis}", "joint", f"base_joint_{i}_a", _unit(k))
+            CalibrationParameter(f"base_joint_{i}_{axis}", "joint", f"base_joint_{i}_a", unit_direction(k))
             for k, axis in enumerate(_AXES)
         ]
     for i in _LEGS:
         params += [
             CalibrationParameter(f"platform_joint_{i}_{axis}", "frame", f"platform_joint_{i}",
-                                 _unit(k))
+                                 unit_direction(k))
             for k, axis in enumerate(_AXES)
         ]
     return tuple(params)

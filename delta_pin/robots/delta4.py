@@ -25,9 +25,27 @@ from dataclasses import dataclass, field
 import numpy as np
 from lxml import etree
 
-from .errors import InvalidInputError, UnreachablePoseError
+from ..calibration_parameters import (
+    CalibrationParameter,
+    base_parameters,
+    joint_offset,
+    placement_parameters,
+    unit_direction,
+)
+from ..errors import InvalidInputError, UnreachablePoseError
+from ..robot_model import RobotModel
+from .urdf_writer import add_joint, add_link, add_material, add_visual, fmt
 
-__all__ = ["DeltaGeometry", "delta_closed_form_ik", "delta_urdf"]
+__all__ = [
+    "DELTA_CALIBRATION_KEYS",
+    "DeltaGeometry",
+    "OFFSET_KEYS",
+    "SENSOR_KEYS",
+    "delta_closed_form_ik",
+    "delta_named_parameters",
+    "delta_parameters",
+    "delta_urdf",
+]
 
 
 @dataclass(frozen=True)
@@ -86,68 +104,6 @@ class DeltaGeometry:
         return math.atan2(reach, -self.home_height)
 
 
-def _fmt(values) -> str:
-    return " ".join(f"{float(v):.12g}" for v in values)
-
-
-def _material(parent: etree._Element, name: str, rgba: tuple[float, ...]) -> None:
-    material = etree.SubElement(parent, "material", name=name)
-    etree.SubElement(material, "color", rgba=_fmt(rgba))
-
-
-def _visual(
-    link: etree._Element,
-    shape: str,
-    size: dict[str, float],
-    xyz=(0.0, 0.0, 0.0),
-    rpy=(0.0, 0.0, 0.0),
-    material: str = "",
-    rgba: tuple[float, ...] = (0.7, 0.7, 0.7, 1.0),
-) -> None:
-    visual = etree.SubElement(link, "visual")
-    etree.SubElement(visual, "origin", xyz=_fmt(xyz), rpy=_fmt(rpy))
-    geometry = etree.SubElement(visual, "geometry")
-    etree.SubElement(geometry, shape, {k: f"{v:.12g}" for k, v in size.items()})
-    _material(visual, material or f"{link.get('name')}_color", rgba)
-
-
-def _link(robot: etree._Element, name: str, mass: float = 0.1) -> etree._Element:
-    link = etree.SubElement(robot, "link", name=name)
-    inertial = etree.SubElement(link, "inertial")
-    etree.SubElement(inertial, "origin", xyz="0 0 0", rpy="0 0 0")
-    etree.SubElement(inertial, "mass", value=f"{mass:.6g}")
-    inertia = 1e-4 * mass
-    etree.SubElement(
-        inertial, "inertia",
-        ixx=f"{inertia:.6g}", ixy="0", ixz="0", iyy=f"{inertia:.6g}", iyz="0", izz=f"{inertia:.6g}",
-    )
-    return link
-
-
-def _joint(
-    robot: etree._Element,
-    name: str,
-    kind: str,
-    parent: str,
-    child: str,
-    xyz=(0.0, 0.0, 0.0),
-    rpy=(0.0, 0.0, 0.0),
-    axis=None,
-    limits: tuple[float, float] | None = None,
-) -> None:
-    joint = etree.SubElement(robot, "joint", name=name, type=kind)
-    etree.SubElement(joint, "origin", xyz=_fmt(xyz), rpy=_fmt(rpy))
-    etree.SubElement(joint, "parent", link=parent)
-    etree.SubElement(joint, "child", link=child)
-    if axis is not None:
-        etree.SubElement(joint, "axis", xyz=_fmt(axis))
-    if limits is not None:
-        etree.SubElement(
-            joint, "limit",
-            lower=f"{limits[0]:.12g}", upper=f"{limits[1]:.12g}", effort="100", velocity="10",
-        )
-
-
 _GREY = (0.6, 0.6, 0.65, 1.0)
 _ORANGE = (0.95, 0.55, 0.1, 1.0)
 _ROD = (0.85, 0.85, 0.85, 1.0)
@@ -172,67 +128,67 @@ def delta_urdf(geometry: DeltaGeometry = DeltaGeometry()) -> str:
         f"LA={g.arm_length} m, LB={g.forearm_length} m, r={g.plate_radius} m. "
         "An open tree; the loops are closed by the <loop_closure> elements at the end. "
     ))
-    base = _link(robot, "base", mass=5.0)
-    _visual(base, "cylinder", {"radius": g.base_radius * 1.15, "length": 0.02},
+    base = add_link(robot, "base", mass=5.0)
+    add_visual(base, "cylinder", {"radius": g.base_radius * 1.15, "length": 0.02},
             xyz=(0, 0, 0.01), rgba=_GREY)
 
     pitch = g.home_elbow_pitch
     rod_offset = 0.5 * g.parallelogram_width
     for i, phi in enumerate(g.motor_azimuths, start=1):
         c, s = math.cos(phi), math.sin(phi)
-        arm = _link(robot, f"arm_{i}", mass=0.5)
-        _visual(arm, "cylinder", {"radius": 0.04, "length": 0.06},
+        arm = add_link(robot, f"arm_{i}", mass=0.5)
+        add_visual(arm, "cylinder", {"radius": 0.04, "length": 0.06},
                 rpy=(math.pi / 2, 0, 0), material=f"motor_{i}_color", rgba=_DARK)
-        _visual(arm, "cylinder", {"radius": 0.015, "length": g.arm_length},
+        add_visual(arm, "cylinder", {"radius": 0.015, "length": g.arm_length},
                 xyz=(g.arm_length / 2, 0, 0), rpy=(0, math.pi / 2, 0), rgba=_ORANGE)
-        _joint(robot, f"motor_{i}", "revolute", "base", f"arm_{i}",
+        add_joint(robot, f"motor_{i}", "revolute", "base", f"arm_{i}",
                xyz=(g.base_radius * c, g.base_radius * s, 0.0), rpy=(0, 0, phi),
                axis=(0, 1, 0), limits=g.motor_limits)
-        _link(robot, f"elbow_cross_{i}", mass=0.01)
-        _joint(robot, f"elbow_a_{i}", "revolute", f"arm_{i}", f"elbow_cross_{i}",
+        add_link(robot, f"elbow_cross_{i}", mass=0.01)
+        add_joint(robot, f"elbow_a_{i}", "revolute", f"arm_{i}", f"elbow_cross_{i}",
                xyz=(g.arm_length, 0, 0), rpy=(0, pitch, 0), axis=(0, 1, 0),
                limits=(-g.elbow_limit, g.elbow_limit))
-        forearm = _link(robot, f"forearm_{i}", mass=0.2)
+        forearm = add_link(robot, f"forearm_{i}", mass=0.2)
         for side in (-1.0, 1.0):
-            _visual(forearm, "cylinder", {"radius": 0.006, "length": g.forearm_length},
+            add_visual(forearm, "cylinder", {"radius": 0.006, "length": g.forearm_length},
                     xyz=(0, side * rod_offset, -g.forearm_length / 2),
                     material=f"forearm_{i}_color", rgba=_ROD)
-        _joint(robot, f"elbow_b_{i}", "revolute", f"elbow_cross_{i}", f"forearm_{i}",
+        add_joint(robot, f"elbow_b_{i}", "revolute", f"elbow_cross_{i}", f"forearm_{i}",
                axis=(1, 0, 0), limits=(-g.elbow_limit, g.elbow_limit))
-        _link(robot, f"rod_end_{i}", mass=0.01)
-        _joint(robot, f"rod_end_{i}_mount", "fixed", f"forearm_{i}", f"rod_end_{i}",
+        add_link(robot, f"rod_end_{i}", mass=0.01)
+        add_joint(robot, f"rod_end_{i}_mount", "fixed", f"forearm_{i}", f"rod_end_{i}",
                xyz=(0, 0, -g.forearm_length))
 
     slide_range = 2.0 * g.forearm_length
-    _link(robot, "plate_slide_x", mass=0.0)
-    _joint(robot, "plate_x", "prismatic", "base", "plate_slide_x",
+    add_link(robot, "plate_slide_x", mass=0.0)
+    add_joint(robot, "plate_x", "prismatic", "base", "plate_slide_x",
            xyz=(0, 0, g.home_height), axis=(1, 0, 0), limits=(-slide_range, slide_range))
-    _link(robot, "plate_slide_y", mass=0.0)
-    _joint(robot, "plate_y", "prismatic", "plate_slide_x", "plate_slide_y",
+    add_link(robot, "plate_slide_y", mass=0.0)
+    add_joint(robot, "plate_y", "prismatic", "plate_slide_x", "plate_slide_y",
            axis=(0, 1, 0), limits=(-slide_range, slide_range))
-    plate = _link(robot, "plate", mass=0.5)
-    _visual(plate, "cylinder", {"radius": g.plate_radius * 1.2, "length": 0.015}, rgba=_BLUE)
-    _joint(robot, "plate_z", "prismatic", "plate_slide_y", "plate",
+    plate = add_link(robot, "plate", mass=0.5)
+    add_visual(plate, "cylinder", {"radius": g.plate_radius * 1.2, "length": 0.015}, rgba=_BLUE)
+    add_joint(robot, "plate_z", "prismatic", "plate_slide_y", "plate",
            axis=(0, 0, 1), limits=(-slide_range, slide_range))
     for i, phi in enumerate(g.motor_azimuths, start=1):
         c, s = math.cos(phi), math.sin(phi)
-        attach = _link(robot, f"plate_joint_{i}", mass=0.0)
-        _visual(attach, "sphere", {"radius": 0.012}, rgba=_DARK)
-        _joint(robot, f"plate_joint_{i}_mount", "fixed", "plate", f"plate_joint_{i}",
+        attach = add_link(robot, f"plate_joint_{i}", mass=0.0)
+        add_visual(attach, "sphere", {"radius": 0.012}, rgba=_DARK)
+        add_joint(robot, f"plate_joint_{i}_mount", "fixed", "plate", f"plate_joint_{i}",
                xyz=(g.plate_radius * c, g.plate_radius * s, 0.0), rpy=(0, 0, phi))
 
-    effector = _link(robot, "end_effector", mass=0.2)
-    _visual(effector, "cylinder", {"radius": 0.012, "length": -g.sensor_offset[2] * 0.6},
+    effector = add_link(robot, "end_effector", mass=0.2)
+    add_visual(effector, "cylinder", {"radius": 0.012, "length": -g.sensor_offset[2] * 0.6},
             xyz=(0, 0, g.sensor_offset[2] * 0.3), rgba=_DARK)
-    _joint(robot, "axis4", "revolute", "plate", "end_effector", axis=(0, 0, 1),
+    add_joint(robot, "axis4", "revolute", "plate", "end_effector", axis=(0, 0, 1),
            limits=(-2.0 * math.pi, 2.0 * math.pi))
-    laser = _link(robot, "laser", mass=0.05)
+    laser = add_link(robot, "laser", mass=0.05)
     visual = etree.SubElement(laser, "visual")
-    etree.SubElement(visual, "origin", xyz=_fmt((0, 0, 0.015)), rpy="0 0 0")
+    etree.SubElement(visual, "origin", xyz=fmt((0, 0, 0.015)), rpy="0 0 0")
     geom = etree.SubElement(visual, "geometry")
-    etree.SubElement(geom, "box", size=_fmt((0.03, 0.02, 0.03)))
-    _material(visual, "laser_color", _RED)
-    _joint(robot, "laser_mount", "fixed", "end_effector", "laser", xyz=g.sensor_offset)
+    etree.SubElement(geom, "box", size=fmt((0.03, 0.02, 0.03)))
+    add_material(visual, "laser_color", _RED)
+    add_joint(robot, "laser_mount", "fixed", "end_effector", "laser", xyz=g.sensor_offset)
 
     robot.append(etree.Comment(
         " Loop closures: the two frames of each element coincide (type point: their origins). "
@@ -315,3 +271,40 @@ def delta_closed_form_ik_many(geometry: DeltaGeometry, p_plate_in_base: np.ndarr
             )
         angles[:, i] = np.arctan2(b, a) + np.arccos(rhs / norm)
     return angles
+
+
+# The paper's calibration keys on the built-in model.
+
+OFFSET_KEYS = ("theta1_off_deg", "theta2_off_deg", "theta3_off_deg")
+SENSOR_KEYS = (
+    "sensor_d_x_mm", "sensor_d_y_mm", "sensor_d_z_mm",
+    "sensor_delta_x_deg", "sensor_delta_y_deg", "sensor_delta_z_deg",
+)
+DELTA_CALIBRATION_KEYS = (
+    "delta_x_deg", "delta_y_deg", "delta_z_deg", "d_x_mm", "d_y_mm", "d_z_mm", *OFFSET_KEYS,
+)
+
+
+def delta_named_parameters(robot: RobotModel, legs: int = 3) -> tuple[CalibrationParameter, ...]:
+    """The Delta's own keys (offsets, sensor, per-leg geometry), the base keys excluded."""
+    params = [joint_offset(robot, OFFSET_KEYS[i], f"motor_{i + 1}") for i in range(legs)]
+    params += placement_parameters("frame", "laser", SENSOR_KEYS)
+    for i in range(1, legs + 1):
+        motor = robot.model.jointPlacements[robot.joint_id(f"motor_{i}")]
+        radial = motor.translation / max(np.linalg.norm(motor.translation), 1e-12)
+        plate_joint = robot.model.frames[robot.frame_id(f"plate_joint_{i}")].placement
+        plate_radial = plate_joint.translation / max(np.linalg.norm(plate_joint.translation), 1e-12)
+        params += [
+            CalibrationParameter(f"base{i}_radius_mm", "joint", f"motor_{i}", (*radial, 0, 0, 0)),
+            CalibrationParameter(f"arm{i}_length_mm", "joint", f"elbow_a_{i}", unit_direction(0)),
+            CalibrationParameter(f"forearm{i}_length_mm", "frame", f"rod_end_{i}", unit_direction(2, -1.0)),
+            CalibrationParameter(
+                f"plate{i}_radius_mm", "frame", f"plate_joint_{i}", (*plate_radial, 0, 0, 0)
+            ),
+        ]
+    return tuple(params)
+
+
+def delta_parameters(robot: RobotModel, legs: int = 3) -> tuple[CalibrationParameter, ...]:
+    """Every parameter the Delta model offers: the base keys, then the Delta's own keys."""
+    return (*base_parameters(), *delta_named_parameters(robot, legs))

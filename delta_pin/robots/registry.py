@@ -1,45 +1,24 @@
-"""The built-in robots: a URDF writer, the robot's own parameter keys and group members each.
+"""The built-in robots by name, and the loader that knows them.
 
 A built-in robot is a client of the generic core: its URDF is written from a geometry record,
-and its named keys are ordinary placement parameters on that URDF's joints and frames.
+and its named keys are ordinary placement parameters on that URDF's joints and frames. The core
+loads it as a :class:`~delta_pin.robot_model.BuiltinRobot` record; this registry only names them.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
-from .errors import UnknownNameError
+from ..errors import UnknownNameError
+from ..robot_model import BuiltinRobot, RobotModel, load_robot_file
 
-__all__ = ["BUILTIN_ROBOTS", "BuiltinRobot", "builtin_robot"]
-
-
-@dataclass(frozen=True)
-class BuiltinRobot:
-    """A robot the loader knows by name.
-
-    Attributes:
-        name: The name ``load_robot`` takes.
-        description: One line for listings.
-        urdf: ``geometry record or None -> URDF text`` (loops and actuated joints declared).
-        parameters: ``RobotModel -> CalibrationParameter tuple``: the robot's own keys.
-        groups: ``(group, keys)`` pairs that replace or add parameter groups.
-        home: ``geometry record or None -> (joint, value) pairs`` (SI) near which the loops
-            close, for a robot whose zero configuration is not assembled.
-    """
-
-    name: str
-    description: str
-    urdf: Callable[[Any], str]
-    parameters: Callable[[Any], tuple]
-    groups: tuple[tuple[str, tuple[str, ...]], ...] = ()
-    home: Callable[[Any], tuple] | None = None
+__all__ = ["BUILTIN_ROBOTS", "builtin_robot", "load_robot"]
 
 
 def _delta4() -> BuiltinRobot:
-    from .delta_geometry import DeltaGeometry, delta_urdf
-    from .delta_parameters import OFFSET_KEYS, delta_named_parameters
+    from .delta4 import OFFSET_KEYS, DeltaGeometry, delta_named_parameters, delta_urdf
 
     return BuiltinRobot(
         name="delta4",
@@ -84,3 +63,33 @@ def builtin_robot(name: str) -> BuiltinRobot:
     if name not in _FACTORIES:
         raise UnknownNameError("built-in robot", name, BUILTIN_ROBOTS)
     return _FACTORIES[name]()
+
+
+def load_robot(
+    source: str | Path | BuiltinRobot,
+    *,
+    free_flyer: bool = True,
+    geometry: Any = None,
+    package_dirs: list[str] | None = None,
+    loops: str | Path | None = None,
+) -> RobotModel:
+    """Load a built-in robot by name (``BUILTIN_ROBOTS``), or anything the core loader takes.
+
+    Args:
+        source: A built-in name, a :class:`~delta_pin.robot_model.BuiltinRobot` record or the
+            path of a URDF file.
+        free_flyer: Give the model a free-flyer root that carries the base placement.
+        geometry: Dimensions for a built-in robot (its geometry record; default: nominal).
+        package_dirs: Where ``package://`` mesh paths are resolved.
+        loops: A ``robot.yaml`` sidecar for a URDF file (:mod:`delta_pin.sidecar_loops`).
+
+    Raises:
+        ModelFileError: Unreadable file, or a loop naming a frame the model lacks; the message
+            lists the built-in names when the source is neither.
+    """
+    if isinstance(source, str) and source in _FACTORIES:
+        source = builtin_robot(source)
+    return load_robot_file(
+        source, free_flyer=free_flyer, geometry=geometry, package_dirs=package_dirs, loops=loops,
+        known_names=BUILTIN_ROBOTS,
+    )
