@@ -25,14 +25,14 @@ import numpy as np
 
 from delta_pin import to_si
 from delta_pin.robots import SENSOR_KEYS
-from identification.calibration_procedure import calibration_kinematics, campaign_planner, campaign_robot
-from identification.campaign_setup import paper_setup
 from identification.cli import DEMO_TRUTH
-from identification.edge_stage import EDGE_KEYS, EdgeStage
-from identification.laser_measurements import LaserSensor
-from identification.noise_models import NoiseModel
-from identification.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
-from identification.simulator import simulate_edges, simulate_plane
+from identification.delta4.edge_stage import EDGE_KEYS, EdgeStage
+from identification.delta4.laser import LaserSensor
+from identification.delta4.noise_models import NoiseModel
+from identification.delta4.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
+from identification.delta4.procedure import calibration_kinematics, campaign_planner, campaign_robot
+from identification.delta4.setup import paper_setup
+from identification.delta4.simulator import simulate_edges, simulate_plane
 
 TARGET_S = 0.5
 
@@ -118,7 +118,7 @@ def main() -> None:
                        np.random.default_rng(args.seed), NoiseModel(math.radians(0.05)))
 
     simulate_s, _ = _best(simulate_paper, min(args.repeat, 3))
-    from identification.measurement_plan import propose_plan
+    from identification.delta4.planner import propose_plan
 
     plan_s, _ = _best(lambda: propose_plan(paper), 1)
     print(f"{'what':<44}{'s':>9}{'x one stage-1 eval':>20}{'target s':>10}")

@@ -168,9 +168,9 @@ def grid_deviation(truth: ClosedChainKinematics, command) -> tuple[float, float]
 
 
 def exact_calibration(readings: np.ndarray, identify: list[str], folder: Path, noise_mm: float):
-    from identification.calibration_project import load_project
-    from identification.measurement_files import render_measurement_csv
     from identification.measurements import MEASUREMENT_TYPES
+    from identification.project.measurement_files import render_measurement_csv
+    from identification.project.project_file import load_project
 
     robot = load_robot("linear_delta")
     measurement = MEASUREMENT_TYPES["contact"]("bed", "effector")

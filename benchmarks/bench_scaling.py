@@ -22,14 +22,14 @@ import time
 import numpy as np
 
 from delta_pin import to_si
-from identification.calibration_procedure import calibration_kinematics, campaign_planner, campaign_robot
-from identification.campaign_setup import paper_setup
 from identification.cli import DEMO_TRUTH
-from identification.laser_measurements import LaserSensor
-from identification.noise_models import NoiseModel
-from identification.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
-from identification.simulator import simulate_plane
-from identification.studies import dask_executor, run_study
+from identification.delta4.laser import LaserSensor
+from identification.delta4.noise_models import NoiseModel
+from identification.delta4.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
+from identification.delta4.procedure import calibration_kinematics, campaign_planner, campaign_robot
+from identification.delta4.setup import paper_setup
+from identification.delta4.simulator import simulate_plane
+from identification.delta4.studies.runner import dask_executor, run_study
 
 
 def _best(fun, repeat: int) -> float:

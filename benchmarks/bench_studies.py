@@ -15,8 +15,8 @@ import sys
 import tempfile
 import time
 
-from identification.campaign_setup import paper_setup
-from identification.studies import dask_executor, run_study
+from identification.delta4.setup import paper_setup
+from identification.delta4.studies.runner import dask_executor, run_study
 
 POINTS = 12  # the noise study's points: 6 plane noise levels and 6 joint noise levels
 TARGET = 17.0  # trials/s on 2 workers

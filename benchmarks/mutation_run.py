@@ -40,11 +40,11 @@ REPO = Path(__file__).resolve().parents[1]
 
 #: Module -> functions to mutate (a regular expression on ``Class.function`` names).
 DEFAULT_TARGETS = {
-    "identification/least_squares_fit.py": r"^(fit|_alias_report|_statistics|_covariance.*|_weights.*)$",
-    "identification/plane_stage.py": (
+    "identification/fit/least_squares.py": r"^(fit|_alias_report|_statistics|_covariance.*|_weights.*)$",
+    "identification/delta4/plane_stage.py": (
         r"^(_weights|group_plane_readings|PlaneStage\.(__init__|evaluate|noise_std|spread_chi_square))$"
     ),
-    "identification/noise_models.py": r"^NoiseModel\.(std|sample)$",
+    "identification/delta4/noise_models.py": r"^NoiseModel\.(std|sample)$",
     "identification/measurements/measurement.py": r"^Measurement\.(sigma|noise_stated)$",
 }
 #: Tests that read these statistics directly (fast: seconds).

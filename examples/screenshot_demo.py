@@ -4,7 +4,7 @@ and ``docs/report.png``.
 The demo campaign: the paper's set-up (``paper_setup``) simulated noise-free under the truth of
 the end-to-end example, drawn under the nominal parameters, so the rays' colours show the
 misfit the calibration removes (blue 0 mm to red 2 mm and above, see
-``identification.campaign_view``).
+``identification.delta4.view``).
 
 The campaign is framed so the whole robot shows (base, three arms and forearms, the plane and the
 cylinders). The report is the one ``delta-calib demo --report`` writes, shot at its top.
@@ -29,13 +29,13 @@ import pinocchio as pin
 
 from delta_pin import to_si
 from delta_pin.robots import DeltaGeometry, load_robot
-from identification.calibration_procedure import calibration_kinematics
-from identification.calibration_report import WHOLE_ROBOT_VIEW_JS
-from identification.campaign_setup import paper_setup
-from identification.campaign_view import write_campaign_html
-from identification.noise_models import NoiseModel
-from identification.protocols import DeltaCommandPlanner
-from identification.simulator import simulate_edges, simulate_plane
+from identification.delta4.noise_models import NoiseModel
+from identification.delta4.procedure import calibration_kinematics
+from identification.delta4.protocols import DeltaCommandPlanner
+from identification.delta4.setup import paper_setup
+from identification.delta4.simulator import simulate_edges, simulate_plane
+from identification.delta4.view import write_campaign_html
+from identification.report.report_page import WHOLE_ROBOT_VIEW_JS
 
 TRUTH = {
     "delta_x_deg": 1.0, "delta_y_deg": -1.5, "delta_z_deg": -1.0, "d_x_mm": 2.0, "d_y_mm": -5.0,

@@ -6,12 +6,12 @@ The core names no robot:
 
 * :mod:`identification.measurements`: the measurement kinds ``point``, ``pose``, ``distance``,
   ``contact`` and ``edge``, each an exact residual and Jacobian through the loops;
-* :mod:`identification.least_squares_fit`: the least-squares fit with its statistics (std,
+* :mod:`identification.fit.least_squares`: the least-squares fit with its statistics (std,
   correlations, chi-square against a stated noise, bounds, robust losses) and the stage
   protocol :class:`FitProblem` every problem follows (``keys`` and ``evaluate(x, keys)``);
-* :mod:`identification.observability`: every combination the data cannot separate, and the
+* :mod:`identification.fit.observability`: every combination the data cannot separate, and the
   largest separable set;
-* :mod:`identification.calibration_project`: ``calibration.toml``, its problem and solution;
+* :mod:`identification.project.project_file`: ``calibration.toml``, its problem and solution;
   ``delta-calib calibrate``.
 
 The Delta 4 paper's procedure is one client: its set-up file (:mod:`campaign_setup`), campaign
@@ -22,15 +22,8 @@ the studies. The printer firmware export, result comparison and run records sit 
 Only the names below are public; import the rest from their modules.
 """
 
-from .calibration_project import (
-    CalibrationProblem,
-    CalibrationProject,
-    CalibrationSolution,
-    Validation,
-    load_project,
-    solve_with_validation,
-)
-from .errors import (
+from identification import _moved  # noqa: F401  (the old module paths, for one release)
+from identification.errors import (
     IdentificationError,
     InputFileError,
     InvalidValueError,
@@ -38,9 +31,9 @@ from .errors import (
     SolverError,
     UnobservableError,
 )
-from .least_squares_fit import LOSSES, FitProblem, FitResult, fit, fit_problem
-from .measurement_files import MeasurementData, read_measurement_csv, render_measurement_csv
-from .measurements import (
+from identification.fit.least_squares import LOSSES, FitProblem, FitResult, fit, fit_problem
+from identification.fit.observability import Combination, ObservabilityReport, analyse_observability
+from identification.measurements import (
     MEASUREMENT_TYPES,
     ContactMeasurement,
     DistanceMeasurement,
@@ -51,7 +44,15 @@ from .measurements import (
     Residual,
     RimTarget,
 )
-from .observability import Combination, ObservabilityReport, analyse_observability
+from identification.project.measurement_files import MeasurementData, read_measurement_csv, render_measurement_csv
+from identification.project.project_file import (
+    CalibrationProblem,
+    CalibrationProject,
+    CalibrationSolution,
+    Validation,
+    load_project,
+    solve_with_validation,
+)
 
 __all__ = [
     "CalibrationProblem",

@@ -153,14 +153,14 @@ def _assumptions(args, result) -> list[str]:
 
 
 def _report_page(result, setup, plane, edges, **options) -> str:
-    """The self-contained report page (identification/calibration_report.py)."""
-    from .calibration_report import delta_report_data, render_report
+    """The self-contained report page (identification/report/report_page.py)."""
+    from identification.report.report_page import delta_report_data, render_report
 
     return render_report(delta_report_data(result, setup, plane, edges, **options))
 
 
 def _write_report(path: str, result, setup, plane, edges, **options) -> None:
-    from .campaign_files import write_text_atomic
+    from identification.outputs.text_files import write_text_atomic
 
     text = _report_page(result, setup, plane, edges, **options)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -180,7 +180,7 @@ def _workspace_targets(setup) -> np.ndarray:
 
 
 def _campaign_time(setup) -> str:
-    from .campaign_duration import campaign_duration
+    from identification.delta4.duration import campaign_duration
 
     return campaign_duration(setup).summary()
 
@@ -189,7 +189,7 @@ def _with_stated_noise(setup, noise_mm: float, edge_noise_deg: float, noise_kind
     """The set-up stating the simulated noise (as a std) where it states none, for the misfit tests."""
     import dataclasses
 
-    from .noise_models import NoiseModel
+    from identification.delta4.noise_models import NoiseModel
 
     sensor_noise, edge_noise = setup.sensor_noise, setup.edge_noise
     if sensor_noise is None and noise_mm > 0.0:
@@ -201,11 +201,10 @@ def _with_stated_noise(setup, noise_mm: float, edge_noise_deg: float, noise_kind
 
 def _simulate(setup, truth_mm_deg: dict, out: Path | None, seed: int, noise_mm: float, edge_noise_deg: float, noise_kind: str = "uniform"):
     from delta_pin.calibration_parameters import to_si
-
-    from .calibration_procedure import calibration_kinematics, campaign_planner, campaign_robot
-    from .noise_models import NoiseModel
-    from .plane_stage import PLANE_KEYS
-    from .simulator import simulate_edges, simulate_plane
+    from identification.delta4.noise_models import NoiseModel
+    from identification.delta4.plane_stage import PLANE_KEYS
+    from identification.delta4.procedure import calibration_kinematics, campaign_planner, campaign_robot
+    from identification.delta4.simulator import simulate_edges, simulate_plane
 
     robot = campaign_robot(setup)
     true = calibration_kinematics(robot, setup)
@@ -226,8 +225,9 @@ CAMPAIGN_FILES = ("setup.toml", "truth.json", "plane.csv", "edges.csv", "result.
 
 
 def _campaign_files(setup, truth: dict, plane, edges) -> dict[str, str]:
-    from .campaign_files import render_edges_csv, render_json, render_plane_csv
-    from .campaign_setup import render_setup
+    from identification.delta4.files import render_edges_csv, render_plane_csv
+    from identification.delta4.setup import render_setup
+    from identification.outputs.text_files import render_json
 
     files = {"setup.toml": render_setup(setup), "truth.json": render_json(truth, "truth.json")}
     if plane is not None:
@@ -250,10 +250,10 @@ def _add_campaign(out, folder: Path, files: dict[str, str], force: bool) -> None
 
 
 def _cmd_demo(args) -> int:
-    from .atomic_output import OutputSet
-    from .calibration_procedure import calibrate, calibration_kinematics, campaign_planner, positioning_error
-    from .campaign_files import render_json
-    from .campaign_setup import paper_setup
+    from identification.delta4.procedure import calibrate, calibration_kinematics, campaign_planner, positioning_error
+    from identification.delta4.setup import paper_setup
+    from identification.outputs.atomic_output import OutputSet
+    from identification.outputs.text_files import render_json
 
     setup = _with_stated_noise(paper_setup(), DEMO_NOISE["noise_mm"], DEMO_NOISE["edge_noise_deg"])
     if args.out is not None and not args.force:
@@ -305,9 +305,9 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    from .atomic_output import OutputSet
-    from .campaign_files import read_parameters_json
-    from .campaign_setup import load_setup
+    from identification.delta4.setup import load_setup
+    from identification.outputs.atomic_output import OutputSet
+    from identification.outputs.text_files import read_parameters_json
 
     for flag, value in (("--noise-mm", args.noise_mm), ("--edge-noise-deg", args.edge_noise_deg)):
         if not (math.isfinite(value) and value >= 0.0):
@@ -329,11 +329,11 @@ def _cmd_simulate(args) -> int:
 
 def _cmd_identify(args) -> int:
     from delta_pin.calibrated_urdf import calibrated_urdf
-
-    from .atomic_output import OutputSet
-    from .calibration_procedure import calibrate, calibration_kinematics, campaign_robot
-    from .campaign_files import read_edges_csv, read_plane_csv, render_json
-    from .campaign_setup import load_setup
+    from identification.delta4.files import read_edges_csv, read_plane_csv
+    from identification.delta4.procedure import calibrate, calibration_kinematics, campaign_robot
+    from identification.delta4.setup import load_setup
+    from identification.outputs.atomic_output import OutputSet
+    from identification.outputs.text_files import render_json
 
     if args.plane is None and args.edges is None:
         raise _UsageError("identify needs --plane, --edges or both")
@@ -343,8 +343,8 @@ def _cmd_identify(args) -> int:
     if args.average_edges and edges is not None:
         import dataclasses
 
-        from .campaign_files import EdgeReadings
-        from .edge_averaging import average_edge_detections
+        from identification.delta4.edge_averaging import average_edge_detections
+        from identification.delta4.files import EdgeReadings
 
         # section 5: each theta4 / theta4 + pi pair's mean motor readings, one row per pair,
         # whose joint noise is the single reading's over sqrt(2)
@@ -361,8 +361,7 @@ def _cmd_identify(args) -> int:
     viewer = None
     if args.view:
         import viz
-
-        from .campaign_view import CampaignView, live_callback
+        from identification.delta4.view import CampaignView, live_callback
 
         viewer = viz.SceneViewer(server=True, host=args.host)
     try:
@@ -373,7 +372,7 @@ def _cmd_identify(args) -> int:
         validation = None
         fitted_plane, fitted_edges = plane, edges
         if args.validate is not None:
-            from .campaign_validation import split_campaign
+            from identification.delta4.validation import split_campaign
 
             fitted_plane, held_plane, fitted_edges, held_edges = split_campaign(plane, edges, args.validate, args.seed)
         try:
@@ -385,7 +384,7 @@ def _cmd_identify(args) -> int:
         finally:
             progress.close()
         if args.validate is not None:
-            from .campaign_validation import held_out_prediction
+            from identification.delta4.validation import held_out_prediction
 
             validation = held_out_prediction(kinematics, setup, held_plane, held_edges, result.parameters)
             result.extra["validation"] = validation.to_dict()
@@ -396,7 +395,7 @@ def _cmd_identify(args) -> int:
         if validation is not None:
             print(validation.verdict())
             if args.urdf and not validation.improved and not args.force:
-                from .errors import SolverError
+                from identification.errors import SolverError
 
                 raise SolverError(f"not writing {args.urdf}: {validation.verdict()} (use --force to write it anyway)")
         for line in _assumptions(args, result):
@@ -436,7 +435,7 @@ def _check_strict(args, result) -> None:
 
 
 def _wait(viewer) -> None:
-    from .campaign_view import serve_forever
+    from identification.delta4.view import serve_forever
 
     print("viewer running; press Ctrl-C to stop", flush=True)
     serve_forever(viewer)
@@ -444,10 +443,9 @@ def _wait(viewer) -> None:
 
 def _result_kinematics(result_path: str | None):
     from delta_pin.calibration_parameters import to_si
-
-    from .calibration_procedure import calibration_kinematics, campaign_robot
-    from .campaign_files import read_parameters_json
-    from .campaign_setup import paper_setup
+    from identification.delta4.procedure import calibration_kinematics, campaign_robot
+    from identification.delta4.setup import paper_setup
+    from identification.outputs.text_files import read_parameters_json
 
     setup = paper_setup()
     robot = campaign_robot(setup)
@@ -484,8 +482,7 @@ def _cmd_fk(args) -> int:
 
 def _cmd_ik(args) -> int:
     from delta_pin.robots.delta4 import DeltaGeometry, delta_closed_form_ik
-
-    from .calibration_procedure import compensated_commands
+    from identification.delta4.procedure import compensated_commands
 
     target = np.array([args.x, args.y, args.z]) * 1e-3
     if not np.all(np.isfinite(target)):
@@ -512,13 +509,13 @@ def _cmd_ik(args) -> int:
 
 def _cmd_plan(args) -> int:
     if args.project:
-        from .project_commands import plan_project
+        from identification.commands.project import plan_project
 
         return plan_project(args)
     if not args.setup:
         raise _UsageError("plan needs --setup (a Delta campaign) or --project (a calibration.toml)")
-    from .campaign_setup import load_setup
-    from .measurement_plan import DEFAULT_PRIOR_BOX_MM_DEG, format_plan_comparison, propose_plan
+    from identification.delta4.planner import DEFAULT_PRIOR_BOX_MM_DEG, format_plan_comparison, propose_plan
+    from identification.delta4.setup import load_setup
 
     if not (math.isfinite(args.prior_scale) and args.prior_scale >= 0.0):
         raise _UsageError(f"--prior-scale {args.prior_scale:g} must be finite and >= 0")
@@ -528,7 +525,7 @@ def _cmd_plan(args) -> int:
     box = {k: v * args.prior_scale for k, v in DEFAULT_PRIOR_BOX_MM_DEG.items()}
     readings_budget = None
     if args.time_budget is not None:
-        from .campaign_duration import largest_grid_within
+        from identification.delta4.duration import largest_grid_within
 
         if not (math.isfinite(args.time_budget) and args.time_budget > 0.0):
             raise _UsageError(f"--time-budget {args.time_budget:g} must be a positive number of minutes")
@@ -548,7 +545,7 @@ def _cmd_plan(args) -> int:
         bar.close()
     print(format_plan_comparison(plan))
     if setup.grid is not None:
-        from .campaign_duration import plane_stage_duration, stops_duration
+        from identification.delta4.duration import plane_stage_duration, stops_duration
 
         theta4 = setup.grid.theta4
         visits = stops_duration(np.repeat(plan.knots, len(theta4), axis=0), np.tile(theta4, len(plan.knots)),
@@ -556,8 +553,8 @@ def _cmd_plan(args) -> int:
         print(f"stage 1 time: the plan {visits.total / 60.0:.1f} min ({len(plan.knots)} knots), the set-up's grid "
               f"{plane_stage_duration(setup.grid).total / 60.0:.1f} min")
     if args.out:
-        from .atomic_output import OutputSet
-        from .campaign_setup import render_setup
+        from identification.delta4.setup import render_setup
+        from identification.outputs.atomic_output import OutputSet
 
         path = Path(args.out) / "setup.toml"
         text = render_setup(plan.to_setup(), path)
@@ -604,7 +601,7 @@ class _PhaseBar:
 
 
 def _cmd_view(args) -> int:
-    from .campaign_view import view_campaign
+    from identification.delta4.view import view_campaign
 
     location, viewer = view_campaign(args.setup, args.plane, args.edges, args.result, args.html, host=args.host)
     if viewer is None:
@@ -617,11 +614,11 @@ def _cmd_view(args) -> int:
 
 def _cmd_study(args) -> int:
     if args.project:
-        from .project_commands import study_project
+        from identification.commands.project import study_project
 
         return study_project(args)
-    from .campaign_setup import load_setup, paper_setup
-    from .studies import run_study
+    from identification.delta4.setup import load_setup, paper_setup
+    from identification.delta4.studies.runner import run_study
 
     if args.dask and args.scheduler:
         raise _UsageError("--dask starts a local cluster and --scheduler names one: give one of them")
@@ -651,7 +648,7 @@ def _cmd_study(args) -> int:
         with contextlib.ExitStack() as stack:
             executor = None
             if args.dask or args.scheduler:
-                from .studies import dask_executor
+                from identification.delta4.studies.runner import dask_executor
 
                 executor = stack.enter_context(dask_executor(args.scheduler, args.workers))
             path = run_study(args.name, setup, folder, trials=args.trials, seed=args.seed, workers=args.workers,
@@ -691,7 +688,7 @@ def _study_summary(csv_path: Path, written: Sequence[Path], lines: int = 12) -> 
 
 
 def _cmd_compare(args) -> int:
-    from .result_comparison import compare_files, format_comparison
+    from identification.outputs.result_comparison import compare_files, format_comparison
 
     if not (math.isfinite(args.threshold) and args.threshold > 0):
         raise _UsageError(f"--threshold must be a positive number of std, got {args.threshold}")
@@ -711,7 +708,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
-    from .calibrate_command import register as register_calibrate
+    from identification.commands.calibrate import register as register_calibrate
 
     register_calibrate(sub)
 
@@ -835,9 +832,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
     from delta_pin.errors import DeltaPinError, UnreachablePoseError
-
-    from .atomic_output import Terminated, signals_raise
-    from .errors import IdentificationError, InputFileError, SolverError
+    from identification.errors import IdentificationError, InputFileError, SolverError
+    from identification.outputs.atomic_output import Terminated, signals_raise
 
     args = _parser().parse_args(argv)
     args.argv = ["delta-calib", *(sys.argv[1:] if argv is None else argv)]

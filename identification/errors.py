@@ -82,7 +82,7 @@ class UnobservableError(SolverError):
     """The data cannot separate some parameters.
 
     Attributes:
-        report: The :class:`~identification.observability.ObservabilityReport`: every
+        report: The :class:`~identification.fit.observability.ObservabilityReport`: every
             unobservable combination and the keys to drop.
     """
 

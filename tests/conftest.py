@@ -156,7 +156,7 @@ WIDE_RANGE = (0.005, 0.095)
 
 def small_setup(knots=(7, 7), samples=2, theta4=(0.0, math.pi), wide=True):
     """The paper's set-up with a smaller grid (knots per side, samples per visit, theta4 list)."""
-    from identification.campaign_setup import paper_setup
+    from identification.delta4.setup import paper_setup
 
     setup = paper_setup()
     grid = dataclasses.replace(setup.grid, knots=tuple(knots), samples=samples, theta4=tuple(theta4))
@@ -171,7 +171,7 @@ def simulate_campaign(setup, robot, truth, seed=0, noise_mm=0.0, edge_noise_deg=
 
     Args:
         setup: The campaign set-up.
-        robot: Its robot (:func:`identification.calibration_procedure.campaign_robot`).
+        robot: Its robot (:func:`identification.delta4.procedure.campaign_robot`).
         truth: True parameter values (mm, deg); missing keys are 0.
         seed: Seed of the noise generator.
         noise_mm: Amplitude of the distance noise, [mm] (``kind``'s amplitude).
@@ -183,10 +183,10 @@ def simulate_campaign(setup, robot, truth, seed=0, noise_mm=0.0, edge_noise_deg=
         ``(true kinematics, plane readings, edge readings or None)``.
     """
     from delta_pin.calibration_parameters import to_si
-    from identification.calibration_procedure import calibration_kinematics, campaign_planner
-    from identification.noise_models import NoiseModel
-    from identification.plane_stage import PLANE_KEYS
-    from identification.simulator import simulate_edges, simulate_plane
+    from identification.delta4.noise_models import NoiseModel
+    from identification.delta4.plane_stage import PLANE_KEYS
+    from identification.delta4.procedure import calibration_kinematics, campaign_planner
+    from identification.delta4.simulator import simulate_edges, simulate_plane
 
     true = calibration_kinematics(robot, setup)
     true.set_parameters(to_si(truth))
@@ -205,7 +205,7 @@ def simulate_campaign(setup, robot, truth, seed=0, noise_mm=0.0, edge_noise_deg=
 @pytest.fixture(scope="session")
 def delta_robot():
     """The paper's Delta 4 with its laser at the paper set-up's sensor offset."""
-    from identification.calibration_procedure import campaign_robot
-    from identification.campaign_setup import paper_setup
+    from identification.delta4.procedure import campaign_robot
+    from identification.delta4.setup import paper_setup
 
     return campaign_robot(paper_setup())

@@ -18,10 +18,10 @@ import pytest
 
 from delta_pin import ClosedChainKinematics, robot_parameters
 from delta_pin.robots import load_robot
-from identification.calibration_project import CalibrationProblem
 from identification.cli import main
-from identification.measurement_files import MeasurementData
 from identification.measurements import DistanceMeasurement
+from identification.project.measurement_files import MeasurementData
+from identification.project.project_file import CalibrationProblem
 
 ROOT = Path(__file__).resolve().parents[1]
 

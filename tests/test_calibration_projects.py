@@ -20,9 +20,9 @@ import pinocchio as pin
 import pytest
 
 from delta_pin.robots import load_robot
-from identification.calibration_project import load_project
 from identification.cli import main
 from identification.errors import SetupError
+from identification.project.project_file import load_project
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
@@ -180,9 +180,9 @@ def test_load_project_reports_missing_tables(tmp_path):
 CORE = [
     "delta_pin/calibration_parameters.py", "delta_pin/closed_chain.py", "delta_pin/loop_closure.py",
     "delta_pin/robot_model.py", "delta_pin/calibrated_urdf.py",
-    "identification/least_squares_fit.py", "identification/observability.py",
-    "identification/calibration_project.py", "identification/measurement_files.py",
-    "identification/calibrate_command.py", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "identification/measurements").glob("*.py")),
+    "identification/fit/least_squares.py", "identification/fit/observability.py",
+    "identification/project/project_file.py", "identification/project/measurement_files.py",
+    "identification/commands/calibrate.py", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "identification/measurements").glob("*.py")),
 ]
 
 
@@ -195,10 +195,10 @@ def test_the_generic_core_names_no_delta_part():
 
 def test_public_api_is_sorted_and_the_stages_follow_the_protocol():
     import identification
-    from identification.calibration_project import CalibrationProblem
-    from identification.edge_stage import EdgeStage
-    from identification.least_squares_fit import FitProblem
-    from identification.plane_stage import PlaneStage
+    from identification.delta4.edge_stage import EdgeStage
+    from identification.delta4.plane_stage import PlaneStage
+    from identification.fit.least_squares import FitProblem
+    from identification.project.project_file import CalibrationProblem
 
     assert identification.__all__ == sorted(identification.__all__)
     for name in identification.__all__:

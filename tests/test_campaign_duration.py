@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from identification.campaign_duration import (
+from identification.delta4.duration import (
     CampaignTiming,
     campaign_duration,
     largest_grid_within,
@@ -18,7 +18,7 @@ from identification.campaign_duration import (
     sweep_edge_positions,
     trapezoidal_move_time,
 )
-from identification.campaign_setup import Cylinder, GridPlan, SweepPlan, paper_setup
+from identification.delta4.setup import Cylinder, GridPlan, SweepPlan, paper_setup
 from identification.errors import IdentificationError, InvalidValueError
 
 
@@ -77,8 +77,8 @@ def test_stops_add_moves_dwell_and_readings_written_out():
 
 
 def test_edge_positions_are_where_the_simulated_spot_crosses_the_rims():
-    from identification.calibration_procedure import calibration_kinematics, campaign_planner, campaign_robot
-    from identification.simulator import simulate_edges
+    from identification.delta4.procedure import calibration_kinematics, campaign_planner, campaign_robot
+    from identification.delta4.simulator import simulate_edges
 
     setup = paper_setup()
     setup = dataclasses.replace(setup, sweep=dataclasses.replace(setup.sweep, theta4=(0.0,)))

@@ -15,17 +15,15 @@ import pytest
 
 from delta_pin import BASE_KEYS
 from delta_pin.robots import OFFSET_KEYS, SENSOR_KEYS
-from identification.campaign_files import (
+from identification.delta4.files import (
     EdgeReadings,
     PlaneReadings,
     read_edges_csv,
-    read_parameters_json,
     read_plane_csv,
     write_edges_csv,
-    write_json,
     write_plane_csv,
 )
-from identification.campaign_setup import (
+from identification.delta4.setup import (
     CampaignSetup,
     Cylinder,
     GridPlan,
@@ -35,6 +33,7 @@ from identification.campaign_setup import (
     write_setup,
 )
 from identification.errors import IdentificationError, InputFileError, SetupError
+from identification.outputs.text_files import read_parameters_json, write_json
 
 RANGE_M = (0.030, 0.050)
 PARAMETER_KEYS = (*BASE_KEYS, *OFFSET_KEYS, *SENSOR_KEYS)

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from identification.campaign_files import read_edges_csv, read_plane_csv
-from identification.campaign_validation import split_campaign
 from identification.cli import main
+from identification.delta4.files import read_edges_csv, read_plane_csv
+from identification.delta4.validation import split_campaign
 from identification.errors import InputFileError
 
 

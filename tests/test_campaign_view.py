@@ -17,12 +17,13 @@ require("meshcat")
 import viz  # noqa: E402
 from delta_pin import to_si  # noqa: E402
 from delta_pin.robots import load_robot  # noqa: E402
-from identification import campaign_view as cv  # noqa: E402
-from identification.calibration_procedure import calibrate, calibration_kinematics  # noqa: E402
-from identification.campaign_files import write_edges_csv, write_json, write_plane_csv  # noqa: E402
-from identification.campaign_setup import paper_setup, write_setup  # noqa: E402
-from identification.edge_stage import EdgeStage  # noqa: E402
-from identification.plane_stage import PlaneStage, group_plane_readings  # noqa: E402
+from identification.delta4 import view as cv  # noqa: E402
+from identification.delta4.edge_stage import EdgeStage  # noqa: E402
+from identification.delta4.files import write_edges_csv, write_plane_csv  # noqa: E402
+from identification.delta4.plane_stage import PlaneStage, group_plane_readings  # noqa: E402
+from identification.delta4.procedure import calibrate, calibration_kinematics  # noqa: E402
+from identification.delta4.setup import paper_setup, write_setup  # noqa: E402
+from identification.outputs.text_files import write_json  # noqa: E402
 from meshcat_html import parse_scene  # noqa: E402
 
 TRUTH = {

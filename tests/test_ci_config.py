@@ -30,12 +30,15 @@ def test_the_test_extra_has_what_ci_runs():
 
 
 def test_every_package_of_the_tree_is_installed():
-    """A sub-package missing from pyproject's list imports from the source tree in the tests
+    """A sub-package pyproject's patterns miss imports from the source tree in the tests
     but not from an installed wheel (the example scripts run installed)."""
     import tomllib
 
+    from setuptools import find_packages
+
     root = Path(__file__).resolve().parents[1]
-    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    find = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]
+    listed = set(find_packages(str(root), include=find["include"]))
     found = {
         ".".join(path.parent.relative_to(root).parts)
         for top in ("delta_pin", "identification", "viz")

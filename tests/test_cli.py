@@ -21,10 +21,10 @@ import pytest
 
 from delta_pin import ClosedChainKinematics, to_si
 from delta_pin.robots import DELTA_CALIBRATION_KEYS, load_robot
-from identification.calibration_procedure import calibration_kinematics, campaign_robot
-from identification.campaign_files import write_json
-from identification.campaign_setup import paper_setup, write_setup
 from identification.cli import main
+from identification.delta4.procedure import calibration_kinematics, campaign_robot
+from identification.delta4.setup import paper_setup, write_setup
+from identification.outputs.text_files import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 TRUTH = {

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from delta_pin import to_si
-from identification.campaign_setup import paper_setup
-from identification.cramer_rao import edge_stage_bound, observability, plane_stage_bound, with_grid
-from identification.edge_stage import EDGE_KEYS
-from identification.measurement_plan import format_plan_comparison, propose_plan
-from identification.noise_models import NoiseModel
-from identification.plane_stage import PLANE_KEYS
-from identification.studies import PAPER_NOISE, PAPER_TRUTH_MM_DEG, edge_trial, plane_trial
+from identification.delta4.cramer_rao import edge_stage_bound, observability, plane_stage_bound, with_grid
+from identification.delta4.edge_stage import EDGE_KEYS
+from identification.delta4.noise_models import NoiseModel
+from identification.delta4.plane_stage import PLANE_KEYS
+from identification.delta4.planner import format_plan_comparison, propose_plan
+from identification.delta4.setup import paper_setup
+from identification.delta4.studies.runner import PAPER_NOISE, PAPER_TRUTH_MM_DEG, edge_trial, plane_trial
 
 TRIALS = 120  # sampling error of a std ~ 1/sqrt(2N) = 6.5 %, well inside the 20 % tolerance
 

@@ -18,10 +18,10 @@ import pytest
 
 from conftest import require
 from identification import cli
-from identification.campaign_setup import paper_setup, render_setup
-from identification.cramer_rao import with_grid
+from identification.delta4.cramer_rao import with_grid
+from identification.delta4.setup import paper_setup, render_setup
+from identification.delta4.studies.runner import dask_executor, run_study
 from identification.errors import IdentificationError
-from identification.studies import dask_executor, run_study
 
 TRIALS = 2
 

@@ -9,21 +9,21 @@ import numpy as np
 import pytest
 
 from delta_pin import to_si
-from identification.calibration_procedure import calibration_kinematics, campaign_robot
-from identification.campaign_setup import paper_setup
-from identification.cramer_rao import compensating_planner, edge_stage_bound, model_kinematics
-from identification.edge_averaging import (
+from identification.delta4.cramer_rao import compensating_planner, edge_stage_bound, model_kinematics
+from identification.delta4.edge_averaging import (
     average_edge_detections,
     averaged_edge_bound,
     averaged_edge_stage,
     pair_edge_detections,
 )
-from identification.edge_stage import EDGE_KEYS, EdgeStage
+from identification.delta4.edge_stage import EDGE_KEYS, EdgeStage
+from identification.delta4.laser import LaserSensor
+from identification.delta4.noise_models import NoiseModel
+from identification.delta4.plane_stage import PLANE_KEYS
+from identification.delta4.procedure import calibration_kinematics, campaign_robot
+from identification.delta4.setup import paper_setup
+from identification.delta4.simulator import simulate_edges
 from identification.errors import InvalidValueError
-from identification.laser_measurements import LaserSensor
-from identification.noise_models import NoiseModel
-from identification.plane_stage import PLANE_KEYS
-from identification.simulator import simulate_edges
 
 TRUTH = {
     "delta_x_deg": 1.0, "delta_y_deg": -1.5, "d_z_mm": -1.0,

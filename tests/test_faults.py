@@ -23,12 +23,12 @@ import numpy as np
 import pytest
 
 from conftest import require
-from identification import atomic_output
-from identification.atomic_output import TEMPORARY_SUFFIX, OutputSet
-from identification.campaign_files import write_json
-from identification.campaign_setup import paper_setup, write_setup
 from identification.cli import main
+from identification.delta4.setup import paper_setup, write_setup
 from identification.errors import IdentificationError, SolverError
+from identification.outputs import atomic_output as atomic_output
+from identification.outputs.atomic_output import TEMPORARY_SUFFIX, OutputSet
+from identification.outputs.text_files import write_json
 
 ROOT = Path(__file__).resolve().parent.parent
 TRUTH = {
@@ -517,9 +517,9 @@ def test_fk_and_ik_refuse_what_no_delta_reaches_in_one_line(capsys, args):
 
 
 def test_unknown_combine_mode_and_plan_off_the_delta_are_input_errors(campaign, tmp_path, capsys):
-    from identification.calibration_procedure import campaign_planner, campaign_robot
-    from identification.campaign_setup import load_setup
-    from identification.plane_stage import PlaneStage
+    from identification.delta4.plane_stage import PlaneStage
+    from identification.delta4.procedure import campaign_planner, campaign_robot
+    from identification.delta4.setup import load_setup
 
     setup = load_setup(campaign / "setup.toml")
     with pytest.raises(IdentificationError) as caught:
@@ -647,16 +647,16 @@ def test_the_clean_campaign_passes_every_check(campaign, tmp_path):
 @pytest.mark.slow
 def test_reported_std_match_the_monte_carlo_spread_with_an_off_nominal_sensor():
     from delta_pin.calibration_parameters import to_si
-    from identification.calibration_procedure import (
+    from identification.delta4.edge_stage import EDGE_KEYS
+    from identification.delta4.noise_models import NoiseModel
+    from identification.delta4.plane_stage import PLANE_KEYS
+    from identification.delta4.procedure import (
         calibrate,
         calibration_kinematics,
         campaign_planner,
         campaign_robot,
     )
-    from identification.edge_stage import EDGE_KEYS
-    from identification.noise_models import NoiseModel
-    from identification.plane_stage import PLANE_KEYS
-    from identification.simulator import simulate_edges, simulate_plane
+    from identification.delta4.simulator import simulate_edges, simulate_plane
 
     truth = {**TRUTH, "sensor_delta_x_deg": 0.1}
     distance, joint = NoiseModel(0.1e-3, "gaussian"), NoiseModel(math.radians(0.05), "gaussian")

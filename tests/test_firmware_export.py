@@ -14,7 +14,7 @@ import re
 import numpy as np
 import pytest
 
-from identification.firmware_export import (
+from identification.linear_delta.firmware_export import (
     FirmwareExportError,
     NominalDelta,
     export_firmware,

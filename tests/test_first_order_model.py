@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from delta_pin import to_si
-from identification.cramer_rao import compensating_planner, model_kinematics, nominal_planner
-from identification.edge_stage import EDGE_KEYS, EdgeStage
-from identification.first_order_model import FirstOrderEdgeStage, FirstOrderPlaneStage
-from identification.laser_measurements import LaserSensor
-from identification.noise_models import NoiseModel
-from identification.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
-from identification.simulator import simulate_edges, simulate_plane
+from identification.delta4.cramer_rao import compensating_planner, model_kinematics, nominal_planner
+from identification.delta4.edge_stage import EDGE_KEYS, EdgeStage
+from identification.delta4.first_order_model import FirstOrderEdgeStage, FirstOrderPlaneStage
+from identification.delta4.laser import LaserSensor
+from identification.delta4.noise_models import NoiseModel
+from identification.delta4.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
+from identification.delta4.simulator import simulate_edges, simulate_plane
 
 TRUTH = {
     "delta_x_deg": 1.0, "delta_y_deg": -1.5, "d_z_mm": -1.0,
@@ -28,7 +28,7 @@ NINE = (*PLANE_KEYS, *EDGE_KEYS)
 
 @pytest.fixture(scope="module")
 def campaign():
-    from identification.campaign_setup import paper_setup
+    from identification.delta4.setup import paper_setup
 
     setup = paper_setup()
     setup = dataclasses.replace(
@@ -130,8 +130,8 @@ def test_first_order_chain_costs_d_x_d_y_the_stand_off_and_yaw_tilt_terms():
     # d_x, d_y of the first-order chain: -tau delta_y + L delta_x delta_z and
     # tau delta_x + L delta_y delta_z, with tau the 40 mm stand-off on the cylinder tops and
     # L = z_sweep + Z_c - Z0 the lever from the base to O_c; the exact chain recovers the truth
-    from identification.campaign_setup import paper_setup
-    from identification.first_order_study import first_order_trial, study_setup
+    from identification.delta4.setup import paper_setup
+    from identification.delta4.studies.first_order_study import first_order_trial, study_setup
 
     setup = paper_setup()
     setup = study_setup(dataclasses.replace(setup, grid=dataclasses.replace(setup.grid, knots=(4, 4)),

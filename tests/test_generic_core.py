@@ -19,9 +19,7 @@ import pytest
 
 from delta_pin import ClosedChainKinematics, robot_parameters, to_si, unit_scale
 from delta_pin.robots import load_robot
-from identification.calibration_project import CalibrationProblem
 from identification.errors import UnobservableError
-from identification.measurement_files import MeasurementData
 from identification.measurements import (
     ContactMeasurement,
     DistanceMeasurement,
@@ -30,6 +28,8 @@ from identification.measurements import (
     PoseMeasurement,
     RimTarget,
 )
+from identification.project.measurement_files import MeasurementData
+from identification.project.project_file import CalibrationProblem
 
 JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
 OBSERVABLE_BY_POINTS = (

@@ -22,9 +22,9 @@ from delta_pin import (
     to_si,
 )
 from delta_pin.robots import SENSOR_KEYS, load_robot
+from identification.delta4.laser import LaserSensor, plane_distance
+from identification.delta4.plane_stage import PlaneStage, PlaneVisitData
 from identification.errors import SolverError
-from identification.laser_measurements import LaserSensor, plane_distance
-from identification.plane_stage import PlaneStage, PlaneVisitData
 
 PLANE_HEIGHT = -0.3  # [m], below the UR5's base
 SENSOR = LaserSensor(range=(0.0, 2.0))

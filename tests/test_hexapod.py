@@ -165,9 +165,9 @@ def _random_poses(count: int, seed: int) -> list[pin.SE3]:
 def _pose_project(folder, truth: dict[str, float], identify: list[str], poses: list[pin.SE3],
                   noise: tuple[float, float] | None = None):
     """Readings from the closed form at known poses; the poses as the camera's data."""
-    from identification.calibration_project import load_project
-    from identification.measurement_files import render_measurement_csv
     from identification.measurements import MEASUREMENT_TYPES
+    from identification.project.measurement_files import render_measurement_csv
+    from identification.project.project_file import load_project
 
     robot = load_robot("hexapod")
     values = {key: truth.get(key, 0.0) for key in KEYS}

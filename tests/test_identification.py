@@ -18,19 +18,19 @@ from conftest import simulate_campaign, small_setup
 from delta_pin import ClosedChainKinematics, to_si
 from delta_pin.calibrated_urdf import calibrated_urdf
 from delta_pin.robots import DELTA_CALIBRATION_KEYS, load_robot
-from identification.calibration_procedure import (
+from identification.delta4.edge_stage import EDGE_KEYS, EdgeStage
+from identification.delta4.files import PlaneReadings
+from identification.delta4.laser import LaserSensor
+from identification.delta4.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
+from identification.delta4.procedure import (
     calibrate,
     calibration_kinematics,
     campaign_planner,
     campaign_robot,
     positioning_error,
 )
-from identification.campaign_files import PlaneReadings
-from identification.campaign_setup import paper_setup
-from identification.edge_stage import EDGE_KEYS, EdgeStage
+from identification.delta4.setup import paper_setup
 from identification.errors import InputFileError, SolverError
-from identification.laser_measurements import LaserSensor
-from identification.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
 
 
 @pytest.fixture(scope="module")

@@ -180,8 +180,8 @@ def _probe_points() -> np.ndarray:
 def _bed_probe_project(folder, truth_si: dict[str, float], identify: list[str], noise_mm: float = 0.0,
                        seed: int = 0):
     """Simulate the trigger readings (nozzle on the bed, plus trigger noise) and write a project."""
-    from identification.measurement_files import render_measurement_csv
     from identification.measurements import MEASUREMENT_TYPES
+    from identification.project.measurement_files import render_measurement_csv
 
     robot = load_robot("linear_delta")
     truth = ClosedChainKinematics(robot, robot_parameters(robot, list(truth_si)))
@@ -203,7 +203,7 @@ def _bed_probe_project(folder, truth_si: dict[str, float], identify: list[str], 
         'point_mm = [0.0, 0.0, 0.0]\nplane_point_mm = [0.0, 0.0, 0.0]\nplane_normal = [0.0, 0.0, 1.0]\n'
         f'data = "bed.csv"\n{noise}'
     )
-    from identification.calibration_project import load_project
+    from identification.project.project_file import load_project
 
     return load_project(folder / "calibration.toml")
 

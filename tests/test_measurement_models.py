@@ -14,9 +14,9 @@ import pytest
 from conftest import rot_x, rot_y, rot_z
 from delta_pin import to_si
 from delta_pin.robots import DELTA_CALIBRATION_KEYS, SENSOR_KEYS
-from identification.calibration_procedure import calibration_kinematics, campaign_robot
-from identification.campaign_setup import paper_setup
-from identification.laser_measurements import LaserSensor, edge_residual, plane_distance
+from identification.delta4.laser import LaserSensor, edge_residual, plane_distance
+from identification.delta4.procedure import calibration_kinematics, campaign_robot
+from identification.delta4.setup import paper_setup
 
 # SPEC.md's nominal Delta 4, in [m]
 R_BASE, L_ARM, L_FOREARM, R_PLATE = 0.200, 0.300, 0.700, 0.050

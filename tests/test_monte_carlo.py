@@ -31,13 +31,13 @@ import pytest
 
 from conftest import simulate_campaign, small_setup
 from delta_pin import to_si, unit_scale
-from identification.calibration_procedure import calibration_kinematics, campaign_robot
-from identification.campaign_setup import paper_setup
-from identification.cramer_rao import edge_stage_bound, plane_stage_bound
-from identification.edge_stage import EDGE_KEYS, EdgeStage
-from identification.laser_measurements import LaserSensor, edge_residual
-from identification.noise_models import NoiseModel
-from identification.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
+from identification.delta4.cramer_rao import edge_stage_bound, plane_stage_bound
+from identification.delta4.edge_stage import EDGE_KEYS, EdgeStage
+from identification.delta4.laser import LaserSensor, edge_residual
+from identification.delta4.noise_models import NoiseModel
+from identification.delta4.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
+from identification.delta4.procedure import calibration_kinematics, campaign_robot
+from identification.delta4.setup import paper_setup
 
 pytestmark = pytest.mark.slow
 

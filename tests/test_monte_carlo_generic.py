@@ -26,9 +26,9 @@ import pytest
 
 from delta_pin import ClosedChainKinematics, robot_parameters, to_si, unit_scale
 from delta_pin.robots import load_robot
-from identification.calibration_project import CalibrationProblem
-from identification.measurement_files import MeasurementData
 from identification.measurements import ContactMeasurement, DistanceMeasurement, PointMeasurement
+from identification.project.measurement_files import MeasurementData
+from identification.project.project_file import CalibrationProblem
 
 pytestmark = pytest.mark.slow
 

@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
+from identification.delta4.noise_models import LB12_LINEARITY, LB12_RESOLUTION, NoiseModel, SensorState
 from identification.errors import IdentificationError, InvalidValueError
-from identification.noise_models import LB12_LINEARITY, LB12_RESOLUTION, NoiseModel, SensorState
 
 N = 20000  # sampling error of a std ~ 1/sqrt(2N) = 0.5 %
 
@@ -92,7 +92,7 @@ def test_bad_values_raise_the_packages_own_error():
 
 def test_simulated_plane_readings_carry_the_gain_and_the_rounding(delta_setup_and_robot):
     # the simulator's readings, noise-free, are exactly Q((1 + g) t) of its true distances t
-    from identification.simulator import simulate_plane
+    from identification.delta4.simulator import simulate_plane
 
     setup, robot, kinematics, planner = delta_setup_and_robot
     plain = simulate_plane(kinematics, setup, planner, np.random.default_rng(0), NoiseModel())
@@ -107,8 +107,8 @@ def test_simulated_plane_readings_carry_the_gain_and_the_rounding(delta_setup_an
 
 @pytest.fixture(scope="module")
 def delta_setup_and_robot():
-    from identification.calibration_procedure import calibration_kinematics, campaign_planner, campaign_robot
-    from identification.campaign_setup import paper_setup
+    from identification.delta4.procedure import calibration_kinematics, campaign_planner, campaign_robot
+    from identification.delta4.setup import paper_setup
 
     setup = paper_setup()
     setup = dataclasses.replace(setup, grid=dataclasses.replace(setup.grid, knots=(3, 3), samples=2))
@@ -119,8 +119,8 @@ def delta_setup_and_robot():
 
 def test_a_gain_error_goes_into_d_z_as_the_gain_times_the_stand_off():
     # readings (1 + g) t: the fit scales every parameter by 1 + g and d_z takes up g t0
-    from identification.campaign_setup import paper_setup
-    from identification.sensor_studies import SENSOR_STUDY_TRUTH, sensor_plane_trial
+    from identification.delta4.setup import paper_setup
+    from identification.delta4.studies.sensor_studies import SENSOR_STUDY_TRUTH, sensor_plane_trial
 
     setup = paper_setup()
     setup = dataclasses.replace(setup, grid=dataclasses.replace(setup.grid, knots=(4, 4), samples=1))

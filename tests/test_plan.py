@@ -10,21 +10,21 @@ import pytest
 
 from delta_pin import to_si
 from delta_pin.robots.delta4 import DeltaGeometry, delta_closed_form_ik
-from identification.calibration_procedure import calibration_kinematics, campaign_planner, campaign_robot
-from identification.campaign_setup import load_setup, paper_setup
 from identification.cli import main
-from identification.cramer_rao import model_kinematics, plane_stage_bound
-from identification.laser_measurements import LaserSensor
-from identification.measurement_plan import (
+from identification.delta4.cramer_rao import model_kinematics, plane_stage_bound
+from identification.delta4.laser import LaserSensor
+from identification.delta4.noise_models import NoiseModel
+from identification.delta4.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
+from identification.delta4.planner import (
     CYLINDER_CLEARANCE,
     DEFAULT_PRIOR_BOX_MM_DEG,
     prior_samples,
     propose_plan,
     write_plan,
 )
-from identification.noise_models import NoiseModel
-from identification.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
-from identification.simulator import SimulationError, simulate_plane
+from identification.delta4.procedure import calibration_kinematics, campaign_planner, campaign_robot
+from identification.delta4.setup import load_setup, paper_setup
+from identification.delta4.simulator import SimulationError, simulate_plane
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +80,7 @@ def test_cli_plan_out_writes_the_setup(tmp_path, capsys):
 
 
 def _paper_file(tmp_path) -> str:
-    from identification.campaign_setup import write_setup
+    from identification.delta4.setup import write_setup
 
     path = tmp_path / "paper.toml"
     write_setup(paper_setup(), path)

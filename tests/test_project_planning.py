@@ -13,11 +13,11 @@ import pytest
 
 from delta_pin import ClosedChainKinematics, robot_parameters
 from delta_pin.robots import load_robot
-from identification.calibration_project import CalibrationProblem, load_project
 from identification.errors import SetupError
-from identification.measurement_files import MeasurementData, render_measurement_csv
 from identification.measurements import PoseMeasurement
-from identification.project_planning import bound, noise_study, plan_poses
+from identification.project.measurement_files import MeasurementData, render_measurement_csv
+from identification.project.planning import bound, noise_study, plan_poses
+from identification.project.project_file import CalibrationProblem, load_project
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -149,7 +149,7 @@ def test_docs_command_line_lists_every_option():
 
 
 def test_nothing_the_project_writes_cites_a_file_outside_the_repository():
-    from identification.campaign_setup import paper_setup, render_setup
+    from identification.delta4.setup import paper_setup, render_setup
 
     assert "SPEC" not in render_setup(paper_setup())
     assert "docs/file_formats.md" in render_setup(paper_setup())

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from conftest import CHROMIUM_FLAGS, chromium_executable, require
-from identification.calibration_report import ReportData, render_report
 from identification.cli import main
+from identification.report.report_page import ReportData, render_report
 
 
 @pytest.fixture(scope="module")
@@ -64,11 +64,11 @@ def test_report_holds_the_results_numbers_and_nothing_external(demo):
 
 
 def test_misfit_statistics_are_the_sums_written_out():
-    from identification.calibration_procedure import calibrate, calibration_kinematics
-    from identification.calibration_report import delta_report_data
-    from identification.campaign_setup import paper_setup
     from identification.cli import _simulate
-    from identification.cramer_rao import with_grid
+    from identification.delta4.cramer_rao import with_grid
+    from identification.delta4.procedure import calibrate, calibration_kinematics
+    from identification.delta4.setup import paper_setup
+    from identification.report.report_page import delta_report_data
 
     setup = with_grid(paper_setup(), knots=(4, 4))
     truth = {"delta_x_deg": 0.4, "theta1_off_deg": -0.3, "d_x_mm": 1.0}
@@ -143,8 +143,8 @@ def test_project_report_of_any_robot_holds_the_solutions_numbers(tmp_path, ur5_u
     import subprocess
     import sys
 
-    from identification.calibration_project import load_project
-    from identification.calibration_report import project_report
+    from identification.project.project_file import load_project
+    from identification.report.report_page import project_report
 
     folder = tmp_path / "ur5"
     shutil.copytree(Path(__file__).parents[1] / "examples" / "ur5", folder)
@@ -162,8 +162,8 @@ def test_project_report_of_any_robot_holds_the_solutions_numbers(tmp_path, ur5_u
 
 
 def test_identify_report_tests_the_residuals_against_the_setups_stated_noise(tmp_path):
-    from identification.campaign_setup import load_setup, paper_setup, write_setup
-    from identification.cramer_rao import with_grid
+    from identification.delta4.cramer_rao import with_grid
+    from identification.delta4.setup import load_setup, paper_setup, write_setup
 
     setup = with_grid(paper_setup(), knots=(4, 4))
     write_setup(setup, tmp_path / "input.toml")

@@ -11,7 +11,7 @@ import pytest
 
 from identification.cli import main
 from identification.errors import InputFileError
-from identification.result_comparison import (
+from identification.outputs.result_comparison import (
     IdentifiedValues,
     compare_files,
     compare_results,

@@ -12,7 +12,7 @@ import pytest
 import scipy
 
 from identification.errors import InputFileError
-from identification.run_record import (
+from identification.outputs.run_record import (
     RunRecord,
     check_record,
     package_versions,

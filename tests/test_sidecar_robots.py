@@ -152,8 +152,8 @@ def test_bad_sidecar_named(tmp_path: Path, change: dict, message: str) -> None:
 
 
 def _write_project(folder: Path, name: str, kind: str, frame: str, robot, readings, observed) -> Path:
-    from identification.measurement_files import render_measurement_csv
     from identification.measurements import MEASUREMENT_TYPES
+    from identification.project.measurement_files import render_measurement_csv
 
     measurement = MEASUREMENT_TYPES[kind]("m", frame)
     (folder / "data.csv").write_text(render_measurement_csv(robot, measurement, readings, observed))
@@ -173,7 +173,7 @@ def _write_project(folder: Path, name: str, kind: str, frame: str, robot, readin
     ("cassie_like", "pose", "foot"),
 ])
 def test_offset_calibration_noise_free(tmp_path: Path, name: str, kind: str, frame: str) -> None:
-    from identification.calibration_project import load_project
+    from identification.project.project_file import load_project
 
     robot = _load(name)
     keys = [f"{j}_off_deg" for j in robot.actuated_joints]

@@ -29,14 +29,14 @@ from conftest import simulate_campaign, small_setup
 from delta_pin import ClosedChainKinematics, to_si, unit_scale
 from delta_pin.calibrated_urdf import calibrated_urdf
 from delta_pin.robots import load_robot
-from identification.calibration_procedure import calibrate, calibration_kinematics
-from identification.campaign_files import PlaneReadings
-from identification.edge_stage import EDGE_KEYS, EdgeStage
+from identification.delta4.edge_stage import EDGE_KEYS, EdgeStage
+from identification.delta4.files import PlaneReadings
+from identification.delta4.laser import LaserSensor
+from identification.delta4.noise_models import NoiseModel
+from identification.delta4.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
+from identification.delta4.procedure import calibrate, calibration_kinematics
 from identification.errors import SolverError
-from identification.laser_measurements import LaserSensor
-from identification.least_squares_fit import STRONG_CORRELATION, fit
-from identification.noise_models import NoiseModel
-from identification.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
+from identification.fit.least_squares import STRONG_CORRELATION, fit
 
 TRUTH = {
     "delta_x_deg": 1.0, "delta_y_deg": -1.5, "d_z_mm": -1.0,

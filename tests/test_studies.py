@@ -8,9 +8,9 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from identification.campaign_setup import paper_setup
+from identification.delta4.setup import paper_setup
+from identification.delta4.studies.runner import PAPER_TRUTH_MM_DEG, predicted_d_z_shift, run_study
 from identification.errors import IdentificationError
-from identification.studies import PAPER_TRUTH_MM_DEG, predicted_d_z_shift, run_study
 
 
 def test_noise_study_on_a_thread_pool_writes_csv_and_png(tmp_path):

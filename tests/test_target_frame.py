@@ -11,16 +11,16 @@ import pinocchio as pin
 import pytest
 
 from delta_pin import to_si
-from identification.calibration_procedure import calibration_kinematics, campaign_robot
-from identification.campaign_setup import Cylinder, paper_setup
-from identification.cramer_rao import compensating_planner, model_kinematics, nominal_planner
-from identification.edge_stage import EDGE_KEYS, EdgeStage
+from identification.delta4.cramer_rao import compensating_planner, model_kinematics, nominal_planner
+from identification.delta4.edge_stage import EDGE_KEYS, EdgeStage
+from identification.delta4.laser import LaserSensor
+from identification.delta4.noise_models import NoiseModel
+from identification.delta4.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
+from identification.delta4.procedure import calibration_kinematics, campaign_robot
+from identification.delta4.setup import Cylinder, paper_setup
+from identification.delta4.simulator import simulate_edges, simulate_plane
+from identification.delta4.target_frame import TargetFrame
 from identification.errors import InvalidValueError
-from identification.laser_measurements import LaserSensor
-from identification.noise_models import NoiseModel
-from identification.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings
-from identification.simulator import simulate_edges, simulate_plane
-from identification.target_frame import TargetFrame
 
 SETUP = dataclasses.replace(
     paper_setup(), sensor_range=(0.0, 0.2),

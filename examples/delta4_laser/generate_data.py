@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from delta_pin import to_si
-from identification.calibration_procedure import calibration_kinematics, campaign_planner, campaign_robot
-from identification.campaign_setup import paper_setup
-from identification.noise_models import NoiseModel
-from identification.simulator import simulate_edges, simulate_plane
+from identification.delta4.noise_models import NoiseModel
+from identification.delta4.procedure import calibration_kinematics, campaign_planner, campaign_robot
+from identification.delta4.setup import paper_setup
+from identification.delta4.simulator import simulate_edges, simulate_plane
 
 HERE = Path(__file__).resolve().parent
 TRUTH = {

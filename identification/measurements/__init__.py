@@ -5,12 +5,12 @@ abstract :class:`Measurement` they share. The fit, the bound, the simulator and 
 read the same residuals.
 """
 
-from .contact import ContactMeasurement
-from .distance import DistanceMeasurement
-from .edge import EdgeMeasurement, RimTarget
-from .measurement import Measurement, Residual
-from .point import PointMeasurement
-from .pose import PoseMeasurement
+from identification.measurements.contact import ContactMeasurement
+from identification.measurements.distance import DistanceMeasurement
+from identification.measurements.edge import EdgeMeasurement, RimTarget
+from identification.measurements.measurement import Measurement, Residual
+from identification.measurements.point import PointMeasurement
+from identification.measurements.pose import PoseMeasurement
 
 #: The kinds by their name in ``calibration.toml``.
 MEASUREMENT_TYPES = {

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .measurement import Measurement, Residual, point_on_frame
+from identification.measurements.measurement import Measurement, Residual, point_on_frame
 
 __all__ = ["ContactMeasurement"]
 

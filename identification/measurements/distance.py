@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .measurement import Measurement, Residual, turned
+from identification.measurements.measurement import Measurement, Residual, turned
 
 __all__ = ["DistanceMeasurement", "laser_rays", "rays_to_planes"]
 

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .distance import laser_rays, rays_to_planes
-from .measurement import Measurement, Residual
+from identification.measurements.distance import laser_rays, rays_to_planes
+from identification.measurements.measurement import Measurement, Residual
 
 __all__ = ["EdgeMeasurement", "RimTarget"]
 

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .measurement import Measurement, Residual, point_on_frame
+from identification.measurements.measurement import Measurement, Residual, point_on_frame
 
 __all__ = ["PointMeasurement"]
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .measurement import Measurement, Residual
+from identification.measurements.measurement import Measurement, Residual
 
 __all__ = ["PoseMeasurement"]
 

@@ -1,0 +1,1 @@
+"""The core commands of ``delta-calib``: ``calibrate`` any project, and ``bound``, ``plan``, ``noise`` on it."""

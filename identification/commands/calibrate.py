@@ -1,0 +1,274 @@
+"""``delta-calib calibrate calibration.toml``: identify any robot from its project file.
+
+Reads the project, identifies the parameters from every measurement file together, prints the
+table and the fit statistics, and writes ``result.json``, the calibrated URDF and the report only
+once everything has succeeded. Exit 3 names every unobservable combination when the data cannot
+separate the parameters (``--drop-unobservable`` fits the largest separable set instead).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+__all__ = ["refuse_worse", "register", "run", "run_resolve"]
+
+
+def register(sub) -> None:
+    """Add the ``calibrate`` sub-command to an argparse sub-parser collection."""
+    from identification.fit.least_squares import LOSSES
+
+    p = sub.add_parser(
+        "calibrate", help="identify any robot's parameters from a calibration.toml project",
+        description="Identify the parameters of any robot from all the measurement files of a "
+        "calibration.toml project together (file format: docs/file_formats.md).",
+    )
+    p.add_argument("project", help="the calibration.toml project file")
+    p.add_argument("--json", metavar="OUT", help="write result.json here (default: write nothing)")
+    p.add_argument("--urdf", metavar="OUT", help="write the calibrated URDF here (default: write nothing)")
+    p.add_argument("--report", metavar="HTML", help="write a self-contained report page here (default: write nothing)")
+    p.add_argument(
+        "--drop-unobservable", action="store_true",
+        help="identify the largest separable set instead of refusing; keys listed later are dropped first",
+    )
+    p.add_argument(
+        "--validate", type=float, metavar="FRACTION",
+        help="hold this fraction of every file's rows out of the fit and report how well the "
+        "nominal and the calibrated model predict them (default: no hold-out)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the held-out draw (default %(default)s)")
+    p.add_argument("--loss", choices=LOSSES, default="linear", help="robust loss on residuals in noise units (default %(default)s)")
+    p.add_argument("--strict", action="store_true", help="any warning (misfit, bound, held-out check) exits with 3")
+    p.add_argument("--force", action="store_true", help="write --urdf even when the held-out check says the calibration predicts worse")
+    p.add_argument("--restarts", type=int, default=0, metavar="N",
+                   help="local-minimum check: N more fits from starts drawn within the priors and bounds (default %(default)s)")
+    p.add_argument("--bootstrap", type=int, default=0, metavar="N",
+                   help="95 %% intervals from N refits on resampled rows, beside the linearised std (default %(default)s: none)")
+    p.add_argument("--export", choices=("rrf", "klipper", "marlin"),
+                   help="write the linear delta's factors in this firmware's terms (with --export-out; default: none)")
+    p.add_argument("--export-out", metavar="FILE", help="where --export writes (G-code or printer.cfg lines; default: nowhere)")
+    p.add_argument("--homed-height-mm", type=float,
+                   help="with --export: the firmware's homed height H the probes were recorded under, mm (default: none, required)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(run=run)
+
+    p = sub.add_parser(
+        "resolve", help="solve a result.json again from its recorded project and files; say what changed",
+        description="Check the files a result.json was computed from (SHA-256) and solve again with the "
+        "recorded options; prints every parameter that moved.",
+    )
+    p.add_argument("result", help="a result.json written by calibrate --json")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(run=run_resolve)
+
+
+def _table(solution) -> str:
+    prior = solution.problem.prior
+    from delta_pin import unit_scale
+
+    lines = [f"{'parameter':<34}{'value':>13}{'std':>11}  note"]
+    for key, value in solution.parameters.items():
+        std = solution.std.get(key)
+        note = ""
+        if key in prior:
+            v, s = prior[key]
+            note = f"prior {v / unit_scale(key):.4g} +- {s / unit_scale(key):.3g}"
+        elif std is None:
+            note = "dropped" if key in {c.key for c in solution.dropped} else "known"
+        if key in solution.fit.on_bound:
+            note = (note + ", " if note else "") + "ON BOUND"
+        std_text = "-" if std is None else f"{std:.4g}"
+        lines.append(f"{key:<34}{value:>13.6g}{std_text:>11}  {note}".rstrip())
+    return "\n".join(lines)
+
+
+def _summary(solution) -> str:
+    fit = solution.fit
+    lines = []
+    for row in solution.residual_table():
+        parts = []
+        for unit in ("mm", "deg"):
+            if f"rms_{unit}" in row["after"]:
+                parts.append(
+                    f"rms {row['before'][f'rms_{unit}']:.4g} -> {row['after'][f'rms_{unit}']:.4g} {unit}"
+                )
+        lines.append(f"{row['name']} ({row['type']}, {row['rows']} rows): {'; '.join(parts)}")
+    noise = (
+        f"chi-square {fit.chi_square:.4g} for {fit.chi_square_dof} degrees of freedom (p = {fit.chi_square_p:.3g})"
+        if fit.noise_known else "noise not stated: std from the residual variance"
+    )
+    lines.append(
+        f"fit: {fit.n_observations} residuals, {len(fit.keys)} parameters, condition number "
+        f"{fit.condition_number:.3g}, {fit.evaluations} evaluations, {solution.time_s:.2f} s; {noise}"
+    )
+    for combination in solution.dropped:
+        lines.append(f"dropped: {combination.absorbed_text()}")
+    if solution.validation is not None:
+        lines.append(solution.validation.verdict())
+        for name, stats in solution.validation.calibrated.items():
+            nominal = solution.validation.nominal[name]
+            parts = [
+                f"{nominal[f'rms_{u}']:.4g} -> {stats[f'rms_{u}']:.4g} {u}"
+                for u in ("mm", "deg") if f"rms_{u}" in stats
+            ]
+            lines.append(f"  held-out {name}: rms {'; '.join(parts)}")
+    for text in solution.warnings:
+        lines.append(f"warning: {text}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``calibrate``; returns the exit status (errors propagate to the CLI's handler)."""
+    from delta_pin.calibrated_urdf import calibrated_urdf
+    from identification.errors import SetupError, SolverError
+    from identification.outputs.atomic_output import OutputSet
+    from identification.outputs.run_record import record_run
+    from identification.outputs.text_files import render_json
+    from identification.project.project_file import bootstrap, load_project, solve_with_validation
+
+    project = load_project(args.project)
+    print(
+        f"{project.path}: {project.robot.name} ({len(project.robot.actuated_joints)} actuated joints, "
+        f"{len(project.robot.loops)} loops), {len(project.identify)} parameters to identify from "
+        + ", ".join(f"{m.measurement.name} ({m.measurement.kind}, {len(m)} rows)" for m in project.measurements)
+    )
+
+    def progress(state) -> None:
+        if not args.quiet:
+            print(f"\revaluation {state.evaluation}: cost {state.cost:.6g}", end="", file=sys.stderr)
+
+    if args.export and (args.homed_height_mm is None or not args.export_out):
+        raise SetupError(project.path, "--export needs --homed-height-mm and --export-out")
+    try:
+        if args.validate is not None:
+            solution = solve_with_validation(
+                project, args.validate, seed=args.seed, drop_unobservable=args.drop_unobservable,
+                loss=args.loss, callback=progress, restarts=args.restarts,
+            )
+        else:
+            solution = project.problem().solve(
+                drop_unobservable=args.drop_unobservable, loss=args.loss, callback=progress,
+                restarts=args.restarts, seed=args.seed,
+            )
+        if args.bootstrap > 0:
+            solution = replace(solution, bootstrap=bootstrap(solution, args.bootstrap, args.seed))
+    finally:
+        if not args.quiet:
+            print(file=sys.stderr)
+    print()
+    print(_table(solution))
+    print()
+    print(_summary(solution))
+    if solution.bootstrap is not None:
+        print(_summary_of_bootstrap(solution))
+    if args.strict and solution.warnings:
+        raise SolverError(f"--strict: {len(solution.warnings)} warning(s), first: {solution.warnings[0]}")
+    result = solution.to_json()
+    result["project"] = str(Path(args.project))
+    result["record"] = record_run(project.path, [m.source for m in project.measurements], getattr(args, "argv", None)).to_json()
+    export = None
+    if args.export:
+        from identification.linear_delta.firmware_export import NominalDelta, export_firmware
+
+        refuse_worse(solution, args.export_out, args.force)
+        export = export_firmware(args.export, solution.parameters, NominalDelta(homed_height_mm=args.homed_height_mm))
+        print(f"{args.export}: " + "; ".join(export.text.strip().splitlines()))
+        for text in export.warnings:
+            print(f"warning: {args.export}: {text}")
+    with OutputSet() as out:
+        if args.json:
+            out.add_text(args.json, render_json(result, args.json))
+        if args.urdf:
+            refuse_worse(solution, args.urdf, args.force)
+            out.add_text(args.urdf, calibrated_urdf(solution.problem.kinematics))
+        if export is not None:
+            out.add_text(args.export_out, export.annotated_text())
+        if args.report:
+            from identification.report.report_page import project_report
+
+            out.add_text(args.report, project_report(solution, project))
+    written = [name for name in (args.json, args.urdf, args.report, args.export_out if args.export else None) if name]
+    if written:
+        print(f"wrote {', '.join(written)}")
+    return 0 if not math.isnan(solution.fit.residual_rms) else 3
+
+
+def refuse_worse(solution, target: str, force: bool) -> None:
+    """Refuse to write a model that predicts held-out data worse than the nominal one."""
+    from identification.errors import SolverError
+
+    if solution.validation is not None and not solution.validation.improved and not force:
+        raise SolverError(f"not writing {target}: {solution.validation.verdict()} (use --force to write it anyway)")
+
+
+def _summary_of_bootstrap(solution) -> str:
+    lines = [f"bootstrap: {solution.bootstrap['resamples']} resamples ({solution.bootstrap['failed']} failed)"]
+    for key, (low, high) in solution.bootstrap["interval_95"].items():
+        spread = solution.bootstrap["std"].get(key)
+        lines.append(
+            f"  {key:<32} 95 % [{low:.6g}, {high:.6g}]  bootstrap std {spread:.4g}  linearised {solution.fit.std[key]:.4g}"
+        )
+    return "\n".join(lines)
+
+
+def run_resolve(args: argparse.Namespace) -> int:
+    """``resolve``: check the recorded files, solve again with the recorded options, compare."""
+    from identification.errors import InputFileError
+    from identification.outputs.run_record import RunRecord, check_record
+    from identification.outputs.text_files import read_text
+
+    text = read_text(args.result)
+    try:
+        recorded = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise InputFileError(args.result, f"not valid JSON: {err.msg} (line {err.lineno})") from err
+    if not isinstance(recorded, dict) or "record" not in recorded or "parameters" not in recorded:
+        raise InputFileError(args.result, "holds no record: write it with delta-calib calibrate --json", key="record")
+    record = RunRecord.from_json(recorded["record"], args.result)
+    check = check_record(record, args.result)
+    for line in check.summary():
+        print(line)
+    if check.files_unchanged:
+        print(f"the project and its {len(record.inputs)} data file(s) are as recorded (SHA-256)")
+    command = list(record.command)
+    if "calibrate" not in command:
+        raise InputFileError(args.result, "record.command is not a calibrate command", key="record.command")
+    options = command[command.index("calibrate") + 1:]
+    keep, skip = [], {"--json", "--urdf", "--report", "--export-out"}
+    iterator = iter(options)
+    for item in iterator:
+        if item in skip:
+            next(iterator, None)
+            continue
+        if item == "--quiet":
+            continue
+        keep.append(item)
+    if record.project is not None:
+        keep[0] = record.project.path
+    parser = argparse.ArgumentParser(prog="delta-calib")
+    register(parser.add_subparsers(dest="command"))
+    again = parser.parse_args(["calibrate", *keep, "--quiet"] if args.quiet else ["calibrate", *keep])
+    print(f"solving again: delta-calib calibrate {shlex.join(keep)}")
+    from identification.project.project_file import load_project
+
+    project = load_project(again.project)
+    solution = project.problem().solve(
+        drop_unobservable=again.drop_unobservable, loss=again.loss, restarts=again.restarts, seed=again.seed,
+    )
+    changed = []
+    for key, value in solution.parameters.items():
+        before = recorded["parameters"].get(key)
+        if before is None or abs(value - before) > 1e-9 * max(1.0, abs(before)):
+            changed.append((key, before, value))
+    if changed:
+        for key, before, value in changed:
+            print(f"changed: {key} {before} -> {value}")
+        print(f"{len(changed)} parameter(s) changed")
+    else:
+        print(f"unchanged: all {len(solution.parameters)} parameters as recorded (to 1e-9)")
+    return 0 if not changed and check.files_unchanged else 1

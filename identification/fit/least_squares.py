@@ -1,0 +1,393 @@
+"""Nonlinear least squares on named parameters, with the statistics a calibration needs.
+
+``fit`` minimises ``sum r_i(x)^2`` with ``scipy.optimize.least_squares`` given the residuals
+and their exact Jacobian, the parameters scaled by their units (``x_scale``: one mm against one
+degree). The result carries the covariance ``s^2 (J^T J)^-1`` with ``s^2 = |r|^2 / (m - n)``,
+the correlations, the singular values and condition number of the unit-scaled Jacobian, and the
+*alias matrix* of parameters left out of the fit: how much of each would leak into the
+estimates, and whether the data can tell it apart at all.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.stats import chi2
+
+from delta_pin.calibration_parameters import unit_scale
+from identification.errors import SolverError, UnobservableError
+from identification.fit.observability import analyse_observability
+
+__all__ = ["LOSSES", "FitProblem", "FitResult", "fit", "fit_problem"]
+
+#: Robust losses the solver offers (scipy's names); "linear" is plain least squares.
+LOSSES = ("linear", "soft_l1", "huber")
+#: Below this p-value (or above 1 minus it) the residuals do not fit the stated noise.
+MISFIT_P_VALUE = 1e-3
+
+#: Above this condition number of the unit-scaled Jacobian, the fit is rank deficient.
+RANK_DEFICIENT_CONDITION = 1e9
+#: Above this absolute correlation, two estimates are reported as poorly separated.
+STRONG_CORRELATION = 0.95
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Estimates and statistics of one least-squares identification.
+
+    Attributes:
+        keys: Identified parameter keys.
+        estimates: Identified values in the keys' units (mm, deg).
+        std: Standard deviations in the keys' units.
+        covariance: Covariance in SI (m, rad).
+        correlation: Correlation matrix of the estimates.
+        singular_values: Singular values of the Jacobian with columns per unit (mm, deg).
+        condition_number: Their ratio, largest over smallest.
+        residuals: Final residuals, in the residuals' SI unit (weighted if weights were used).
+        residual_rms: RMS of the residuals.
+        jacobian: Final Jacobian (SI columns).
+        n_observations: Number of residuals.
+        evaluations: Residual evaluations used by the solver.
+        time_s: Wall time of the solve, in [s].
+        success: Whether the solver met a convergence criterion.
+        message: The solver's message.
+        optimality: First-order optimality (gradient norm) at the solution.
+        warnings: What the data could not separate, in words.
+        aliases: For each parameter left out: ``{estimated key: shift per unit}`` (key units).
+    """
+
+    keys: tuple[str, ...]
+    estimates: dict[str, float]
+    std: dict[str, float]
+    covariance: np.ndarray
+    correlation: np.ndarray
+    singular_values: np.ndarray
+    condition_number: float
+    residuals: np.ndarray
+    residual_rms: float
+    jacobian: np.ndarray
+    n_observations: int
+    evaluations: int
+    time_s: float
+    success: bool
+    message: str
+    optimality: float
+    warnings: tuple[str, ...] = ()
+    aliases: dict[str, dict[str, float]] = field(default_factory=dict)
+    noise_known: bool = False
+    chi_square: float = math.nan
+    chi_square_dof: int = 0
+    chi_square_p: float = math.nan
+    on_bound: tuple[str, ...] = ()
+    loss: str = "linear"
+
+    @property
+    def misfit(self) -> bool:
+        """Whether the residuals do not fit the stated noise (only with known noise)."""
+        return self.noise_known and not (MISFIT_P_VALUE <= self.chi_square_p <= 1.0 - MISFIT_P_VALUE)
+
+    def to_dict(self) -> dict:
+        """A JSON-ready summary (units in the keys)."""
+        return {
+            "parameters": dict(self.estimates),
+            "std": dict(self.std),
+            "correlation": {
+                "keys": list(self.keys),
+                "matrix": np.round(self.correlation, 6).tolist(),
+            },
+            "condition_number": self.condition_number,
+            "singular_values": self.singular_values.tolist(),
+            "residual_rms": self.residual_rms,
+            "n_observations": self.n_observations,
+            "evaluations": self.evaluations,
+            "time_s": self.time_s,
+            "success": self.success,
+            "message": self.message,
+            "optimality": self.optimality,
+            "warnings": list(self.warnings),
+            "aliases": self.aliases,
+            "noise_known": self.noise_known,
+            "chi_square": self.chi_square,
+            "chi_square_dof": self.chi_square_dof,
+            "chi_square_p": self.chi_square_p,
+            "on_bound": list(self.on_bound),
+            "loss": self.loss,
+        }
+
+
+class _Cached:
+    """Evaluates residuals and Jacobian once per x (the solver asks for them separately)."""
+
+    def __init__(self, evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]) -> None:
+        self._evaluate = evaluate
+        self._x: np.ndarray | None = None
+        self._value: tuple[np.ndarray, np.ndarray] | None = None
+        self.count = 0
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._x is None or not np.array_equal(x, self._x):
+            self._value = self._evaluate(np.array(x, dtype=float))
+            self._x = np.array(x, dtype=float)
+            self.count += 1
+        return self._value
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        return self(x)[0]
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        return self(x)[1]
+
+
+def _combination(vector: np.ndarray, keys: Sequence[str]) -> str:
+    order = np.argsort(-np.abs(vector))
+    terms = [f"{vector[k]:+.3f} {keys[k]}" for k in order if abs(vector[k]) > 0.05]
+    return " ".join(terms)
+
+
+def fit(
+    evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    keys: Sequence[str],
+    x0: Sequence[float] | None = None,
+    *,
+    alias_jacobian: Callable[[np.ndarray], np.ndarray] | None = None,
+    alias_keys: Sequence[str] = (),
+    max_evaluations: int = 200,
+    noise_known: bool = False,
+    bounds: tuple[Sequence[float], Sequence[float]] | None = None,
+    loss: str = "linear",
+) -> FitResult:
+    """Identify named parameters by least squares.
+
+    Args:
+        evaluate: ``x (SI) -> (residuals (m,), jacobian (m, n))``.
+        keys: Parameter keys of the columns (their suffix gives the unit scale).
+        x0: Start in SI (default: zeros).
+        alias_jacobian: ``x -> (m, k)`` Jacobian by parameters left out of the fit, at the
+            solution, to report how they would leak into the estimates.
+        alias_keys: Keys of the columns of ``alias_jacobian``.
+        max_evaluations: Residual evaluations allowed to the solver.
+        noise_known: The residuals are already divided by their known noise: the covariance
+            is ``(J^T J)^-1`` and ``chi^2 = |r|^2`` with ``m - n`` degrees of freedom tests the
+            fit (a misfit warning below p = 0.001 or above 0.999). Else the variance is
+            estimated from the residuals, ``s^2 = |r|^2 / (m - n)``.
+        bounds: ``(lower, upper)`` in SI per key (``-inf``/``inf`` for none); the estimate stays
+            inside, and a key that ends on a bound is reported.
+        loss: "linear", or a robust loss ("soft_l1", "huber") on residuals in noise units.
+
+    Returns:
+        The estimates and statistics.
+
+    Raises:
+        UnobservableError: A rank-deficient Jacobian, naming every inseparable combination.
+        SolverError: Fewer residuals than parameters, or no convergence.
+    """
+    keys = tuple(keys)
+    n = len(keys)
+    scales = np.array([unit_scale(k) for k in keys])
+    x0 = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float)
+    cached = _Cached(evaluate)
+    start = time.perf_counter()
+    r0, j0 = cached(x0)
+    m = r0.size
+    if m <= n:
+        raise SolverError(
+            f"{m} residuals cannot identify {n} parameters ({', '.join(keys)}): more "
+            "observations are needed"
+        )
+    singular0 = np.linalg.svd(j0 * scales, compute_uv=False)
+    if singular0[-1] <= singular0[0] / RANK_DEFICIENT_CONDITION:
+        _raise_rank_deficient(j0, keys)
+    if loss not in LOSSES:
+        raise SolverError(f"loss {loss!r}; valid: {', '.join(LOSSES)}")
+    options = {"method": "lm"}
+    if bounds is not None or loss != "linear":
+        lower = np.full(n, -np.inf) if bounds is None else np.asarray(bounds[0], dtype=float)
+        upper = np.full(n, np.inf) if bounds is None else np.asarray(bounds[1], dtype=float)
+        options = {"method": "trf", "bounds": (lower, upper), "loss": loss, "f_scale": 1.0}
+        x0 = np.clip(x0, lower, upper)
+    solution = least_squares(
+        cached.residuals, x0, jac=cached.jacobian, x_scale=scales,
+        ftol=1e-10, xtol=1e-10, gtol=1e-12, max_nfev=max_evaluations, **options,
+    )
+    elapsed = time.perf_counter() - start
+    residuals, jacobian = cached(solution.x)
+    if not solution.success or not np.all(np.isfinite(solution.x)):
+        raise SolverError(
+            f"least squares on {', '.join(keys)} did not converge: {solution.message}"
+        )
+    scaled = jacobian * scales
+    _, singular, vt = np.linalg.svd(scaled, full_matrices=False)
+    if singular[-1] <= singular[0] / RANK_DEFICIENT_CONDITION:
+        _raise_rank_deficient(jacobian, keys)
+    dof = m - n
+    weighted_jacobian = jacobian
+    if loss != "linear":
+        # robust loss: the Gauss-Newton information with the loss's weights at the solution
+        # (iteratively reweighted least squares), the variance from the weighted residuals
+        z = residuals**2
+        rho_prime = 1.0 / np.sqrt(1.0 + z) if loss == "soft_l1" else np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(z))
+        weighted_jacobian = jacobian * np.sqrt(rho_prime)[:, None]
+        residuals_for_variance = residuals * np.sqrt(rho_prime)
+    else:
+        residuals_for_variance = residuals
+    square_sum = float(residuals_for_variance @ residuals_for_variance)
+    s2 = 1.0 if noise_known else square_sum / dof
+    normal_inverse = np.linalg.inv(weighted_jacobian.T @ weighted_jacobian)
+    covariance = s2 * normal_inverse
+    std_si = np.sqrt(np.diag(covariance))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.sqrt(np.diag(normal_inverse))
+        correlation = normal_inverse / np.outer(d, d)
+    warnings = []
+    for a in range(n):
+        for b in range(a + 1, n):
+            if abs(correlation[a, b]) > STRONG_CORRELATION:
+                warnings.append(
+                    f"{keys[a]} and {keys[b]} are strongly correlated ({correlation[a, b]:+.3f}): "
+                    "the data barely separates them"
+                )
+    condition = float(singular[0] / singular[-1])
+    aliases: dict[str, dict[str, float]] = {}
+    if alias_jacobian is not None and alias_keys:
+        ju = alias_jacobian(solution.x)
+        leak, *_ = np.linalg.lstsq(jacobian, ju, rcond=None)
+        unexplained = ju - jacobian @ leak
+        for col, key in enumerate(alias_keys):
+            shift = {
+                k: float(leak[row, col] * unit_scale(key) / unit_scale(k))
+                for row, k in enumerate(keys)
+            }
+            aliases[key] = {k: v for k, v in shift.items() if abs(v) > 1e-9}
+            norm = float(np.linalg.norm(ju[:, col]))
+            if norm * unit_scale(key) < 1e-9 * singular[0]:
+                warnings.append(
+                    f"{key} has no first-order effect on these data (it cancels out); it is "
+                    "neither identified nor a bias here"
+                )
+            elif np.linalg.norm(unexplained[:, col]) < 1e-6 * norm:
+                moved = ", ".join(f"{k} by {v:+.4g}" for k, v in aliases[key].items())
+                warnings.append(
+                    f"{key} cannot be separated from the identified parameters: 1 unit of it "
+                    f"moves {moved or 'nothing'}"
+                )
+    chi_square = float(residuals @ residuals)
+    p_value = float(chi2.sf(chi_square, dof))
+    if noise_known and p_value < MISFIT_P_VALUE:
+        warnings.append(
+            f"misfit: the residuals do not fit the stated noise (chi-square {chi_square:.4g} for "
+            f"{dof} degrees of freedom, p = {p_value:.2g}; rms {math.sqrt(chi_square / m):.3g} "
+            "times the noise): a wrong set-up value (frame, point, plane, target) or data that "
+            "do not belong together"
+        )
+    elif noise_known and p_value > 1.0 - MISFIT_P_VALUE:
+        warnings.append(
+            f"the residuals are smaller than the stated noise (chi-square {chi_square:.4g} for "
+            f"{dof} degrees of freedom, p = {p_value:.4g}): the stated noise is too large, so the "
+            "std are pessimistic"
+        )
+    on_bound = []
+    if bounds is not None:
+        for k, key in enumerate(keys):
+            for side, limit in (("lower", bounds[0][k]), ("upper", bounds[1][k])):
+                if math.isfinite(limit) and abs(solution.x[k] - limit) <= 1e-9 * max(1.0, abs(limit)) + 1e-12:
+                    on_bound.append(key)
+                    warnings.append(
+                        f"{key} ends on its {side} bound {limit / scales[k]:.6g}: the data pull it "
+                        "further; its std is not meaningful"
+                    )
+    return FitResult(
+        keys=keys,
+        estimates={k: float(v / s) for k, v, s in zip(keys, solution.x, scales)},
+        std={k: float(v / s) for k, v, s in zip(keys, std_si, scales)},
+        covariance=covariance,
+        correlation=correlation,
+        singular_values=singular,
+        condition_number=condition,
+        residuals=residuals.copy(),
+        residual_rms=float(math.sqrt(residuals @ residuals / m)),
+        jacobian=jacobian.copy(),
+        n_observations=m,
+        evaluations=int(solution.nfev),
+        time_s=elapsed,
+        success=bool(solution.success),
+        message=str(solution.message),
+        optimality=float(solution.optimality),
+        warnings=tuple(warnings),
+        aliases=aliases,
+        noise_known=noise_known,
+        chi_square=chi_square,
+        chi_square_dof=dof,
+        chi_square_p=p_value,
+        on_bound=tuple(on_bound),
+        loss=loss,
+    )
+
+
+def _raise_rank_deficient(jacobian: np.ndarray, keys: Sequence[str]) -> None:
+    report = analyse_observability(jacobian, keys)
+    if report.separable:
+        # dependent to the condition limit but not to the column test: name the weakest direction
+        scaled = jacobian * np.array([unit_scale(k) for k in keys])
+        _, singular, vt = np.linalg.svd(scaled, full_matrices=False)
+        raise SolverError(
+            "rank-deficient identification: the data cannot separate "
+            f"{_combination(vt[-1], keys)} (condition number "
+            f"{singular[0] / max(singular[-1], 1e-300):.3g})"
+        )
+    raise UnobservableError(f"rank-deficient identification: {report.message()}", report)
+
+
+@runtime_checkable
+class FitProblem(Protocol):
+    """The stage protocol: what :func:`fit_problem` needs of a problem.
+
+    A problem names the keys it identifies and evaluates its residuals and their Jacobian at
+    the identified values ``x`` (SI), by its own keys or by other keys of its kinematics (for
+    the alias analysis). The generic :class:`~identification.project.project_file.CalibrationProblem`
+    follows it, and so do the stages of the clients' procedures.
+
+    Attributes:
+        keys: The identified keys, in the order of ``x``.
+        kinematics: The robot the residuals are computed on (its parameter set bounds the
+            keys that ``evaluate`` accepts).
+    """
+
+    keys: tuple[str, ...]
+
+    def evaluate(self, x: np.ndarray, keys: Sequence[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals (m,) and their Jacobian (m, len(keys)) at ``x``; keys default to ``self.keys``."""
+        ...
+
+
+def fit_problem(
+    problem: FitProblem,
+    x0: Sequence[float] | None = None,
+    alias_keys: Sequence[str] = (),
+    evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
+) -> FitResult:
+    """Fit a stage problem: an object with ``keys`` and ``evaluate(x, keys=None)``.
+
+    Args:
+        problem: The stage (:class:`PlaneStage`, :class:`EdgeStage`, ...).
+        x0: Start in SI (default: zeros).
+        alias_keys: Parameters left out whose leak into the estimates is reported; keys the
+            problem identifies or its kinematics lacks are skipped.
+        evaluate: Residual function to use instead of ``problem.evaluate`` (e.g. one that
+            reports progress); the alias Jacobian still comes from ``problem.evaluate``.
+    """
+    kinematics = getattr(problem, "kinematics", None)
+    parameters = kinematics.parameters if kinematics is not None else None
+    alias_keys = tuple(
+        k for k in alias_keys if k not in problem.keys and (parameters is None or k in parameters)
+    )
+    return fit(
+        evaluate or problem.evaluate, problem.keys, x0,
+        alias_jacobian=(lambda x: problem.evaluate(x, alias_keys)[1]) if alias_keys else None,
+        alias_keys=alias_keys,
+    )

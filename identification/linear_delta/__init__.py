@@ -1,0 +1,1 @@
+"""The linear delta printer, a client of the core: its firmware export."""

@@ -1,0 +1,135 @@
+"""Measurement data files of any robot: one CSV row per measurement.
+
+The header holds first one column per actuated joint, ``<joint>_deg`` (revolute) or
+``<joint>_mm`` (prismatic), in any order, then the measurement kind's own columns
+(``x_mm,y_mm,z_mm`` for a point, ``distance_mm``, ``target``...). Values are in mm and degrees;
+the arrays returned are SI. Every error names the file, the row and the column.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+
+from delta_pin import RobotModel, offset_key
+from identification.errors import InputFileError
+from identification.measurements import EdgeMeasurement, Measurement
+from identification.outputs.text_files import csv_rows
+
+__all__ = [
+    "MeasurementData",
+    "joint_columns",
+    "joint_units",
+    "read_measurement_csv",
+    "render_measurement_csv",
+]
+
+#: Most rows accepted in one measurement file (far beyond any campaign).
+_UNIT_SCALE = {"mm": 1e-3, "deg": math.pi / 180.0}
+
+
+def joint_units(robot: RobotModel) -> tuple[str, ...]:
+    """``"deg"`` or ``"mm"`` per actuated joint, in the robot's order."""
+    return tuple("mm" if offset_key(robot, j).endswith("_mm") else "deg" for j in robot.actuated_joints)
+
+
+def joint_columns(robot: RobotModel) -> tuple[str, ...]:
+    """The joint columns of a data file: ``<joint>_deg`` or ``<joint>_mm`` per actuated joint."""
+    return tuple(f"{joint}_{unit}" for joint, unit in zip(robot.actuated_joints, joint_units(robot)))
+
+
+@dataclass(frozen=True)
+class MeasurementData:
+    """The rows of one measurement file.
+
+    Attributes:
+        measurement: The measurement kind, as configured in the project.
+        actuated: (N, n_act) recorded joint readings, SI (rad, m), read-only.
+        observed: (N, k) the kind's own values, SI, read-only (k may be 0).
+        source: The file, as named in messages.
+        lines: The 1-based line of each row in the file.
+    """
+
+    measurement: Measurement
+    actuated: np.ndarray
+    observed: np.ndarray
+    source: str
+    lines: tuple[int, ...]
+
+    def __len__(self) -> int:
+        return int(self.actuated.shape[0])
+
+    def where(self, row: int) -> str:
+        """``file row R (line L)`` of a 0-based row index."""
+        return f"{self.source} row {row + 1} (line {self.lines[row]})"
+
+    def subset(self, rows: Sequence[int]) -> MeasurementData:
+        """The same data restricted to some rows."""
+        rows = np.asarray(rows, dtype=int)
+        actuated, observed = self.actuated[rows], self.observed[rows]
+        actuated.setflags(write=False)
+        observed.setflags(write=False)
+        return MeasurementData(
+            self.measurement, actuated, observed, self.source, tuple(self.lines[r] for r in rows)
+        )
+
+
+def read_measurement_csv(path: str | PathLike[str], robot: RobotModel, measurement: Measurement) -> MeasurementData:
+    """Read a measurement file for a robot and a measurement kind.
+
+    Raises:
+        InputFileError: Missing file, wrong header, malformed or non-finite value, a target
+            index the set-up lacks; the message names the file, row and column.
+    """
+    path = Path(path)
+    name = str(path)
+    joints = joint_columns(robot)
+    own = measurement.columns
+    expected = (*joints, *own)
+    actuated: list[list[float]] = []
+    observed: list[list[float]] = []
+    lines: list[int] = []
+    for row in csv_rows(path, expected):
+        values = [row.number(column) for column in expected]
+        actuated.append(values[: len(joints)])
+        observed.append(values[len(joints):])
+        lines.append(row.line)
+    scales = np.array([_UNIT_SCALE[c.rsplit("_", 1)[1]] for c in joints])
+    actuated_si = np.array(actuated, dtype=float).reshape(len(lines), len(joints)) * scales
+    observed_si = np.array([measurement.from_file_units(v) for v in observed], dtype=float).reshape(len(lines), len(own))
+    if isinstance(measurement, EdgeMeasurement):
+        for row, value in enumerate(observed_si[:, 0]):
+            if value != int(value) or not 0 <= value < len(measurement.targets):
+                raise InputFileError(
+                    name, f"target {value:g} is not a cylinder index of the set-up (0 to "
+                    f"{len(measurement.targets) - 1})", row=row + 1, line=lines[row], key="target",
+                )
+    actuated_si.setflags(write=False)
+    observed_si.setflags(write=False)
+    return MeasurementData(measurement, actuated_si, observed_si, name, tuple(lines))
+
+
+def render_measurement_csv(robot: RobotModel, measurement: Measurement, actuated: np.ndarray, observed: np.ndarray) -> str:
+    """The CSV text of measurements (SI arrays in, mm/deg written, full precision)."""
+    joints = joint_columns(robot)
+    scales = np.array([_UNIT_SCALE[c.rsplit("_", 1)[1]] for c in joints])
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow([*joints, *measurement.columns])
+    observed = np.asarray(observed, dtype=float).reshape(len(actuated), len(measurement.columns))
+    for q, values in zip(np.asarray(actuated, dtype=float), observed):
+        own = measurement.to_file_units(values) if len(measurement.columns) else []
+        cells = [repr(float(v)) for v in q / scales]
+        if isinstance(measurement, EdgeMeasurement):
+            cells += [str(int(v)) for v in own]
+        else:
+            cells += [repr(float(v)) for v in own]
+        writer.writerow(cells)
+    return out.getvalue()

@@ -1,0 +1,251 @@
+"""The campaign tools on any robot: the Cramer-Rao bound, a D-optimal pose plan, a noise study.
+
+All three read a ``calibration.toml`` project and work on its :class:`CalibrationProblem`:
+
+* the bound of the identified keys is ``sqrt diag (J^T J)^-1`` with ``J`` the Jacobian of the
+  residuals divided by their stated noise, at the given parameter values;
+* the plan chooses, among reachable candidate readings (the project's own rows moved at random
+  within the joint limits and solved through the loops; rows the chain cannot take are left
+  out), the ones that maximise ``log det`` of the information, one at a time, by the matrix
+  determinant lemma on the rows a candidate adds (a rank-one update per residual row);
+* the noise study simulates each file's readings at the given values with its stated noise,
+  refits, and sets the spread of the estimates beside the bound.
+
+Only kinds whose readings are values (``point``, ``pose``, ``distance``) are planned and
+simulated: ``contact`` and ``edge`` readings are events, recorded where a search found them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from delta_pin import unit_scale
+from delta_pin.closed_chain import RowError
+from identification.errors import SetupError, SolverError
+from identification.fit.least_squares import fit
+from identification.project.measurement_files import MeasurementData
+from identification.project.project_file import CalibrationProblem, CalibrationProject
+
+__all__ = ["PosePlan", "bound", "noise_study", "plan_poses"]
+
+_VALUE_KINDS = ("point", "pose", "distance")
+
+
+def _readings(measurement, frames) -> np.ndarray:
+    """What an exact sensor reads at each solve (for a pose, the position and the rpy angles)."""
+    if measurement.kind == "pose":
+        return np.array([[*p, *pin.rpy.matrixToRpy(r)] for p, r in zip(frames.position, frames.rotation)])
+    return measurement.residuals(frames, np.zeros((len(frames), len(measurement.columns)))).value
+
+
+def _x(problem: CalibrationProblem, values_mm_deg: Mapping[str, float] | None) -> np.ndarray:
+    values = dict(values_mm_deg or {})
+    return np.array([values.get(k, 0.0) * unit_scale(k) for k in problem.keys])
+
+
+def _require_noise(problem: CalibrationProblem, what: str) -> None:
+    if not problem.noise_known:
+        raise SetupError(problem.source, f"{what} needs every measurement's noise_mm / noise_deg stated")
+
+
+def bound(problem: CalibrationProblem, values_mm_deg: Mapping[str, float] | None = None) -> dict[str, float]:
+    """Cramer-Rao bound of every identified key (key units) at the given values.
+
+    Raises:
+        SetupError: A measurement file states no noise.
+        SolverError: The data cannot separate the keys.
+    """
+    _require_noise(problem, "the Cramer-Rao bound")
+    _, jacobian = problem.evaluate(_x(problem, values_mm_deg))
+    information = jacobian.T @ jacobian
+    try:
+        covariance = np.linalg.inv(information)
+    except np.linalg.LinAlgError as err:
+        raise SolverError(f"{problem.source}: the information matrix is singular: {problem.observability().message()}") from err
+    return {k: float(math.sqrt(covariance[i, i]) / unit_scale(k)) for i, k in enumerate(problem.keys)}
+
+
+@dataclass(frozen=True)
+class PosePlan:
+    """Readings chosen to lower the bound.
+
+    Attributes:
+        measurement: The measurement file planned.
+        readings: (N, n_act) chosen actuated readings, SI.
+        bound_plan: Bound of each key with the plan (key units).
+        bound_data: Bound with the same number of the project's own rows (its first N).
+        candidates: Reachable candidates the plan chose from.
+        log_det_plan: ``log det`` of the information with the plan (what it maximises).
+        log_det_data: The same with the project's own first N rows.
+    """
+
+    measurement: str
+    readings: np.ndarray
+    bound_plan: dict[str, float]
+    bound_data: dict[str, float]
+    candidates: int
+    log_det_plan: float = math.nan
+    log_det_data: float = math.nan
+
+    @property
+    def worst_ratio(self) -> float:
+        """Worst bound of the project's rows over the plan's (above 1: the plan is better)."""
+        worst_data = max(self.bound_data.values())
+        worst_plan = max(self.bound_plan.values())
+        return worst_data / worst_plan
+
+
+def _candidates(problem: CalibrationProblem, data: MeasurementData, count: int, rng) -> np.ndarray:
+    """Reachable readings near the project's own rows, within the joint limits."""
+    kinematics = problem.kinematics
+    model = kinematics.model
+    index_q = [model.joints[model.getJointId(j)].idx_q for j in kinematics.actuated_joints]
+    low, high = model.lowerPositionLimit[index_q], model.upperPositionLimit[index_q]
+    limited = (high > low) & np.isfinite(low) & np.isfinite(high)
+    spread = np.maximum(data.actuated.std(axis=0), 1e-3)
+    rows = data.actuated[rng.integers(0, len(data), count)] + rng.normal(0.0, 0.5, (count, spread.size)) * spread
+    rows = np.where(limited, np.clip(rows, low, high), rows)
+    reachable = []
+    for row in rows:
+        try:
+            kinematics.frame_derivatives_many(data.measurement.frame, row[None], ())
+        except RowError:
+            continue
+        reachable.append(row)
+    return np.array(reachable).reshape(-1, spread.size)
+
+
+def plan_poses(
+    project: CalibrationProject,
+    count: int | None = None,
+    candidates: int = 400,
+    values_mm_deg: Mapping[str, float] | None = None,
+    seed: int = 0,
+    measurement: int = 0,
+) -> PosePlan:
+    """A D-optimal choice of ``count`` readings for one measurement file (default: the first).
+
+    Args:
+        project: The project; its other files stay as they are in the information.
+        count: Readings to choose (default: as many as the file has).
+        candidates: Candidate readings to draw.
+        values_mm_deg: Parameter values to plan at (default: nominal).
+        seed: Seed of the candidates.
+        measurement: Index of the measurement file to plan.
+
+    Raises:
+        SetupError: A kind that cannot be planned, or no stated noise.
+    """
+    problem = project.problem()
+    _require_noise(problem, "planning")
+    data = problem.data[measurement]
+    if data.measurement.kind not in _VALUE_KINDS:
+        raise SetupError(project.path, f"measurement {data.measurement.name!r} is a {data.measurement.kind}: only "
+                         f"{', '.join(_VALUE_KINDS)} readings can be planned (events are found by a search)")
+    count = len(data) if count is None else int(count)
+    rng = np.random.default_rng(seed)
+    pool = np.vstack([data.actuated, _candidates(problem, data, candidates, rng)])
+    x = _x(problem, values_mm_deg)
+    problem.kinematics.set_parameters(problem._robot_values(x))
+    frames = problem.kinematics.frame_derivatives_many(data.measurement.frame, pool, problem.keys)
+    # observed = the exact readings: the Jacobian at a residual of zero
+    residual = data.measurement.residuals(frames, _readings(data.measurement, frames))
+    sigma = data.measurement.sigma(None, problem.joint_units)
+    blocks = residual.d_parameters / sigma[None, :, None]  # (P, rows, n)
+    others = [i for i in range(len(problem.data)) if i != measurement]
+    base = np.zeros((len(problem.keys),) * 2)
+    if others or problem.prior:
+        held = CalibrationProblem(problem.kinematics, [problem.data[i] for i in others], problem.keys,
+                                  problem.known, problem.prior, problem.bounds, problem.source) if others else None
+        if held is not None:
+            _, j = held.evaluate(x)
+            base += j.T @ j
+        else:
+            for key, (_, std) in problem.prior.items():
+                k = problem.keys.index(key)
+                base[k, k] += 1.0 / std**2
+    scale = np.array([unit_scale(k) for k in problem.keys])
+    regular = np.diag((1e-6 / scale) ** 2)  # a faint start so the first choices have a determinant
+    information = base + regular
+    chosen: list[int] = []
+    available = np.ones(len(pool), dtype=bool)
+    for _ in range(min(count, len(pool))):
+        inverse = np.linalg.inv(information)
+        # log det(A + B^T B) - log det A = log det(I + B A^-1 B^T) for each candidate's rows B
+        gain = np.linalg.slogdet(np.eye(blocks.shape[1])[None] + blocks @ inverse @ blocks.transpose(0, 2, 1))[1]
+        gain[~available] = -np.inf
+        best = int(np.argmax(gain))
+        chosen.append(best)
+        available[best] = False
+        information = information + blocks[best].T @ blocks[best]
+
+    def information_of(rows: list[int]) -> np.ndarray:
+        return base + sum((blocks[r].T @ blocks[r] for r in rows), np.zeros_like(base))
+
+    def bound_of(rows: list[int]) -> dict[str, float]:
+        covariance = np.linalg.pinv(information_of(rows))
+        return {k: float(math.sqrt(max(covariance[i, i], 0.0)) / unit_scale(k)) for i, k in enumerate(problem.keys)}
+
+    own = list(range(min(count, len(data))))
+    return PosePlan(
+        data.measurement.name, pool[chosen].copy(), bound_of(chosen), bound_of(own), len(pool) - len(data),
+        float(np.linalg.slogdet(information_of(chosen))[1]), float(np.linalg.slogdet(information_of(own))[1]),
+    )
+
+
+def noise_study(
+    project: CalibrationProject,
+    trials: int = 100,
+    values_mm_deg: Mapping[str, float] | None = None,
+    seed: int = 0,
+) -> dict[str, dict[str, float]]:
+    """Monte Carlo of the project's own readings with each file's stated noise, beside the bound.
+
+    Returns:
+        ``{key: {"bound", "spread", "ratio", "mean_error"}}`` in key units.
+
+    Raises:
+        SetupError: A file whose kind records events, or no stated noise.
+    """
+    problem = project.problem()
+    _require_noise(problem, "the noise study")
+    for data in problem.data:
+        if data.measurement.kind not in _VALUE_KINDS:
+            raise SetupError(project.path, f"measurement {data.measurement.name!r} is a {data.measurement.kind}: "
+                             "the noise study simulates point, pose and distance readings only")
+    x = _x(problem, values_mm_deg)
+    problem.kinematics.set_parameters(problem._robot_values(x))
+    exact = []
+    for data in problem.data:
+        frames = problem.kinematics.frame_derivatives_many(data.measurement.frame, data.actuated, ())
+        exact.append(_readings(data.measurement, frames))
+    limits = bound(problem, values_mm_deg)
+    rng = np.random.default_rng(seed)
+    estimates = []
+    for _ in range(trials):
+        noisy = []
+        for data, values in zip(problem.data, exact):
+            sigma = data.measurement.sigma(None, problem.joint_units)
+            observed = values + rng.normal(0.0, 1.0, values.shape) * sigma
+            if data.measurement.kind == "pose":
+                # the angles as rpy of the noisy rotation: the model's residual is log3(R_m^T R)
+                for k in range(len(observed)):
+                    rotation = pin.rpy.rpyToMatrix(*values[k, 3:6]) @ pin.exp3(observed[k, 3:6] - values[k, 3:6])
+                    observed[k, 3:6] = pin.rpy.matrixToRpy(rotation)
+            noisy.append(MeasurementData(data.measurement, data.actuated, observed, data.source, data.lines))
+        trial = CalibrationProblem(problem.kinematics, noisy, problem.keys, problem.known, problem.prior, problem.bounds, problem.source)
+        result = fit(trial.evaluate, problem.keys, x, noise_known=True)
+        estimates.append([result.estimates[k] for k in problem.keys])
+    values = np.array(estimates)
+    truth = x / np.array([unit_scale(k) for k in problem.keys])
+    out = {}
+    for i, key in enumerate(problem.keys):
+        spread = float(values[:, i].std(ddof=1))
+        out[key] = {"bound": limits[key], "spread": spread, "ratio": spread / limits[key],
+                    "mean_error": float(values[:, i].mean() - truth[i])}
+    return out
