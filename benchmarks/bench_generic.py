@@ -29,7 +29,7 @@ from delta_pin import ClosedChainKinematics, robot_parameters, unit_scale
 from delta_pin.robots import load_robot
 from identification.measurements import PointMeasurement
 from identification.project.measurement_files import MeasurementData
-from identification.project.project_file import CalibrationProblem
+from identification.project.problem import CalibrationProblem
 
 JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
 KEYS = (

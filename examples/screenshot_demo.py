@@ -32,10 +32,10 @@ from delta_pin.robots import DeltaGeometry, load_robot
 from identification.delta4.noise_models import NoiseModel
 from identification.delta4.procedure import calibration_kinematics
 from identification.delta4.protocols import DeltaCommandPlanner
+from identification.delta4.report import WHOLE_ROBOT_VIEW_JS
 from identification.delta4.setup import paper_setup
 from identification.delta4.simulator import simulate_edges, simulate_plane
 from identification.delta4.view import write_campaign_html
-from identification.report.report_page import WHOLE_ROBOT_VIEW_JS
 
 TRUTH = {
     "delta_x_deg": 1.0, "delta_y_deg": -1.5, "delta_z_deg": -1.0, "d_x_mm": 2.0, "d_y_mm": -5.0,

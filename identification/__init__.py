@@ -45,14 +45,9 @@ from identification.measurements import (
     RimTarget,
 )
 from identification.project.measurement_files import MeasurementData, read_measurement_csv, render_measurement_csv
-from identification.project.project_file import (
-    CalibrationProblem,
-    CalibrationProject,
-    CalibrationSolution,
-    Validation,
-    load_project,
-    solve_with_validation,
-)
+from identification.project.problem import CalibrationProblem, CalibrationSolution, Validation
+from identification.project.project_file import CalibrationProject, load_project
+from identification.project.resampling import solve_with_validation
 
 __all__ = [
     "CalibrationProblem",

@@ -14,7 +14,7 @@ MOVED_MODULES = {
     "identification.atomic_output": "identification.outputs.atomic_output",
     "identification.calibrate_command": "identification.commands.calibrate",
     "identification.calibration_procedure": "identification.delta4.procedure",
-    "identification.calibration_project": "identification.project.project_file",
+    "identification.calibration_project": "identification.project",
     "identification.calibration_report": "identification.report.report_page",
     "identification.campaign_duration": "identification.delta4.duration",
     "identification.campaign_files": "identification.delta4.files",

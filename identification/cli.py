@@ -153,8 +153,9 @@ def _assumptions(args, result) -> list[str]:
 
 
 def _report_page(result, setup, plane, edges, **options) -> str:
-    """The self-contained report page (identification/report/report_page.py)."""
-    from identification.report.report_page import delta_report_data, render_report
+    """The self-contained report page (identification/report/report_page.py, filled by identification/delta4/report.py)."""
+    from identification.delta4.report import delta_report_data
+    from identification.report.report_page import render_report
 
     return render_report(delta_report_data(result, setup, plane, edges, **options))
 

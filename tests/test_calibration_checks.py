@@ -21,7 +21,7 @@ from delta_pin.robots import load_robot
 from identification.cli import main
 from identification.measurements import DistanceMeasurement
 from identification.project.measurement_files import MeasurementData
-from identification.project.project_file import CalibrationProblem
+from identification.project.problem import CalibrationProblem
 
 ROOT = Path(__file__).resolve().parents[1]
 

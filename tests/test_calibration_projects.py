@@ -182,6 +182,7 @@ CORE = [
     "delta_pin/robot_model.py", "delta_pin/calibrated_urdf.py",
     "identification/fit/least_squares.py", "identification/fit/observability.py",
     "identification/project/project_file.py", "identification/project/measurement_files.py",
+    "identification/project/problem.py", "identification/project/resampling.py",
     "identification/commands/calibrate.py", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "identification/measurements").glob("*.py")),
 ]
 
@@ -198,7 +199,7 @@ def test_public_api_is_sorted_and_the_stages_follow_the_protocol():
     from identification.delta4.edge_stage import EdgeStage
     from identification.delta4.plane_stage import PlaneStage
     from identification.fit.least_squares import FitProblem
-    from identification.project.project_file import CalibrationProblem
+    from identification.project.problem import CalibrationProblem
 
     assert identification.__all__ == sorted(identification.__all__)
     for name in identification.__all__:

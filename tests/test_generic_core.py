@@ -29,7 +29,7 @@ from identification.measurements import (
     RimTarget,
 )
 from identification.project.measurement_files import MeasurementData
-from identification.project.project_file import CalibrationProblem
+from identification.project.problem import CalibrationProblem
 
 JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
 OBSERVABLE_BY_POINTS = (

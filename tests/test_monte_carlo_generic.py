@@ -28,7 +28,7 @@ from delta_pin import ClosedChainKinematics, robot_parameters, to_si, unit_scale
 from delta_pin.robots import load_robot
 from identification.measurements import ContactMeasurement, DistanceMeasurement, PointMeasurement
 from identification.project.measurement_files import MeasurementData
-from identification.project.project_file import CalibrationProblem
+from identification.project.problem import CalibrationProblem
 
 pytestmark = pytest.mark.slow
 

@@ -17,7 +17,8 @@ from identification.errors import SetupError
 from identification.measurements import PoseMeasurement
 from identification.project.measurement_files import MeasurementData, render_measurement_csv
 from identification.project.planning import bound, noise_study, plan_poses
-from identification.project.project_file import CalibrationProblem, load_project
+from identification.project.problem import CalibrationProblem
+from identification.project.project_file import load_project
 
 ROOT = Path(__file__).resolve().parents[1]
 

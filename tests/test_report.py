@@ -67,8 +67,8 @@ def test_misfit_statistics_are_the_sums_written_out():
     from identification.cli import _simulate
     from identification.delta4.cramer_rao import with_grid
     from identification.delta4.procedure import calibrate, calibration_kinematics
+    from identification.delta4.report import delta_report_data
     from identification.delta4.setup import paper_setup
-    from identification.report.report_page import delta_report_data
 
     setup = with_grid(paper_setup(), knots=(4, 4))
     truth = {"delta_x_deg": 0.4, "theta1_off_deg": -0.3, "d_x_mm": 1.0}

@@ -129,7 +129,8 @@ def run(args: argparse.Namespace) -> int:
     from identification.outputs.atomic_output import OutputSet
     from identification.outputs.run_record import record_run
     from identification.outputs.text_files import render_json
-    from identification.project.project_file import bootstrap, load_project, solve_with_validation
+    from identification.project.project_file import load_project
+    from identification.project.resampling import bootstrap, solve_with_validation
 
     project = load_project(args.project)
     print(

@@ -349,7 +349,7 @@ class FitProblem(Protocol):
 
     A problem names the keys it identifies and evaluates its residuals and their Jacobian at
     the identified values ``x`` (SI), by its own keys or by other keys of its kinematics (for
-    the alias analysis). The generic :class:`~identification.project.project_file.CalibrationProblem`
+    the alias analysis). The generic :class:`~identification.project.problem.CalibrationProblem`
     follows it, and so do the stages of the clients' procedures.
 
     Attributes:

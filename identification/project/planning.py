@@ -29,7 +29,8 @@ from delta_pin.closed_chain import RowError
 from identification.errors import SetupError, SolverError
 from identification.fit.least_squares import fit
 from identification.project.measurement_files import MeasurementData
-from identification.project.project_file import CalibrationProblem, CalibrationProject
+from identification.project.problem import CalibrationProblem
+from identification.project.project_file import CalibrationProject
 
 __all__ = ["PosePlan", "bound", "noise_study", "plan_poses"]
 
