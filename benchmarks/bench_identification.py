@@ -25,7 +25,7 @@ import numpy as np
 
 from delta_pin import to_si
 from delta_pin.robots import SENSOR_KEYS
-from identification.cli import DEMO_TRUTH
+from identification.delta4.commands import DEMO_TRUTH
 from identification.delta4.edge_stage import EDGE_KEYS, EdgeStage
 from identification.delta4.laser import LaserSensor
 from identification.delta4.noise_models import NoiseModel

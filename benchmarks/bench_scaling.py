@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from delta_pin import to_si
-from identification.cli import DEMO_TRUTH
+from identification.delta4.commands import DEMO_TRUTH
 from identification.delta4.laser import LaserSensor
 from identification.delta4.noise_models import NoiseModel
 from identification.delta4.plane_stage import PLANE_KEYS, PlaneStage, group_plane_readings

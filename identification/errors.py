@@ -5,13 +5,23 @@ from __future__ import annotations
 from os import PathLike
 
 __all__ = [
+    "EXIT_INPUT",
+    "EXIT_NUMERICAL",
     "IdentificationError",
     "InputFileError",
     "InvalidValueError",
     "SetupError",
     "SolverError",
+    "StrictError",
     "UnobservableError",
+    "UsageError",
+    "exit_status",
 ]
+
+#: Exit status of a command stopped by bad input: a file, a key, an option.
+EXIT_INPUT = 2
+#: Exit status of a command stopped by a numerical failure, or by a warning under ``--strict``.
+EXIT_NUMERICAL = 3
 
 
 class IdentificationError(Exception):
@@ -19,10 +29,10 @@ class IdentificationError(Exception):
 
 
 class InputFileError(IdentificationError):
-    """A campaign file that cannot be used: missing, malformed, or holding a bad value.
+    """An input file that cannot be used: missing, malformed, or holding a bad value.
 
     The message is one line that starts with the file and, when known, the data row:
-    ``plane.csv row 12 (line 13): distance_mm 55.2 is outside the sensor range [30, 50] mm``.
+    ``tracker.csv row 12 (line 13): x_mm 'n/a' is not a number``.
 
     Attributes:
         path: The file, as given by the caller.
@@ -55,7 +65,7 @@ class InputFileError(IdentificationError):
 
 
 class SetupError(InputFileError):
-    """A ``setup.toml`` that is malformed, has unknown or missing keys, or bad values."""
+    """A project or set-up file (TOML) that is malformed, has unknown or missing keys, or bad values."""
 
 
 class InvalidValueError(IdentificationError, ValueError):
@@ -78,6 +88,14 @@ class SolverError(IdentificationError):
     """A numerical failure of the identification: no convergence, rank deficiency."""
 
 
+class StrictError(SolverError):
+    """A warning that the data or the estimate look wrong, raised under ``--strict``."""
+
+
+class UsageError(IdentificationError):
+    """Command-line options out of range, or options that contradict each other."""
+
+
 class UnobservableError(SolverError):
     """The data cannot separate some parameters.
 
@@ -89,3 +107,21 @@ class UnobservableError(SolverError):
     def __init__(self, message: str, report) -> None:
         super().__init__(message)
         self.report = report
+
+
+def exit_status(err: BaseException) -> int | None:
+    """The exit status an error ends a command with, by what it is; None for a programming error.
+
+    Numerical failures (:class:`SolverError` and its kinds, the model's unreachable poses and
+    unconverged solves) give :data:`EXIT_NUMERICAL`; bad input (every other error of the
+    packages, an unreadable or unwritable file) gives :data:`EXIT_INPUT`.
+    """
+    from delta_pin.errors import ConvergenceError, DeltaPinError, UnreachablePoseError
+
+    if isinstance(err, (SolverError, UnreachablePoseError, ConvergenceError)):
+        return EXIT_NUMERICAL
+    if isinstance(err, (IdentificationError, DeltaPinError, OSError)):
+        return EXIT_INPUT
+    if type(err).__module__.split(".")[0] == "viz":
+        return EXIT_INPUT
+    return None

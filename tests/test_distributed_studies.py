@@ -21,7 +21,7 @@ from identification import cli
 from identification.delta4.cramer_rao import with_grid
 from identification.delta4.setup import paper_setup, render_setup
 from identification.delta4.studies.runner import dask_executor, run_study
-from identification.errors import IdentificationError
+from identification.errors import EXIT_INPUT, IdentificationError
 
 TRIALS = 2
 
@@ -110,7 +110,7 @@ def test_another_seed_gives_another_csv(reference, tmp_path):
 
 def test_dask_and_scheduler_together_are_refused(tmp_path, capsys):
     status = cli.main(["study", "noise", "--out", str(tmp_path), "--dask", "--scheduler", "tcp://127.0.0.1:1"])
-    assert status == cli.EXIT_INPUT
+    assert status == EXIT_INPUT
     assert "give one of them" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
 

@@ -199,7 +199,7 @@ def test_progress_and_summary_count_the_same_evaluations_in_named_units(session,
 
 
 def test_study_summary_lists_the_spread_over_the_bound(tmp_path):
-    from identification.cli import _study_summary
+    from identification.delta4.commands import _study_summary
 
     csv_path = tmp_path / "s.csv"
     csv_path.write_text("parameter,std,crb_std,failed\na_mm,0.2,0.1,0\nb_deg,0.05,0.1,1\n")

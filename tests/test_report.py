@@ -64,7 +64,7 @@ def test_report_holds_the_results_numbers_and_nothing_external(demo):
 
 
 def test_misfit_statistics_are_the_sums_written_out():
-    from identification.cli import _simulate
+    from identification.delta4.commands import _simulate
     from identification.delta4.cramer_rao import with_grid
     from identification.delta4.procedure import calibrate, calibration_kinematics
     from identification.delta4.report import delta_report_data
