@@ -12,6 +12,10 @@ readings), ``dq_p/dpi = -(dr/dq_p)^{-1} dr/dpi`` and a frame's position moves by
 ``dp/dpi = (dp/dpi)_direct + J_p dq_p/dpi``. A parameter that perturbs a placement moves every
 point downstream of it rigidly: by ``v + w x (p - c)`` for its world screw ``(v, w)`` about
 the placement origin ``c``.
+
+Many rows of readings are solved together by :class:`~delta_pin.chain_batch.ChainBatch`, which
+each kinematics owns (:meth:`ClosedChainKinematics.frame_placements_many`,
+:meth:`~ClosedChainKinematics.frame_derivatives_many`).
 """
 
 from __future__ import annotations
@@ -27,8 +31,12 @@ from scipy.linalg.lapack import dgesv as _gesv
 from scipy.linalg.lapack import dgetrf as _getrf
 
 from .calibration_parameters import CalibrationParameter, ParameterSet, base_parameters
-from .errors import ConvergenceError, DeltaPinError, InvalidInputError, UnreachablePoseError
+from .chain_batch import ChainBatch
+from .errors import ConvergenceError, InvalidInputError, RowError, UnreachablePoseError
 from .loop_assembly import (
+    CONTINUATION_STEP,
+    NEWTON_NOISE,
+    PATH_TOLERANCE,
     SINGULAR_TOLERANCE,
     LoopSystem,
     chordal_loop_errors,
@@ -38,7 +46,6 @@ from .loop_assembly import (
     system_rank,
 )
 from .robot_model import RobotModel
-from .tree_batch import TreeBatch, log3_many, pivot_ratios
 
 __all__ = ["ClosedChainKinematics", "FrameDerivatives", "FrameDerivativesBatch", "RowError"]
 
@@ -46,18 +53,7 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _XYZ = np.arange(3)
 _EYE3 = np.eye(3)
 _NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])  # (w x d)_i = w_j d_k - w_k d_j
-_NOISE = 1e-10  # [m]: below, a growing Newton error is rounding, not divergence
-_CONTINUATION_STEP = 0.2  # [rad] or [m]: largest reading change per continuation step
-_PATH_TOLERANCE = 1e-8  # [m]: constraint error accepted on the path's intermediate steps
 _SMALLEST_STEP = 1.0 / 4096.0  # of the whole path: below, the loops cannot follow
-_BATCH_ITERATIONS = 8  # Newton iterations of a batch before its slow rows are solved one by one
-_BATCH_ROWS = 8  # rows from which a batch without warm starts is solved together
-_BATCH_BLOCK = 512  # rows solved together at most
-_STORED_BATCHES = 16  # batches whose solutions are kept as warm starts
-_NEARBY_BATCHES = _STORED_BATCHES  # latest batches searched for a new batch's starts
-_COARSE_ROWS = 64  # rows from which a batch far from known solutions is first solved coarsely
-_COARSE_STRIDE = 8  # every this many rows solved first
-_NEARBY_PAIRS = 2_000_000  # (new row, stored row) pairs compared at most for one new batch
 
 
 @dataclass(frozen=True)
@@ -115,20 +111,6 @@ class FrameDerivativesBatch:
             self.d_position_d_actuated[index].copy(), self.d_rotation_d_actuated[index].copy(),
             self.keys,
         )
-
-
-class RowError(DeltaPinError):
-    """A row of readings the chain cannot be solved at.
-
-    Attributes:
-        row: 0-based index of the row.
-        cause: The underlying error.
-    """
-
-    def __init__(self, row: int, cause: Exception) -> None:
-        super().__init__(str(cause))
-        self.row = row
-        self.cause = cause
 
 
 def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
@@ -200,6 +182,8 @@ class ClosedChainKinematics:
         self._values: dict[str, float] = {}
         self._errors: dict[tuple[str, str], np.ndarray] = {}
         self._base_q = pin.SE3ToXYZQUAT(self.base_placement())
+        # whether Newton's buffers hold the loop Jacobian of the configuration in self.data
+        self._fresh = False
 
         self.actuated_joint_ids = tuple(robot.joint_id(name) for name in robot.actuated_joints)
         for jid in self.actuated_joint_ids:
@@ -251,7 +235,17 @@ class ClosedChainKinematics:
         )
         self._sensitivity: np.ndarray | None = None
         self._sensitivity_at: np.ndarray | None = None
-        self._build_constraints()
+        # what the derivatives keep between calls, per frame and keys (or rpy angles); the
+        # constants depend on the parameter values and go when they change, the others do not
+        self._checked_cache: dict[tuple, tuple[tuple[int, ...], tuple[str, ...]]] = {}
+        self._affected_cache: dict[tuple, tuple] = {}
+        self._rpy_jacobian_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._target_constants_cache: dict[tuple, tuple[np.ndarray, ...]] = {}
+        self._pair_constants_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        # many rows solved together: the tree evaluator and the latest batches' solutions
+        self._batch = ChainBatch(model, self._passive_q is not None)
+        self._build_constraints()  # sets _cmodels, _cdatas
+        # sets loop_system, _rank and, when the loops leave passive directions free, _hold
         self._home = self._assemble_home(home if home is not None else dict(robot.home))
         self._last = self._home.copy()
 
@@ -301,10 +295,9 @@ class ClosedChainKinematics:
         self._values = checked
         self._errors = errors
         self._fresh = False
-        self.__dict__.pop("_constants_cache", None)
-        tree = self.__dict__.get("_tree_batch")
-        if tree is not None:
-            tree.refresh()
+        self._target_constants_cache = {}
+        self._pair_constants_cache = {}
+        self._batch.refresh()
         self._base_q = pin.SE3ToXYZQUAT(self.base_placement())
         if anchors_moved:
             self._build_constraints()
@@ -408,7 +401,7 @@ class ClosedChainKinematics:
             if (norm <= (self.tolerance if tolerance is None else tolerance)
                     if self._points_only or tolerance is not None else self._within(error)):
                 return q, norm, iteration, True
-            if not math.isfinite(norm) or (norm > previous and norm > _NOISE):
+            if not math.isfinite(norm) or (norm > previous and norm > NEWTON_NOISE):
                 return q, math.inf, iteration, False
             if iteration == self.max_iterations:
                 break
@@ -558,7 +551,7 @@ class ClosedChainKinematics:
 
         Newton alone, from a start far from the readings, may jump to another assembly mode
         (the effector above the base, a link folded) or diverge; moving the readings in steps
-        of at most ``_CONTINUATION_STEP``, each predicted to first order by the passive
+        of at most ``CONTINUATION_STEP``, each predicted to first order by the passive
         sensitivity ``dq_p/dq_a = -C_p^{-1} C_a`` and corrected by Newton, stays on the
         start's branch. A step whose Newton fails is halved.
 
@@ -576,7 +569,7 @@ class ClosedChainKinematics:
             self._set_held(q, readings)
             return self._newton(q)[:2]
         sensitivity = self._sensitivity if self._sensitivity_at is start else None
-        s, h = 0.0, min(1.0, _CONTINUATION_STEP / span) if span > 0.0 else 1.0
+        s, h = 0.0, min(1.0, CONTINUATION_STEP / span) if span > 0.0 else 1.0
         norm = math.inf
         while s < 1.0:
             h = min(h, 1.0 - s)
@@ -587,7 +580,7 @@ class ClosedChainKinematics:
                 trial = self._step_passive(trial, sensitivity @ ((target - s) * delta))
             final = target == 1.0
             trial, norm, _, converged = self._newton(
-                trial, tolerance=None if final else _PATH_TOLERANCE
+                trial, tolerance=None if final else PATH_TOLERANCE
             )
             if converged:
                 q, s = trial, target
@@ -604,13 +597,13 @@ class ClosedChainKinematics:
         from the assembled home, so its result does not depend on the calls before."""
         self._last = self._home
         self._sensitivity_at = None
-        self.__dict__.pop("_row_solutions", None)
+        self._batch.forget()
 
     def solve(self, actuated: Sequence[float], *, warm_start: bool = True) -> np.ndarray:
         """Solve the passive joints for actuated readings under the current parameters.
 
         The assembly is followed continuously from the previous solution when the readings
-        are within ``_CONTINUATION_STEP`` of it, else from the assembled home, so the chain
+        are within ``CONTINUATION_STEP`` of it, else from the assembled home, so the chain
         stays in the home's assembly mode and far readings do not depend on the call before.
 
         Args:
@@ -640,7 +633,7 @@ class ClosedChainKinematics:
         # path (round a singular locus), so the answer would depend on the previous call;
         # joints outside the loops (a wrist, the Delta's fourth axis) do not count
         change = (readings - self._last[self._act_q])[self._act_in_loops]
-        near = not change.size or max(float(change.max()), -float(change.min())) <= _CONTINUATION_STEP
+        near = not change.size or max(float(change.max()), -float(change.min())) <= CONTINUATION_STEP
         starts = [self._last, self._home] if warm_start and near else [self._home]
         best = math.inf
         for start in starts:
@@ -679,7 +672,7 @@ class ClosedChainKinematics:
 
     def _rpy_jacobians(self, kind: str, name: str, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rpy Jacobians of a placement's own-frame and parent-axis angles (cached by value)."""
-        cache = self.__dict__.setdefault("_rpy_jacobian_cache", {})
+        cache = self._rpy_jacobian_cache
         key = (kind, name, *e[3:].tolist())
         jacobians = cache.get(key)
         if jacobians is None:
@@ -701,7 +694,7 @@ class ClosedChainKinematics:
             ``f * n + key`` when no two pairs share one, else a (pairs, F * n) matrix that adds
             the motions of a combined key's placements.
         """
-        cache = self.__dict__.setdefault("_affected_cache", {})
+        cache = self._affected_cache
         entry = cache.get((fids, keys))
         if entry is None:
             model = self.model
@@ -756,7 +749,7 @@ class ClosedChainKinematics:
         They change only with the parameter values, so they are kept until the next
         :meth:`set_parameters` that changes a value.
         """
-        cache = self.__dict__.setdefault("_constants_cache", {})
+        cache = self._target_constants_cache
         entry = cache.get(targets)
         if entry is None:
             model = self.model
@@ -790,7 +783,7 @@ class ClosedChainKinematics:
         ``o``: a point ``p`` moves by ``R (c_d - g x t_rel) + (R g) x (p - o)``, the same as
         ``R c_d + (R g) x (p - c)`` about the placement's origin ``c = o + R t_rel`` (kept until the
         parameters change)."""
-        cache = self.__dict__.setdefault("_constants_cache", {})
+        cache = self._pair_constants_cache
         entry = cache.get((fids, keys))
         if entry is None:
             targets, target_of, coefficients, (_, pair_effect, _) = affected
@@ -939,294 +932,9 @@ class ClosedChainKinematics:
             d_rotation_d_actuated=by_readings[:, 3:], keys=keys,
         )
 
-    def _far(self, start: np.ndarray, readings: np.ndarray) -> bool:
-        """Whether some row's readings lie more than one continuation step from its start."""
-        change = (readings - start[:, self._act_q])[:, self._act_in_loops]
-        return bool(change.size) and float(np.abs(change).max()) > _CONTINUATION_STEP
-
-    def _nearby_solutions(self, solutions: dict, readings: np.ndarray) -> np.ndarray:
-        """Starts for a new batch: per row, the stored solution (of the latest batches) whose
-        readings are nearest, when that is nearer than home, else home (a continuation from
-        either follows the same assembly: every stored solution was reached from home)."""
-        loops = self._act_in_loops
-        target = readings[:, loops]
-        latest = list(reversed(solutions.values()))[:_NEARBY_BATCHES]
-        # the cheap case first: a batch of as many rows, each within a step of its new readings
-        for solved in latest:
-            if solved.shape[0] == len(readings):
-                change = target - solved[:, self._act_q][:, loops]
-                if not change.size or float(np.abs(change).max()) <= _CONTINUATION_STEP:
-                    return solved
-        start = np.array(np.broadcast_to(self._home, (len(readings), self.model.nq)))
-        gap = np.abs(target - self._home[self._act_q][loops]).max(axis=1, initial=0.0)
-        budget = _NEARBY_PAIRS
-        for solved in latest:
-            budget -= solved.shape[0] * len(readings)
-            if budget < 0:
-                break
-            distance = np.abs(target[:, None, :] - solved[None, :, self._act_q][..., loops]).max(axis=2, initial=0.0)
-            nearest = distance.argmin(axis=1)
-            closer = distance[np.arange(len(readings)), nearest] < gap
-            start[closer] = solved[nearest[closer]]
-            gap[closer] = distance[np.arange(len(readings)), nearest][closer]
-        return start
-
-    def _tree(self) -> TreeBatch | None:
-        """The batch evaluator, when the passive joints have one coordinate each (and every
-        joint is one it can do, see :meth:`TreeBatch.build`)."""
-        if "_tree_batch" not in self.__dict__:
-            suits = self._passive_q is not None
-            self.__dict__["_tree_batch"] = TreeBatch.build(self.model) if suits else None
-        return self.__dict__["_tree_batch"]
-
-    def _batch_evaluate(self, tree: TreeBatch, fids: tuple[int, ...], q: np.ndarray) -> tuple:
-        """What one Newton iteration needs of every row of ``q``.
-
-        Returns:
-            Placements, frame points, joint axes, the loops' world Jacobian ``J1 - J2``
-            (R, rows, nv; the derivatives' form), the loop errors (R, rows: ``p1 - p2`` and, for
-            a frame loop, ``log3(R2^T R1)``), their Jacobian (Newton's; for a frame loop its
-            rotation rows are ``Jlog3 R1^T (w1 - w2)``) and the rows Newton cannot use (a frame
-            loop near half a turn).
-        """
-        placements = tree.forward(q)
-        points = tree.frame_points(placements, fids)
-        axes = tree.joint_axes(placements)
-        count, nv = len(q), self.model.nv
-        if not self._loop_frames:
-            empty = np.zeros((count, 0, nv))
-            return placements, points, axes, empty, np.zeros((count, 0)), empty, np.zeros(count, dtype=bool)
-        if self._points_only:
-            ends = tree.point_jacobians(axes, points[:, 1:], fids[1:])
-            loop_jacobian = (ends[:, 0::2] - ends[:, 1::2]).reshape(count, -1, nv)
-            error = (points[:, 1::2] - points[:, 2::2]).reshape(count, -1)
-            return placements, points, axes, loop_jacobian, error, loop_jacobian, np.zeros(count, dtype=bool)
-        ends = tree.point_jacobians(axes, points[:, 1:], fids[1:], angular=True)
-        rotations = tree.frame_rotations(placements, fids[1:])
-        loop_jacobian = np.empty((count, self._loop_rows, nv))
-        newton_jacobian = np.empty((count, self._loop_rows, nv))
-        error = np.empty((count, self._loop_rows))
-        far = np.zeros(count, dtype=bool)
-        row = 0
-        for k, (_, _, size) in enumerate(self._loop_frames):
-            difference = ends[:, 2 * k, :size] - ends[:, 2 * k + 1, :size]
-            loop_jacobian[:, row:row + size] = difference
-            newton_jacobian[:, row:row + 3] = difference[:, :3]
-            error[:, row:row + 3] = points[:, 1 + 2 * k] - points[:, 2 + 2 * k]
-            if size == 6:
-                r1, r2 = rotations[:, 2 * k], rotations[:, 2 * k + 1]
-                w, jlog, half_turn = log3_many(r2.transpose(0, 2, 1) @ r1)
-                error[:, row + 3:row + 6] = w
-                newton_jacobian[:, row + 3:row + 6] = jlog @ r1.transpose(0, 2, 1) @ difference[:, 3:]
-                far |= half_turn
-            row += size
-        return placements, points, axes, loop_jacobian, error, newton_jacobian, far
-
-    def _passive_steps(self, q: np.ndarray | None, jacobian: np.ndarray,
-                       rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Solve the passive loop system of each row, as :meth:`_newton` does for one.
-
-        Args:
-            q: The rows' configurations (R, nq): Newton's step holds the free passive
-                directions at home's; None for a sensitivity (they do not move).
-            jacobian: The rows' loop Jacobians by the passive joints (R, rows, np).
-            rhs: Right-hand sides (R, rows, k).
-
-        Returns:
-            The solutions (R, np, k) and the rows solved (False where singular).
-        """
-        if self._square and self._rank == self._passive_v.size:
-            return self._solve_rows(jacobian, rhs)
-        count = len(jacobian)
-        if self._hold is not None:
-            extra = np.zeros((count, self._hold.shape[0], rhs.shape[2]))
-            if q is not None:
-                extra[:, :, 0] = (q[:, self._passive_q] - self._home[self._passive_q]) @ self._hold.T
-            jacobian = np.concatenate([jacobian, np.broadcast_to(self._hold, (count, *self._hold.shape))], axis=1)
-            rhs = np.concatenate([rhs, extra], axis=1)
-            kept = self._passive_v.size
-        else:
-            kept = self._rank
-        # the minimum-norm least-squares solution on the kept singular directions
-        try:
-            u, singular, vt = np.linalg.svd(jacobian, full_matrices=False)
-        except np.linalg.LinAlgError:
-            return np.zeros((count, self._passive_v.size, rhs.shape[2])), np.zeros(count, dtype=bool)
-        kept = min(kept, singular.shape[1])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            coefficients = (u[..., :kept].transpose(0, 2, 1) @ rhs) / singular[:, :kept, None]
-        solution = vt[:, :kept].transpose(0, 2, 1) @ coefficients
-        return solution, np.all(np.isfinite(solution), axis=(1, 2))
-
-    def _batch_regular(self, newton_jacobian: np.ndarray) -> np.ndarray:
-        """:meth:`_regular`'s test for every row of Newton's last loop Jacobian."""
-        jacobian = newton_jacobian[..., self._passive_v]
-        if self._square and self._rank == self._passive_v.size:
-            return pivot_ratios(jacobian) > SINGULAR_TOLERANCE
-        if self._hold is not None:
-            jacobian = np.concatenate([jacobian, np.broadcast_to(self._hold, (len(jacobian), *self._hold.shape))], axis=1)
-            needed = self._passive_v.size
-        else:
-            needed = self._rank
-        if needed == 0:
-            return np.ones(len(jacobian), dtype=bool)
-        singular = np.linalg.svd(jacobian, compute_uv=False)
-        return singular[:, needed - 1] > SINGULAR_TOLERANCE * singular[:, 0]
-
-    @staticmethod
-    def _solve_rows(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``solve(a[r], b[r])`` for every row; a singular row gives zeros and False."""
-        try:
-            return np.linalg.solve(a, b), np.ones(len(a), dtype=bool)
-        except np.linalg.LinAlgError:
-            x, ok = np.zeros(b.shape), np.ones(len(a), dtype=bool)
-            for r in range(len(a)):
-                try:
-                    x[r] = np.linalg.solve(a[r], b[r])
-                except np.linalg.LinAlgError:
-                    ok[r] = False
-            return x, ok
-
-    def _batch_newton(self, tree: TreeBatch, fids: tuple[int, ...], q: np.ndarray, usable: np.ndarray,
-                      tolerance: float | None) -> tuple[np.ndarray, tuple, np.ndarray]:
-        """Newton on every usable row of ``q`` at once, as :meth:`_newton` does on one: within
-        ``tolerance`` on every loop row, or by default positions within ``tolerance`` [m] and
-        angles within ``angle_tolerance`` [rad].
-
-        Returns:
-            The iterates, the last evaluation (:meth:`_batch_evaluate`, at the iterates) and
-            the rows that converged within ``tolerance`` [m].
-        """
-        passive, passive_q = self._passive_v, self._passive_q
-        explicit = tolerance is not None
-        tolerance = self.tolerance if tolerance is None else tolerance
-        usable = usable.copy()
-        done = np.zeros(len(q), dtype=bool)
-        previous = np.full(len(q), math.inf)
-        rotation_rows = self._rotation_rows
-        for iteration in range(_BATCH_ITERATIONS + 1):
-            evaluation = self._batch_evaluate(tree, fids, q)
-            error, loop_jacobian = evaluation[4], evaluation[5]
-            magnitude = np.abs(error)
-            norm = magnitude.max(axis=1) if error.shape[1] else np.zeros(len(q))
-            if explicit or self._points_only:
-                within = norm <= tolerance
-            else:
-                within = (magnitude[:, ~rotation_rows].max(axis=1) <= self.tolerance) & (
-                    magnitude[:, rotation_rows].max(axis=1, initial=0.0) <= self.angle_tolerance)
-            waiting = usable & ~done
-            with np.errstate(invalid="ignore"):
-                failing = waiting & (evaluation[6] | ~np.isfinite(norm) | ((norm > previous) & (norm > _NOISE)))
-            usable &= ~failing
-            done |= waiting & ~failing & within
-            moving = np.flatnonzero(usable & ~done)
-            if not moving.size:
-                break
-            if iteration == _BATCH_ITERATIONS:
-                usable[moving] = False
-                break
-            previous = norm
-            step, ok = self._passive_steps(q[moving], loop_jacobian[moving][..., passive], error[moving][..., None])
-            usable[moving[~ok]] = False
-            q[moving[ok][:, None], passive_q] -= step[ok][..., 0]
-        return q, evaluation, usable & done
-
-    def _batch_sensitivity(self, evaluation: tuple, usable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``dq_p/dq_a = -C_p^{-1} C_a`` per row at an evaluation (zero on unusable rows)."""
-        loop_jacobian = evaluation[5]
-        sensitivity = np.zeros((len(loop_jacobian), self._passive_v.size, self._act_v.size))
-        rows = np.flatnonzero(usable)
-        solved, ok = self._passive_steps(None, loop_jacobian[rows][..., self._passive_v],
-                                         loop_jacobian[rows][..., self._act_v])
-        sensitivity[rows] = -solved
-        usable = usable.copy()
-        usable[rows[~ok]] = False
-        return sensitivity, usable
-
-    def _batch_rows(self, tree: TreeBatch, fids: tuple[int, ...], targets, start: np.ndarray,
-                    readings: np.ndarray, derivatives: bool = True) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
-        """Solve all rows at once and stack what the derivatives need (as :meth:`_snapshot`).
-
-        Every row starts from its row of ``start`` (a configuration closed at its own
-        readings: the row's last solution, a nearby batch's, or home). The readings move to
-        the targets in equal steps of at most ``_CONTINUATION_STEP``, all rows together, each
-        step predicted to first order by the passive sensitivity and corrected by Newton (as
-        :meth:`_continue` does for one row), with the tree evaluated in numpy
-        (:class:`TreeBatch`). A row that diverges, does not converge within
-        ``_BATCH_ITERATIONS``, or ends where the passive loop Jacobian fails :meth:`_regular`'s
-        test is solved again by :meth:`solve` (which follows the assembly from home if it must,
-        or raises).
-
-        Returns:
-            The solutions (R, nq) and the stacked snapshot arrays (only the frame points and
-            the measured frame's rotation without ``derivatives``).
-        """
-        q = np.array(start, dtype=float)
-        if self.robot.free_flyer:
-            q[:, :7] = self._base_q
-        count = len(q)
-        act_q = self._act_q
-        usable = np.ones(count, dtype=bool)
-        if not self._loop_frames:
-            q[:, act_q] = readings
-            evaluation = self._batch_evaluate(tree, fids, q)
-        else:
-            origin = q[:, act_q].copy()
-            delta = readings - origin
-            moving = delta[:, self._act_in_loops]
-            span = float(np.abs(moving).max()) if moving.size else 0.0
-            steps = max(1, math.ceil(span / _CONTINUATION_STEP)) if span > 0.0 else 1
-            sensitivity = None
-            if span > 0.0:
-                sensitivity, usable = self._batch_sensitivity(self._batch_evaluate(tree, fids, q), usable)
-            for k in range(1, steps + 1):
-                final = k == steps
-                q[:, act_q] = readings if final else origin + delta * (k / steps)
-                if sensitivity is not None:
-                    q[:, self._passive_q] += (sensitivity @ (delta / steps)[..., None])[..., 0]
-                q, evaluation, usable = self._batch_newton(
-                    tree, fids, q, usable, None if final else _PATH_TOLERANCE)
-                if not final:
-                    sensitivity, usable = self._batch_sensitivity(evaluation, usable)
-            # the regularity test of _regular, on Newton's last loop Jacobian
-            usable &= self._batch_regular(evaluation[5])
-        placements, points, axes, loop_jacobian = evaluation[:4]
-        rotation = np.array(tree.frame_rotation(placements, fids[0]))
-        if not derivatives:
-            return self._batch_fallback(fids, targets, start, readings, q, usable, (points, rotation))
-        jacobian = tree.point_jacobians(axes, points[:, :1], fids[:1], angular=True)[:, 0]
-        rotations, origins, _ = placements
-        parent_rotation = np.empty((count, len(targets), 3, 3))
-        parent_translation = np.empty((count, len(targets), 3))
-        for t, (kind, _, _, b) in enumerate(targets):
-            if kind == "base":
-                parent_rotation[:, t] = np.eye(3)
-                parent_translation[:, t] = 0.0
-            else:
-                parent_rotation[:, t] = rotations[b]
-                parent_translation[:, t] = origins[b]
-        stacked = (points, rotation, parent_rotation, parent_translation, jacobian, loop_jacobian)
-        return self._batch_fallback(fids, targets, start, readings, q, usable, stacked)
-
-    def _batch_fallback(self, fids, targets, start, readings, q, usable, stacked) -> tuple[np.ndarray, tuple]:
-        """Rows the batch left: :meth:`solve` one by one, written into ``q`` and ``stacked``."""
-        for row in np.flatnonzero(~usable):
-            self._last = start[row]
-            try:
-                q[row] = self.solve(readings[row])
-            except (UnreachablePoseError, InvalidInputError, ConvergenceError) as err:
-                raise RowError(int(row), err) from err
-            for array, value in zip(stacked, self._snapshot(fids, targets, fresh=True)):
-                array[row] = value
-        self._last = q[-1].copy()
-        self._sensitivity_at = None
-        self._fresh = False
-        pin.computeJointJacobians(self.model, self.data, self._last)
-        return q, stacked
-
     def _checked(self, frame: str, keys: Sequence[str] | None) -> tuple[tuple[int, ...], tuple[str, ...]]:
         keys = tuple(self.parameters.keys if keys is None else keys)
-        cache = self.__dict__.setdefault("_checked_cache", {})
+        cache = self._checked_cache
         entry = cache.get((frame, keys))
         if entry is None:
             for key in keys:
@@ -1254,90 +962,11 @@ class ClosedChainKinematics:
         fids, keys = self._checked(frame, keys)
         affected = self._affected(fids, keys)
         # right after solve(), Newton's last loop Jacobian is the solution's
-        snapshot = self._snapshot(fids, affected[0], fresh=self.__dict__.get("_fresh", False))
+        snapshot = self._snapshot(fids, affected[0], fresh=self._fresh)
         one = self._stacked_derivatives(tuple(x[None] for x in snapshot), fids, keys, affected)
         return FrameDerivatives(one.position[0], one.rotation[0], one.d_position_d_parameters[0],
                                 one.d_rotation_d_parameters[0], one.d_position_d_actuated[0],
                                 one.d_rotation_d_actuated[0], keys)
-
-    def _row_solutions_of(self, readings: np.ndarray) -> tuple[dict, tuple, np.ndarray | None]:
-        """The store of each batch's solutions, this batch's key in it and its last solutions.
-
-        A fit solves the same rows at every evaluation with slightly moved parameters: each
-        row starts from its own last solution (a Newton step or two) instead of its neighbour's.
-        """
-        solutions = self.__dict__.setdefault("_row_solutions", {})
-        token = (readings.shape, readings.tobytes()) if readings.size <= 4096 else (readings.shape, hash(readings.tobytes()))
-        previous = solutions.pop(token, None)
-        if previous is not None:
-            solutions[token] = previous  # the latest used last: the oldest are dropped first
-        return solutions, token, previous
-
-    @staticmethod
-    def _store(solutions: dict, token: tuple, solved: np.ndarray) -> None:
-        solutions.pop(token, None)
-        solutions[token] = solved
-        while len(solutions) > _STORED_BATCHES:
-            solutions.pop(next(iter(solutions)))
-
-    def _solve_rows_one_by_one(self, readings: np.ndarray):
-        """:meth:`solve` each row (from its own last solution if this batch was solved before),
-        yielding after each so that the caller reads ``self.data``; raises :class:`RowError`."""
-        solutions, token, previous = self._row_solutions_of(readings)
-        solved = np.empty((len(readings), self.model.nq))
-        for row, reading in enumerate(readings):
-            if previous is not None:
-                self._last = previous[row]
-            try:
-                solved[row] = self.solve(reading)
-            except (UnreachablePoseError, InvalidInputError, ConvergenceError) as err:
-                raise RowError(row, err) from err
-            yield row
-        self._store(solutions, token, solved)
-
-    def _solve_rows_batched(self, fids: tuple[int, ...], targets, readings: np.ndarray,
-                            derivatives: bool) -> list[tuple[np.ndarray, ...]] | None:
-        """Solve every row together (:meth:`_batch_rows`), in blocks; the stacked snapshots of
-        each block, or None when the robot or the batch does not suit the batch evaluator."""
-        tree = self._tree()
-        if tree is None or not len(readings):
-            return None
-        solutions, token, previous = self._row_solutions_of(readings)
-        if previous is None and self._loop_frames and len(readings) < _BATCH_ROWS:
-            return None
-        if readings.ndim != 2 or readings.shape[1] != self._act_q.size or not np.all(np.isfinite(readings)):
-            bad = next((r for r, x in enumerate(np.atleast_2d(readings)) if x.size != self._act_q.size
-                        or not np.all(np.isfinite(x))), 0) if readings.ndim == 2 else 0
-            try:
-                self.solve(np.atleast_2d(readings)[bad])
-            except (InvalidInputError, UnreachablePoseError) as err:
-                raise RowError(bad, err) from err
-        if previous is not None:
-            start = previous
-        else:
-            start = self._nearby_solutions(solutions, readings)
-            if self._loop_frames and len(readings) >= _COARSE_ROWS and self._far(start, readings):
-                # far from every known solution: the continuation takes several steps. Take
-                # them on every _COARSE_STRIDE-th row only, and start all rows from the nearest
-                # of those (most then need one step)
-                try:
-                    self._solve_rows_batched(fids, (), readings[::_COARSE_STRIDE], derivatives=False)
-                except RowError:
-                    pass  # the whole batch reports its own rows
-                else:
-                    start = self._nearby_solutions(solutions, readings)
-        # blocks of rows small enough for the processor's cache: the cost stays linear
-        solved, blocks = [], []
-        for first in range(0, len(readings), _BATCH_BLOCK):
-            block = slice(first, first + _BATCH_BLOCK)
-            try:
-                q, stacked = self._batch_rows(tree, fids, targets, start[block], readings[block], derivatives)
-            except RowError as err:
-                raise RowError(first + err.row, err.cause) from err.cause
-            solved.append(q)
-            blocks.append(stacked)
-        self._store(solutions, token, np.concatenate(solved))
-        return blocks
 
     def frame_placements_many(self, frame: str, readings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Solve at each row of readings; the frame's world positions and rotations.
@@ -1357,13 +986,13 @@ class ClosedChainKinematics:
         """
         fids = (self.robot.frame_id(frame), *self._anchor_list)
         readings = np.asarray(readings, dtype=float)
-        blocks = self._solve_rows_batched(fids, (), readings, derivatives=False)
+        blocks = self._batch.solve_together(self, fids, (), readings, derivatives=False)
         if blocks is not None:
             return (np.concatenate([b[0][:, 0] for b in blocks]),
                     np.concatenate([np.broadcast_to(b[1], (len(b[0]), 3, 3)) for b in blocks]))
         positions = np.empty((len(readings), 3))
         rotations = np.empty((len(readings), 3, 3))
-        for row in self._solve_rows_one_by_one(readings):
+        for row in self._batch.solve_one_by_one(self, readings):
             placement = pin.updateFramePlacement(self.model, self.data, fids[0])
             positions[row] = placement.translation
             rotations[row] = placement.rotation
@@ -1388,7 +1017,7 @@ class ClosedChainKinematics:
         fids, keys = self._checked(frame, keys)
         affected = self._affected(fids, keys)
         readings = np.asarray(readings, dtype=float)
-        blocks = self._solve_rows_batched(fids, affected[0], readings, derivatives=True)
+        blocks = self._batch.solve_together(self, fids, affected[0], readings, derivatives=True)
         if blocks is not None:
             parts = [self._stacked_derivatives(stacked, fids, keys, affected) for stacked in blocks]
             if len(parts) == 1:
@@ -1396,7 +1025,8 @@ class ClosedChainKinematics:
             return FrameDerivativesBatch(*(np.concatenate([getattr(p, field.name) for p in parts])
                                            for field in dataclasses.fields(FrameDerivativesBatch)
                                            if field.name != "keys"), keys=keys)
-        snapshots = [self._snapshot(fids, affected[0], fresh=True) for _ in self._solve_rows_one_by_one(readings)]
+        snapshots = [self._snapshot(fids, affected[0], fresh=True)
+                     for _ in self._batch.solve_one_by_one(self, readings)]
         if not snapshots:
             n = len(keys)
             empty = np.zeros((0, 3, n))

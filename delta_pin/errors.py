@@ -49,3 +49,17 @@ class ConvergenceError(DeltaPinError):
     def __init__(self, message: str, residual_norm: float) -> None:
         self.residual_norm = residual_norm
         super().__init__(message)
+
+
+class RowError(DeltaPinError):
+    """A row of readings the chain cannot be solved at.
+
+    Attributes:
+        row: 0-based index of the row.
+        cause: The underlying error.
+    """
+
+    def __init__(self, row: int, cause: Exception) -> None:
+        super().__init__(str(cause))
+        self.row = row
+        self.cause = cause

@@ -25,6 +25,9 @@ import numpy as np
 import pinocchio as pin
 
 __all__ = [
+    "CONTINUATION_STEP",
+    "NEWTON_NOISE",
+    "PATH_TOLERANCE",
     "RANK_TOLERANCE",
     "SINGULAR_TOLERANCE",
     "LoopSystem",
@@ -42,6 +45,14 @@ RANK_TOLERANCE = 1e-9
 #: singular: Newton's error, quadratic in the distance to a singular point, reaches 1e-12 m
 #: within about 1e-6 of it, and derivatives there are amplified a million times.
 SINGULAR_TOLERANCE = 1e-6
+#: Largest loop error below which an error that grows between Newton iterations is rounding, not
+#: divergence, in [m].
+NEWTON_NOISE = 1e-10
+#: Largest change of a reading per continuation step, in [rad] or [m]: the assembly is followed
+#: from a start to far readings in steps of at most this (one pose or a batch of rows alike).
+CONTINUATION_STEP = 0.2
+#: Loop error accepted on a continuation path's intermediate steps, in [m].
+PATH_TOLERANCE = 1e-8
 
 
 @dataclass(frozen=True)

@@ -178,8 +178,8 @@ def test_load_project_reports_missing_tables(tmp_path):
 
 
 CORE = [
-    "delta_pin/calibration_parameters.py", "delta_pin/closed_chain.py", "delta_pin/loop_closure.py",
-    "delta_pin/robot_model.py", "delta_pin/calibrated_urdf.py",
+    "delta_pin/calibration_parameters.py", "delta_pin/closed_chain.py", "delta_pin/chain_batch.py",
+    "delta_pin/loop_closure.py", "delta_pin/robot_model.py", "delta_pin/calibrated_urdf.py",
     "identification/least_squares_fit.py", "identification/observability.py",
     "identification/calibration_project.py", "identification/measurement_files.py",
     "identification/calibrate_command.py", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "identification/measurements").glob("*.py")),

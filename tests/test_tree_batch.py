@@ -120,7 +120,7 @@ def test_batched_newton_equals_one_solve_at_a_time(name):
     kinematics.frame_derivatives_many(frame, readings, keys)
     values = dict(zip(keys, rng.normal(size=len(keys)) * 1e-3))
     kinematics.set_parameters(values)
-    assert kinematics.__dict__.get("_tree_batch") is not None
+    assert kinematics._batch._tree is not None  # built by the first batch, refreshed since
     batch = kinematics.frame_derivatives_many(frame, readings, keys)
     reference, _ = _kinematics(name)
     reference.set_parameters(values)
@@ -141,7 +141,7 @@ def test_batched_newton_falls_back_row_by_row_and_names_the_row():
     readings = np.column_stack([rng.uniform(-0.2, 0.5, (10, 3)), rng.uniform(-3.0, 3.0, 10)])
     first = kinematics.frame_derivatives_many("laser", readings, keys)
     # spoil one row's warm start: the batched Newton leaves it, solve() recovers it from home
-    (stored,) = kinematics.__dict__["_row_solutions"].values()
+    (stored,) = kinematics._batch.solutions.values()
     stored[4] = kinematics.home + 0.5
     solved_alone = []
     solve = kinematics.solve
@@ -156,6 +156,28 @@ def test_batched_newton_falls_back_row_by_row_and_names_the_row():
     with pytest.raises(RowError) as caught:
         kinematics.frame_derivatives_many("laser", readings, keys)
     assert caught.value.row == 0
+
+
+def test_a_copied_kinematics_solves_its_batches_itself():
+    """The batch is handed its kinematics at each call (it holds no reference back), so a deep
+    copy has its own tree on its own model and gives the same numbers, and a shallow copy's
+    batch leaves the original's last solution alone."""
+    import copy
+
+    kinematics, keys = _kinematics("delta4")
+    readings = kinematics.home_readings + np.random.default_rng(3).uniform(-0.05, 0.05, (20, 4))
+    kinematics.frame_derivatives_many("laser", readings, keys)
+    twin = copy.deepcopy(kinematics)
+    assert twin._batch._tree.model is twin.model and twin._batch._tree is not kinematics._batch._tree
+    values = dict(zip(keys, np.random.default_rng(4).normal(size=len(keys)) * 1e-3))
+    for k in (kinematics, twin):
+        k.set_parameters(values)
+    ours, theirs = (k.frame_derivatives_many("laser", readings, keys) for k in (kinematics, twin))
+    assert np.array_equal(ours.position, theirs.position)
+    assert np.array_equal(ours.d_position_d_parameters, theirs.d_position_d_parameters)
+    shallow, last = copy.copy(kinematics), kinematics._last
+    shallow.frame_placements_many("laser", readings + 1e-3)
+    assert kinematics._last is last and shallow._last is not last
 
 
 def test_derivatives_without_parameter_columns():
@@ -210,7 +232,7 @@ def test_batched_newton_on_gepetto_robots_equals_one_solve_at_a_time(name):
     robot = load_robot(folder / "robot.urdf", loops=folder / "robot.yaml")
     parameters = robot_parameters(robot, ("offsets",))
     kinematics = ClosedChainKinematics(robot, parameters)
-    assert kinematics._tree() is not None
+    assert kinematics._batch.tree() is not None
     frame = robot.model.frames[robot.model.nframes - 1].name
     readings = kinematics.home_readings + np.random.default_rng(0).uniform(-0.02, 0.02, (20, kinematics.home_readings.size))
     alone = []
