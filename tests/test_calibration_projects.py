@@ -178,20 +178,23 @@ def test_load_project_reports_missing_tables(tmp_path):
 
 
 CORE = [
-    "delta_pin/calibration_parameters.py", "delta_pin/closed_chain.py", "delta_pin/loop_closure.py",
-    "delta_pin/robot_model.py", "delta_pin/calibrated_urdf.py",
-    "identification/fit/least_squares.py", "identification/fit/observability.py",
-    "identification/project/project_file.py", "identification/project/measurement_files.py",
-    "identification/project/problem.py", "identification/project/resampling.py",
-    "identification/commands/calibrate.py", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "identification/measurements").glob("*.py")),
+    *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "delta_pin").glob("*.py") if p.name != "_moved.py"),
+    *sorted(
+        str(p.relative_to(ROOT))
+        for folder in ("measurements", "fit", "project", "outputs", "report", "commands")
+        for p in (ROOT / "identification" / folder).glob("*.py")
+    ),
+    "identification/errors.py",
 ]
 
 
 def test_the_generic_core_names_no_delta_part():
+    import re
+
+    words = re.compile(r"\btheta\d|\bmotor_|\bplate|delta4|plane\.csv|setup\.toml")
     for name in CORE:
-        text = (ROOT / name).read_text().lower()
-        for word in ("theta", "motor_", "plate", "delta4"):
-            assert word not in text, f"{name} names {word!r}"
+        found = words.search((ROOT / name).read_text().lower())
+        assert found is None, f"{name} names {found.group(0)!r}"
 
 
 def test_public_api_is_sorted_and_the_stages_follow_the_protocol():

@@ -6,7 +6,7 @@ content`` maps) in an :class:`OutputSet`, and commits it only once everything ha
     with OutputSet() as out:                  # commits on a clean exit, discards on an exception
         out.add_text("result.json", text)
         out.add_bytes("plot.png", png)
-        out.add_folder("campaign", {"setup.toml": setup_text, "plane.csv": plane_text})
+        out.add_folder("campaign", {"calibration.toml": project_text, "tracker.csv": tracker_text})
 
 The commit writes every file to a temporary file in its destination folder (a folder to a
 temporary sibling folder), then renames them all onto their targets; an existing folder is
@@ -15,7 +15,7 @@ SIGTERM and SIGHUP are held back, so a signal lands before the commit (nothing w
 it (everything written). A failure at any step (a full disk, a folder that cannot be written)
 removes every temporary file and puts back the files already replaced: the targets are left
 byte for byte as they were. Temporary names carry the writer's process id
-(``.plane.csv.1234.delta-calib-tmp``), so the leftovers of a process killed by SIGKILL in the
+(``.tracker.csv.1234.delta-calib-tmp``), so the leftovers of a process killed by SIGKILL in the
 middle of a commit are removed by the next commit into the same folder.
 
 :func:`signals_raise` turns SIGTERM and SIGHUP into :class:`Terminated` (SIGINT already raises

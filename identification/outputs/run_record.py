@@ -104,7 +104,7 @@ class RunRecord:
     """What a result was computed from (module docstring).
 
     Attributes:
-        project: The project file (``calibration.toml``, or ``setup.toml``), or None.
+        project: The project file (``calibration.toml``, or a client's set-up file), or None.
         inputs: The data files read, in the order given, each once.
         versions: Package versions by name, and ``python``.
         command: The command line, ``argv`` as given.

@@ -27,8 +27,7 @@ The page holds everything inline (CSS, the figures as base64 PNG, the 3D scene a
 - ``warnings``: sentences; ``facts``: ``{label: text}`` shown at the top (robot, files, ...).
 
 :func:`project_report_data` fills it for a ``calibration.toml`` project of any robot
-(``calibrate``); clients fill it for their own procedures
-(:func:`identification.delta4.report.delta_report_data`).
+(``calibrate``); the clients fill it for their own procedures.
 """
 
 from __future__ import annotations
