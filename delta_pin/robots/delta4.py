@@ -1,4 +1,4 @@
-"""The Delta 4's geometry record, its URDF writer and its closed-form inverse kinematics.
+"""The Delta 4: its geometry record, its URDF, its closed-form inverse kinematics and the paper's keys.
 
 Every length is in [m] and every angle in [rad]. The URDF describes the robot as an open
 kinematic tree:
@@ -15,6 +15,11 @@ kinematic tree:
   plate's ``plate_joint_i``;
 * the fourth axis ``axis4`` turns ``end_effector`` about the plate z axis, and ``laser`` is
   the sensor frame at the nominal offset (ray along its -z axis).
+
+The calibration keys of the paper's procedure keep their names: ``theta{i}_off_deg`` (offset of
+``motor_i``), the sensor mounting ``sensor_*`` (the ``laser`` frame's placement in the end
+effector) and, per leg ``i``, ``base{i}_radius_mm``, ``arm{i}_length_mm``,
+``forearm{i}_length_mm`` and ``plate{i}_radius_mm``.
 """
 
 from __future__ import annotations

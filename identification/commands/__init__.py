@@ -1,1 +1,2 @@
-"""The core commands of ``delta-calib``: ``calibrate`` any project, and ``bound``, ``plan``, ``noise`` on it."""
+"""The core commands of ``delta-calib``: ``calibrate`` and ``resolve`` any project, ``compare`` two results,
+and the planning and noise study of any project that ``plan --project`` and ``study --project`` hand over to."""
