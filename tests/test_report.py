@@ -53,8 +53,15 @@ def test_report_holds_the_results_numbers_and_nothing_external(demo):
     residual = {r[0]: r for r in _table_rows(text, "residual-table")[1:]}
     plane_rms_mm = result["stages"]["plane"]["residual_rms"] * 1e3
     assert float(residual["plane (stage 1), per knot"][3]) == pytest.approx(plane_rms_mm, rel=1e-3)
+    # the misfit tests are result.json's: the same statistics, and the verdict its checks give
     misfit = _table_rows(text, "misfit-table")[1:]
-    assert [m[0] for m in misfit] == ["stage 1 (plane)", "stage 2 (edges)"]
+    assert [m[0] for m in misfit] == ["stage 1 (plane)", "stage 1 (plane), visit spreads", "stage 2 (edges)"]
+    recorded = [result["misfit"]["plane"]["residuals"], result["misfit"]["plane"]["spreads"],
+                result["misfit"]["edges"]["residuals"]]
+    for row, test in zip(misfit, recorded):
+        assert float(row[1]) == pytest.approx(test["chi_square"], rel=1e-3) and int(row[2]) == test["dof"]
+        assert row[4] == "passes"
+    assert not result["checks"]
     # nothing loaded from elsewhere: no src or href to a server (the embedded scene is escaped
     # inside srcdoc; chromium checks it offline below)
     assert not re.search(r"(?:src|href)\s*=\s*['\"](?:https?:)?//", text)

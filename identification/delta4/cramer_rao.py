@@ -36,6 +36,7 @@ from identification.delta4.protocols import DeltaCommandPlanner, plane_visits
 from identification.delta4.setup import CampaignSetup
 from identification.delta4.simulator import simulate_edges
 from identification.errors import IdentificationError
+from identification.fit.statistics import least_squares_covariance
 
 __all__ = [
     "Observability",
@@ -121,17 +122,18 @@ def observability(
     scaled = jacobian * scales
     singular = np.linalg.svd(scaled, compute_uv=False)
     n = len(keys)
-    positive = singular[-1] > 1e-12 * singular[0] if n else False
+    # full column rank: fewer readings than keys is rank deficient whatever its singular values
+    positive = bool(n) and jacobian.shape[0] >= n and singular[-1] > 1e-12 * singular[0]
     # Rows with zero error are weighted by a tiny sigma relative to the largest so that
     # a noise-free design gives a zero bound rather than a division by zero.
     top = float(sigma.max()) if sigma.size else 0.0
     if top == 0.0:
         covariance = np.zeros((n, n))
+    elif positive:
+        whitened = jacobian / np.maximum(sigma / top, 1e-12)[:, None]
+        covariance = top**2 * least_squares_covariance(whitened)
     else:
-        relative = sigma / top
-        whitened = jacobian / np.maximum(relative, 1e-12)[:, None]
-        information = whitened.T @ whitened
-        covariance = top**2 * np.linalg.pinv(information) if positive else np.full((n, n), np.inf)
+        covariance = np.full((n, n), np.inf)
     std_si = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
     with np.errstate(invalid="ignore", divide="ignore"):
         correlation = covariance / np.outer(std_si, std_si)

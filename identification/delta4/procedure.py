@@ -29,6 +29,7 @@ from identification.delta4.protocols import CommandPlanner
 from identification.delta4.setup import CampaignSetup
 from identification.errors import InputFileError, SetupError, SolverError
 from identification.fit.least_squares import FitResult, fit, fit_problem
+from identification.fit.statistics import MISFIT_SIGNIFICANCE, chi_square_test, least_squares_covariance
 
 __all__ = [
     "CalibrationResult",
@@ -136,9 +137,6 @@ DEFAULT_TOLERANCES = {
     "sensor_d_x_mm": 5.0, "sensor_d_y_mm": 5.0,
 }
 
-#: Two-sided significance of the misfit tests: a p-value below, or above 1 minus it, warns.
-MISFIT_SIGNIFICANCE = 1e-3
-
 
 def calibration_kinematics(robot: RobotModel, setup: CampaignSetup) -> ClosedChainKinematics:
     """Kinematics with every Delta parameter available, base at the set-up's nominal place."""
@@ -198,23 +196,20 @@ def _setup_keys(setup: CampaignSetup) -> str:
 
 
 def _chi_square_test(name: str, statistic: float, dof: int, noise: str) -> tuple[dict, str | None]:
-    """The test of one statistic against chi-square(dof): its summary and a warning or None."""
-    from scipy.stats import chi2
-
-    upper = float(chi2.sf(statistic, dof)) if dof > 0 else math.nan
-    lower = float(chi2.cdf(statistic, dof)) if dof > 0 else math.nan
-    summary = {"chi_square": statistic, "dof": dof, "p_value": upper, "noise": noise}
+    """The misfit test of one statistic (``result.json``'s summary of it) and a warning or None."""
+    test = chi_square_test(statistic, dof)
+    summary = {"chi_square": statistic, "dof": dof, "p_value": test.p_value, "noise": noise}
     ratio = math.sqrt(statistic / dof) if dof > 0 else math.nan
-    if dof > 0 and upper < MISFIT_SIGNIFICANCE:
+    if test.too_large:
         return summary, (
             f"misfit: {name} are {ratio:.3g} times the stated noise ({noise}; chi-square "
-            f"{statistic:.4g} for {dof} degrees of freedom, p = {upper:.2g}): a wrong set-up value "
+            f"{statistic:.4g} for {dof} degrees of freedom, p = {test.p_value:.2g}): a wrong set-up value "
             "or data that do not belong together"
         )
-    if dof > 0 and lower < MISFIT_SIGNIFICANCE:
+    if test.too_small:
         return summary, (
             f"{name} are {ratio:.3g} times the stated noise ({noise}; chi-square {statistic:.4g} "
-            f"for {dof} degrees of freedom, p(below) = {lower:.2g}): the stated noise is wrong "
+            f"for {dof} degrees of freedom, p(below) = {test.p_below:.2g}): the stated noise is wrong "
             "or the readings are not raw"
         )
     return summary, None
@@ -290,7 +285,7 @@ def _stage_statistics(
         return _StageStatistics(covariance, _std_from(covariance, keys), tests, checks,
                                 fit_result.covariance)
     r = fit_result.residuals
-    alone = (a * row_std**2) @ a.T
+    alone = least_squares_covariance(jacobian, row_std=row_std)
     covariance = alone + (0.0 if gain_cov is None else gain_cov)
     if carried is None or m > _FULL_TEST_ROWS:
         statistic = float(np.sum((r / row_std) ** 2))

@@ -2,7 +2,10 @@
 
 :func:`delta_report_data` fills :class:`~identification.report.report_page.ReportData` from a
 two-stage result: the parameters beside their Cramer-Rao bound, both stages' residuals and
-misfit tests, and the positioning error over the workspace before and after.
+misfit tests, and the positioning error over the workspace before and after. The misfit tests are
+the calibration's own (``result.json``'s ``misfit``) whenever it tested a stage against the noise
+the page states, so the page and ``result.json`` give the same verdict by the same rule
+(:func:`~identification.fit.statistics.chi_square_test`).
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from identification.fit.statistics import block_diagonal, chi_square_test
 from identification.report.report_page import MisfitTest, ParameterRow, PositioningMap, ReportData, ResidualSet
 
 __all__ = ["WHOLE_ROBOT_VIEW_JS", "delta_report_data"]
@@ -24,14 +28,27 @@ WHOLE_ROBOT_VIEW_JS = (
 )
 
 
-def _chi_square(name: str, residuals: np.ndarray, sigma: float, n_parameters: int, detail: str) -> MisfitTest:
-    from scipy.stats import chi2
+def _misfit_tests(name: str, recorded: Mapping | None, stated: float | None, sigma: float, residuals: np.ndarray,
+                  n_parameters: int, detail: str) -> list[MisfitTest]:
+    """A stage's misfit tests: the calibration's own when it tested against this noise, else the residuals'.
 
+    Args:
+        name: The stage, as the page names it.
+        recorded: The stage's tests in ``result.misfit`` (``{"residuals": {...}, "spreads": {...}}``),
+            or None.
+        stated: The noise the calibration tested against (the set-up's std, SI), or None.
+        sigma: The noise this page states, std (SI).
+        residuals: The stage's residuals, each divided by its std relative to ``sigma``.
+        n_parameters: Parameters the stage identified.
+        detail: The noise in words.
+    """
+    if recorded and stated is not None and math.isclose(stated, sigma, rel_tol=1e-9):
+        # stage 2's statistic carries stage 1's uncertainty: recomputing it here would differ
+        return [MisfitTest.of(name if test == "residuals" else f"{name}, visit {test}",
+                              chi_square_test(values["chi_square"], values["dof"]), detail)
+                for test, values in recorded.items()]
     statistic = float(np.sum((residuals / sigma) ** 2))
-    dof = int(residuals.size - n_parameters)
-    p_value = float(chi2.sf(statistic, dof))
-    # two-sided at 1 %: too large a misfit (wrong set-up, mixed data) or too small (noise overstated)
-    return MisfitTest(name, statistic, dof, p_value, 0.005 < p_value < 0.995, detail)
+    return [MisfitTest.of(name, chi_square_test(statistic, residuals.size - n_parameters), detail)]
 
 
 def delta_report_data(
@@ -61,8 +78,10 @@ def delta_report_data(
             model's prediction of the nominal controller's error and "after" the 1-sigma position
             uncertainty the identification leaves.
         noise_mm: Stated noise of one distance reading: the half-width of the law, mm (the
-            misfit test and the bounds need it).
-        edge_noise_deg: Stated noise of one joint at an edge detection, half-width, deg.
+            misfit test and the bounds need it). When it is the set-up's ``sensor.noise_mm``, the
+            page shows the calibration's tests; another value tests the residuals against it here.
+        edge_noise_deg: Stated noise of one joint at an edge detection, half-width, deg (likewise
+            against ``sensor.edge_noise_deg``).
         noise_kind: "uniform" (amplitude = half-width) or "gaussian" (amplitude = std).
         combine: The fit's combination of a knot's visits (as given to ``calibrate``).
         scene: Embed the 3D scene of the campaign under the identified parameters.
@@ -107,10 +126,10 @@ def delta_report_data(
             # a knot's row is sum_k w_k mean_k over its visits: variance sigma^2 sum_k w_k^2 / n_k
             relative = np.array([math.sqrt(sum(w**2 / visits[i].count for i, w in zip(rows, weights)))
                                  for rows, weights in stage.groups])
-            misfit.append(_chi_square("stage 1 (plane)", result.plane.residuals / relative, sigma_plane,
-                                      len(result.plane.keys),
-                                      f"std {sigma_plane * 1e3:.3g} mm per reading"
-                                      + (f" (uniform +-{noise_mm:g} mm)" if noise_kind == "uniform" else "")))
+            misfit += _misfit_tests("stage 1 (plane)", result.misfit.get("plane"), setup.sensor_noise, sigma_plane,
+                                    result.plane.residuals / relative, len(result.plane.keys),
+                                    f"std {sigma_plane * 1e3:.3g} mm per reading"
+                                    + (f" (uniform +-{noise_mm:g} mm)" if noise_kind == "uniform" else ""))
             if setup.grid is not None:
                 bound = plane_stage_bound(setup, identified_si, NoiseModel(sigma_plane, "gaussian"))
                 bounds.update(bound.std)
@@ -121,9 +140,10 @@ def delta_report_data(
                                      tuple(np.degrees(before)), tuple(np.degrees(result.edges.residuals))))
         singular["stage 2 (edges)"] = result.edges.singular_values.tolist()
         if sigma_joint is not None:
-            misfit.append(_chi_square("stage 2 (edges)", result.edges.residuals, sigma_joint, len(result.edges.keys),
-                                      f"std {math.degrees(sigma_joint):.3g} deg per joint at a detection"
-                                      + (f" (uniform +-{edge_noise_deg:g} deg)" if noise_kind == "uniform" else "")))
+            misfit += _misfit_tests("stage 2 (edges)", result.misfit.get("edges"), setup.edge_noise, sigma_joint,
+                                    result.edges.residuals, len(result.edges.keys),
+                                    f"std {math.degrees(sigma_joint):.3g} deg per joint at a detection"
+                                    + (f" (uniform +-{edge_noise_deg:g} deg)" if noise_kind == "uniform" else ""))
             if setup.sweep is not None:
                 try:
                     bounds.update(edge_stage_bound(setup, identified_si, NoiseModel(sigma_joint, "gaussian")).std)
@@ -134,16 +154,9 @@ def delta_report_data(
                      bounds.get(k), None if truth_mm_deg is None else float(truth_mm_deg.get(k, 0.0)))
         for k, v in result.parameters.items()
     )
-    keys, blocks = [], []
-    for fit in (result.plane, result.edges):
-        if fit is not None:
-            keys += [k for k in fit.keys]
-            blocks.append(np.asarray(fit.correlation))
-    correlation = np.zeros((len(keys), len(keys)))
-    at = 0
-    for block in blocks:
-        correlation[at:at + len(block), at:at + len(block)] = block
-        at += len(block)
+    stages = [fit for fit in (result.plane, result.edges) if fit is not None]
+    keys = [k for fit in stages for k in fit.keys]
+    correlation = block_diagonal([fit.correlation for fit in stages])
     unobservable = tuple(w for w in result.warnings if "cannot be separated" in w or "strongly correlated" in w
                          or "no first-order effect" in w)
     positioning = _positioning(setup, robot, nominal, result, truth_mm_deg, point, calibration_kinematics,
@@ -210,17 +223,8 @@ def _positioning(setup, robot, nominal, result, truth_mm_deg, identified_si, cal
 
 
 def _covariance(result) -> tuple[np.ndarray, list[str]]:
-    """Block-diagonal covariance (SI) of the stages' identified keys."""
-    keys, blocks = [], []
-    for fit in (result.plane, result.edges):
-        if fit is not None:
-            keys += list(fit.keys)
-            blocks.append(np.asarray(fit.covariance))
-    covariance = np.zeros((len(keys), len(keys)))
-    at = 0
-    for block in blocks:
-        covariance[at:at + len(block), at:at + len(block)] = block
-        at += len(block)
-    return covariance, keys
+    """Block-diagonal covariance (SI) of the stages' identified keys (the stages as independent)."""
+    stages = [fit for fit in (result.plane, result.edges) if fit is not None]
+    return block_diagonal([fit.covariance for fit in stages]), [k for fit in stages for k in fit.keys]
 
 

@@ -2,10 +2,12 @@
 
 ``fit`` minimises ``sum r_i(x)^2`` with ``scipy.optimize.least_squares`` given the residuals
 and their exact Jacobian, the parameters scaled by their units (``x_scale``: one mm against one
-degree). The result carries the covariance ``s^2 (J^T J)^-1`` with ``s^2 = |r|^2 / (m - n)``,
-the correlations, the singular values and condition number of the unit-scaled Jacobian, and the
-*alias matrix* of parameters left out of the fit: how much of each would leak into the
-estimates, and whether the data can tell it apart at all.
+degree). The result carries the covariance ``s^2 (J^T J)^-1`` with ``s^2 = |r|^2 / (m - n)``
+(``s = 1`` when the residuals are in noise units, which the chi-square misfit test then checks;
+both from :mod:`identification.fit.statistics`), the correlations, the singular values and
+condition number of the unit-scaled Jacobian, and the *alias matrix* of parameters left out of
+the fit: how much of each would leak into the estimates, and whether the data can tell it apart
+at all.
 """
 
 from __future__ import annotations
@@ -18,18 +20,16 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.stats import chi2
 
 from delta_pin.calibration_parameters import unit_scale
 from identification.errors import SolverError, UnobservableError
 from identification.fit.observability import analyse_observability
+from identification.fit.statistics import ChiSquareTest, chi_square_test, least_squares_covariance
 
 __all__ = ["LOSSES", "FitProblem", "FitResult", "fit", "fit_problem"]
 
 #: Robust losses the solver offers (scipy's names); "linear" is plain least squares.
 LOSSES = ("linear", "soft_l1", "huber")
-#: Below this p-value (or above 1 minus it) the residuals do not fit the stated noise.
-MISFIT_P_VALUE = 1e-3
 
 #: Above this condition number of the unit-scaled Jacobian, the fit is rank deficient.
 RANK_DEFICIENT_CONDITION = 1e9
@@ -88,9 +88,15 @@ class FitResult:
     loss: str = "linear"
 
     @property
+    def chi_square_test(self) -> ChiSquareTest | None:
+        """The residuals against the stated noise, or None when the noise is not known."""
+        return chi_square_test(self.chi_square, self.chi_square_dof) if self.noise_known else None
+
+    @property
     def misfit(self) -> bool:
-        """Whether the residuals do not fit the stated noise (only with known noise)."""
-        return self.noise_known and not (MISFIT_P_VALUE <= self.chi_square_p <= 1.0 - MISFIT_P_VALUE)
+        """Whether the residuals do not fit the stated noise, on either tail (only with known noise)."""
+        test = self.chi_square_test
+        return test is not None and not test.passed
 
     def to_dict(self) -> dict:
         """A JSON-ready summary (units in the keys)."""
@@ -174,8 +180,9 @@ def fit(
         max_evaluations: Residual evaluations allowed to the solver.
         noise_known: The residuals are already divided by their known noise: the covariance
             is ``(J^T J)^-1`` and ``chi^2 = |r|^2`` with ``m - n`` degrees of freedom tests the
-            fit (a misfit warning below p = 0.001 or above 0.999). Else the variance is
-            estimated from the residuals, ``s^2 = |r|^2 / (m - n)``.
+            fit (:func:`~identification.fit.statistics.chi_square_test`: a warning when either
+            tail is below :data:`~identification.fit.statistics.MISFIT_SIGNIFICANCE`). Else the
+            variance is estimated from the residuals, ``s^2 = |r|^2 / (m - n)``.
         bounds: ``(lower, upper)`` in SI per key (``-inf``/``inf`` for none); the estimate stays
             inside, and a key that ends on a bound is reported.
         loss: "linear", or a robust loss ("soft_l1", "huber") on residuals in noise units.
@@ -236,14 +243,12 @@ def fit(
         residuals_for_variance = residuals * np.sqrt(rho_prime)
     else:
         residuals_for_variance = residuals
-    square_sum = float(residuals_for_variance @ residuals_for_variance)
-    s2 = 1.0 if noise_known else square_sum / dof
-    normal_inverse = np.linalg.inv(weighted_jacobian.T @ weighted_jacobian)
-    covariance = s2 * normal_inverse
+    covariance = least_squares_covariance(
+        weighted_jacobian, residuals=None if noise_known else residuals_for_variance
+    )
     std_si = np.sqrt(np.diag(covariance))
     with np.errstate(invalid="ignore", divide="ignore"):
-        d = np.sqrt(np.diag(normal_inverse))
-        correlation = normal_inverse / np.outer(d, d)
+        correlation = covariance / np.outer(std_si, std_si)
     warnings = []
     for a in range(n):
         for b in range(a + 1, n):
@@ -277,15 +282,16 @@ def fit(
                     f"moves {moved or 'nothing'}"
                 )
     chi_square = float(residuals @ residuals)
-    p_value = float(chi2.sf(chi_square, dof))
-    if noise_known and p_value < MISFIT_P_VALUE:
+    test = chi_square_test(chi_square, dof)
+    p_value = test.p_value
+    if noise_known and test.too_large:
         warnings.append(
             f"misfit: the residuals do not fit the stated noise (chi-square {chi_square:.4g} for "
             f"{dof} degrees of freedom, p = {p_value:.2g}; rms {math.sqrt(chi_square / m):.3g} "
             "times the noise): a wrong set-up value (frame, point, plane, target) or data that "
             "do not belong together"
         )
-    elif noise_known and p_value > 1.0 - MISFIT_P_VALUE:
+    elif noise_known and test.too_small:
         warnings.append(
             f"the residuals are smaller than the stated noise (chi-square {chi_square:.4g} for "
             f"{dof} degrees of freedom, p = {p_value:.4g}): the stated noise is too large, so the "

@@ -41,8 +41,12 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from os import PathLike
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from identification.fit.statistics import ChiSquareTest
 
 __all__ = [
     "MisfitTest",
@@ -86,7 +90,8 @@ class MisfitTest:
         statistic: ``sum (r_i / sigma_i)^2``.
         dof: Degrees of freedom (residuals minus identified parameters).
         p_value: Probability of a statistic at least as large under the stated noise.
-        passed: Whether the residuals fit the stated noise.
+        passed: Whether the residuals fit the stated noise (neither tail of
+            :func:`~identification.fit.statistics.chi_square_test` rejects).
         detail: One sentence (the noise assumed, what a failure means).
     """
 
@@ -96,6 +101,11 @@ class MisfitTest:
     p_value: float
     passed: bool
     detail: str = ""
+
+    @classmethod
+    def of(cls, name: str, test: ChiSquareTest, detail: str = "") -> MisfitTest:
+        """The row of a :class:`~identification.fit.statistics.ChiSquareTest`: its verdict, not a rule of its own."""
+        return cls(name, test.statistic, test.dof, test.p_value, test.passed, detail)
 
 
 @dataclass(frozen=True)
@@ -402,11 +412,11 @@ def project_report_data(solution, project=None, *, title: str | None = None) -> 
                     tuple((np.asarray(before)[:, columns] / scale).ravel()),
                     tuple((np.asarray(after)[:, columns] / scale).ravel()),
                 ))
-    misfit = ()
-    if fit.noise_known:
-        misfit = (MisfitTest("all files, weighted by their stated noise", float(fit.chi_square),
-                             int(fit.chi_square_dof), float(fit.chi_square_p), not fit.misfit,
-                             "noise_mm / noise_deg of each [[measurements]] table"),)
+    test = fit.chi_square_test
+    misfit = () if test is None else (
+        MisfitTest.of("all files, weighted by their stated noise", test,
+                      "noise_mm / noise_deg of each [[measurements]] table"),
+    )
     unobservable = tuple(c.describe() + " (dropped)" for c in solution.dropped) + tuple(
         w for w in solution.warnings if "separate" in w or "correlated" in w)
     robot = getattr(getattr(solution.problem, "kinematics", None), "robot", None)
