@@ -26,8 +26,9 @@ import pinocchio as pin
 
 from delta_pin import unit_scale
 from delta_pin.closed_chain import RowError
-from identification.errors import SetupError, SolverError
+from identification.errors import IdentificationError, SetupError, SolverError
 from identification.fit.least_squares import fit
+from identification.fit.statistics import least_squares_covariance
 from identification.project.measurement_files import MeasurementData
 from identification.project.problem import CalibrationProblem
 from identification.project.project_file import CalibrationProject
@@ -63,10 +64,9 @@ def bound(problem: CalibrationProblem, values_mm_deg: Mapping[str, float] | None
     """
     _require_noise(problem, "the Cramer-Rao bound")
     _, jacobian = problem.evaluate(_x(problem, values_mm_deg))
-    information = jacobian.T @ jacobian
     try:
-        covariance = np.linalg.inv(information)
-    except np.linalg.LinAlgError as err:
+        covariance = least_squares_covariance(jacobian)
+    except (np.linalg.LinAlgError, IdentificationError) as err:
         raise SolverError(f"{problem.source}: the information matrix is singular: {problem.observability().message()}") from err
     return {k: float(math.sqrt(covariance[i, i]) / unit_scale(k)) for i, k in enumerate(problem.keys)}
 
