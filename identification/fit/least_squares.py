@@ -200,113 +200,30 @@ def fit(
     x0 = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float)
     cached = _Cached(evaluate)
     start = time.perf_counter()
-    r0, j0 = cached(x0)
-    m = r0.size
-    if m <= n:
-        raise SolverError(
-            f"{m} residuals cannot identify {n} parameters ({', '.join(keys)}): more "
-            "observations are needed"
-        )
-    singular0 = np.linalg.svd(j0 * scales, compute_uv=False)
-    if singular0[-1] <= singular0[0] / RANK_DEFICIENT_CONDITION:
-        _raise_rank_deficient(j0, keys)
-    if loss not in LOSSES:
-        raise SolverError(f"loss {loss!r}; valid: {', '.join(LOSSES)}")
-    options = {"method": "lm"}
-    if bounds is not None or loss != "linear":
-        lower = np.full(n, -np.inf) if bounds is None else np.asarray(bounds[0], dtype=float)
-        upper = np.full(n, np.inf) if bounds is None else np.asarray(bounds[1], dtype=float)
-        options = {"method": "trf", "bounds": (lower, upper), "loss": loss, "f_scale": 1.0}
-        x0 = np.clip(x0, lower, upper)
-    solution = least_squares(
-        cached.residuals, x0, jac=cached.jacobian, x_scale=scales,
-        ftol=1e-10, xtol=1e-10, gtol=1e-12, max_nfev=max_evaluations, **options,
-    )
+    m = _check_start(cached, x0, keys, scales, loss)
+    solution = _solve(cached, x0, scales, bounds, loss, max_evaluations)
     elapsed = time.perf_counter() - start
     residuals, jacobian = cached(solution.x)
     if not solution.success or not np.all(np.isfinite(solution.x)):
         raise SolverError(
             f"least squares on {', '.join(keys)} did not converge: {solution.message}"
         )
-    scaled = jacobian * scales
-    _, singular, vt = np.linalg.svd(scaled, full_matrices=False)
+    _, singular, _ = np.linalg.svd(jacobian * scales, full_matrices=False)
     if singular[-1] <= singular[0] / RANK_DEFICIENT_CONDITION:
         _raise_rank_deficient(jacobian, keys)
-    dof = m - n
-    weighted_jacobian = jacobian
-    if loss != "linear":
-        # robust loss: the Gauss-Newton information with the loss's weights at the solution
-        # (iteratively reweighted least squares), the variance from the weighted residuals
-        z = residuals**2
-        rho_prime = 1.0 / np.sqrt(1.0 + z) if loss == "soft_l1" else np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(z))
-        weighted_jacobian = jacobian * np.sqrt(rho_prime)[:, None]
-        residuals_for_variance = residuals * np.sqrt(rho_prime)
-    else:
-        residuals_for_variance = residuals
-    covariance = least_squares_covariance(
-        weighted_jacobian, residuals=None if noise_known else residuals_for_variance
-    )
+    covariance = _covariance(jacobian, residuals, noise_known, loss)
     std_si = np.sqrt(np.diag(covariance))
     with np.errstate(invalid="ignore", divide="ignore"):
         correlation = covariance / np.outer(std_si, std_si)
-    warnings = []
-    for a in range(n):
-        for b in range(a + 1, n):
-            if abs(correlation[a, b]) > STRONG_CORRELATION:
-                warnings.append(
-                    f"{keys[a]} and {keys[b]} are strongly correlated ({correlation[a, b]:+.3f}): "
-                    "the data barely separates them"
-                )
-    condition = float(singular[0] / singular[-1])
+    warnings = _correlation_warnings(correlation, keys)
     aliases: dict[str, dict[str, float]] = {}
     if alias_jacobian is not None and alias_keys:
-        ju = alias_jacobian(solution.x)
-        leak, *_ = np.linalg.lstsq(jacobian, ju, rcond=None)
-        unexplained = ju - jacobian @ leak
-        for col, key in enumerate(alias_keys):
-            shift = {
-                k: float(leak[row, col] * unit_scale(key) / unit_scale(k))
-                for row, k in enumerate(keys)
-            }
-            aliases[key] = {k: v for k, v in shift.items() if abs(v) > 1e-9}
-            norm = float(np.linalg.norm(ju[:, col]))
-            if norm * unit_scale(key) < 1e-9 * singular[0]:
-                warnings.append(
-                    f"{key} has no first-order effect on these data (it cancels out); it is "
-                    "neither identified nor a bias here"
-                )
-            elif np.linalg.norm(unexplained[:, col]) < 1e-6 * norm:
-                moved = ", ".join(f"{k} by {v:+.4g}" for k, v in aliases[key].items())
-                warnings.append(
-                    f"{key} cannot be separated from the identified parameters: 1 unit of it "
-                    f"moves {moved or 'nothing'}"
-                )
+        aliases = _aliases(jacobian, alias_jacobian(solution.x), keys, tuple(alias_keys), singular[0], warnings)
     chi_square = float(residuals @ residuals)
-    test = chi_square_test(chi_square, dof)
-    p_value = test.p_value
-    if noise_known and test.too_large:
-        warnings.append(
-            f"misfit: the residuals do not fit the stated noise (chi-square {chi_square:.4g} for "
-            f"{dof} degrees of freedom, p = {p_value:.2g}; rms {math.sqrt(chi_square / m):.3g} "
-            "times the noise): a wrong set-up value (frame, point, plane, target) or data that "
-            "do not belong together"
-        )
-    elif noise_known and test.too_small:
-        warnings.append(
-            f"the residuals are smaller than the stated noise (chi-square {chi_square:.4g} for "
-            f"{dof} degrees of freedom, p = {p_value:.4g}): the stated noise is too large, so the "
-            "std are pessimistic"
-        )
-    on_bound = []
-    if bounds is not None:
-        for k, key in enumerate(keys):
-            for side, limit in (("lower", bounds[0][k]), ("upper", bounds[1][k])):
-                if math.isfinite(limit) and abs(solution.x[k] - limit) <= 1e-9 * max(1.0, abs(limit)) + 1e-12:
-                    on_bound.append(key)
-                    warnings.append(
-                        f"{key} ends on its {side} bound {limit / scales[k]:.6g}: the data pull it "
-                        "further; its std is not meaningful"
-                    )
+    test = chi_square_test(chi_square, m - n)
+    if noise_known:
+        warnings += _misfit_warnings(test, m)
+    on_bound = _on_bound(solution.x, keys, scales, bounds, warnings)
     return FitResult(
         keys=keys,
         estimates={k: float(v / s) for k, v, s in zip(keys, solution.x, scales)},
@@ -314,7 +231,7 @@ def fit(
         covariance=covariance,
         correlation=correlation,
         singular_values=singular,
-        condition_number=condition,
+        condition_number=float(singular[0] / singular[-1]),
         residuals=residuals.copy(),
         residual_rms=float(math.sqrt(residuals @ residuals / m)),
         jacobian=jacobian.copy(),
@@ -328,11 +245,128 @@ def fit(
         aliases=aliases,
         noise_known=noise_known,
         chi_square=chi_square,
-        chi_square_dof=dof,
-        chi_square_p=p_value,
+        chi_square_dof=m - n,
+        chi_square_p=test.p_value,
         on_bound=tuple(on_bound),
         loss=loss,
     )
+
+
+def _check_start(cached: _Cached, x0: np.ndarray, keys: tuple[str, ...], scales: np.ndarray, loss: str) -> int:
+    """Refuse what no solver can fix before it runs; the number of residuals."""
+    r0, j0 = cached(x0)
+    m, n = r0.size, len(keys)
+    if m <= n:
+        raise SolverError(
+            f"{m} residuals cannot identify {n} parameters ({', '.join(keys)}): more "
+            "observations are needed"
+        )
+    singular0 = np.linalg.svd(j0 * scales, compute_uv=False)
+    if singular0[-1] <= singular0[0] / RANK_DEFICIENT_CONDITION:
+        _raise_rank_deficient(j0, keys)
+    if loss not in LOSSES:
+        raise SolverError(f"loss {loss!r}; valid: {', '.join(LOSSES)}")
+    return m
+
+
+def _solve(cached: _Cached, x0: np.ndarray, scales: np.ndarray, bounds, loss: str, max_evaluations: int):
+    """scipy's least squares: Levenberg-Marquardt, or the trust region with bounds or a robust loss."""
+    n = x0.size
+    options = {"method": "lm"}
+    if bounds is not None or loss != "linear":
+        lower = np.full(n, -np.inf) if bounds is None else np.asarray(bounds[0], dtype=float)
+        upper = np.full(n, np.inf) if bounds is None else np.asarray(bounds[1], dtype=float)
+        options = {"method": "trf", "bounds": (lower, upper), "loss": loss, "f_scale": 1.0}
+        x0 = np.clip(x0, lower, upper)
+    return least_squares(
+        cached.residuals, x0, jac=cached.jacobian, x_scale=scales,
+        ftol=1e-10, xtol=1e-10, gtol=1e-12, max_nfev=max_evaluations, **options,
+    )
+
+
+def _covariance(jacobian: np.ndarray, residuals: np.ndarray, noise_known: bool, loss: str) -> np.ndarray:
+    """The estimates' covariance, SI; a robust loss weighs the rows as it did at the solution."""
+    weighted_jacobian = jacobian
+    residuals_for_variance = residuals
+    if loss != "linear":
+        # robust loss: the Gauss-Newton information with the loss's weights at the solution
+        # (iteratively reweighted least squares), the variance from the weighted residuals
+        z = residuals**2
+        rho_prime = 1.0 / np.sqrt(1.0 + z) if loss == "soft_l1" else np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(z))
+        weighted_jacobian = jacobian * np.sqrt(rho_prime)[:, None]
+        residuals_for_variance = residuals * np.sqrt(rho_prime)
+    return least_squares_covariance(
+        weighted_jacobian, residuals=None if noise_known else residuals_for_variance
+    )
+
+
+def _correlation_warnings(correlation: np.ndarray, keys: tuple[str, ...]) -> list[str]:
+    n = len(keys)
+    return [
+        f"{keys[a]} and {keys[b]} are strongly correlated ({correlation[a, b]:+.3f}): "
+        "the data barely separates them"
+        for a in range(n) for b in range(a + 1, n) if abs(correlation[a, b]) > STRONG_CORRELATION
+    ]
+
+
+def _aliases(jacobian: np.ndarray, ju: np.ndarray, keys: tuple[str, ...], alias_keys: tuple[str, ...],
+             largest_singular: float, warnings: list[str]) -> dict[str, dict[str, float]]:
+    """How each key left out would leak into the estimates; a warning for one that cannot be told apart."""
+    aliases: dict[str, dict[str, float]] = {}
+    leak, *_ = np.linalg.lstsq(jacobian, ju, rcond=None)
+    unexplained = ju - jacobian @ leak
+    for col, key in enumerate(alias_keys):
+        shift = {
+            k: float(leak[row, col] * unit_scale(key) / unit_scale(k))
+            for row, k in enumerate(keys)
+        }
+        aliases[key] = {k: v for k, v in shift.items() if abs(v) > 1e-9}
+        norm = float(np.linalg.norm(ju[:, col]))
+        if norm * unit_scale(key) < 1e-9 * largest_singular:
+            warnings.append(
+                f"{key} has no first-order effect on these data (it cancels out); it is "
+                "neither identified nor a bias here"
+            )
+        elif np.linalg.norm(unexplained[:, col]) < 1e-6 * norm:
+            moved = ", ".join(f"{k} by {v:+.4g}" for k, v in aliases[key].items())
+            warnings.append(
+                f"{key} cannot be separated from the identified parameters: 1 unit of it "
+                f"moves {moved or 'nothing'}"
+            )
+    return aliases
+
+
+def _misfit_warnings(test, m: int) -> list[str]:
+    """What the chi-square test of residuals in noise units says, in words."""
+    if test.too_large:
+        return [
+            f"misfit: the residuals do not fit the stated noise (chi-square {test.statistic:.4g} for "
+            f"{test.dof} degrees of freedom, p = {test.p_value:.2g}; rms {math.sqrt(test.statistic / m):.3g} "
+            "times the noise): a wrong set-up value (frame, point, plane, target) or data that "
+            "do not belong together"
+        ]
+    if test.too_small:
+        return [
+            f"the residuals are smaller than the stated noise (chi-square {test.statistic:.4g} for "
+            f"{test.dof} degrees of freedom, p = {test.p_value:.4g}): the stated noise is too large, so the "
+            "std are pessimistic"
+        ]
+    return []
+
+
+def _on_bound(x: np.ndarray, keys: tuple[str, ...], scales: np.ndarray, bounds, warnings: list[str]) -> list[str]:
+    """The keys whose estimate ends on a bound, each with a warning."""
+    on_bound = []
+    if bounds is not None:
+        for k, key in enumerate(keys):
+            for side, limit in (("lower", bounds[0][k]), ("upper", bounds[1][k])):
+                if math.isfinite(limit) and abs(x[k] - limit) <= 1e-9 * max(1.0, abs(limit)) + 1e-12:
+                    on_bound.append(key)
+                    warnings.append(
+                        f"{key} ends on its {side} bound {limit / scales[k]:.6g}: the data pull it "
+                        "further; its std is not meaningful"
+                    )
+    return on_bound
 
 
 def _raise_rank_deficient(jacobian: np.ndarray, keys: Sequence[str]) -> None:
