@@ -430,3 +430,19 @@ def test_bad_input():
         export_firmware("rrf", {"rod_mm": float("nan")}, NOMINAL)
     with pytest.raises(FirmwareExportError, match="does not reach"):
         export_firmware("klipper", {"rod_mm": -120.0}, NOMINAL)
+
+
+def test_the_true_printers_forward_kinematics_is_the_models_closed_form():
+    """The nozzle the height errors are measured at is the built-in model's closed form, tilt removed."""
+    from delta_pin.robots.linear_delta import linear_delta_closed_form_fk
+    from identification.linear_delta.firmware_export import printer_geometry
+
+    rng = np.random.default_rng(9)
+    truth = printer_geometry(random_parameters(rng, tilt=True, unequal_radii=True), NOMINAL)
+    points = np.column_stack([probe_points(rng, n=6), rng.uniform(-1.0, 5.0, 6)])
+    carriages = truth.carriages_mm(points)
+    np.testing.assert_allclose(truth.nozzle_mm(carriages), points, atol=1e-9)
+    in_base = linear_delta_closed_form_fk(truth.towers_xy_mm, truth.rods_mm, carriages)
+    np.testing.assert_array_equal(truth.nozzle_mm(carriages)[:, :2], in_base[:, :2])
+    with pytest.raises(FirmwareExportError, match="carriage positions out of reach: the rods do not meet"):
+        truth.nozzle_mm([[300.0, 300.0, 800.0]])

@@ -9,7 +9,9 @@ import pinocchio as pin
 import pytest
 
 from delta_pin import ClosedChainKinematics, robot_parameters, solve_inverse_kinematics
+from delta_pin.errors import InvalidInputError, UnreachablePoseError
 from delta_pin.robots import load_robot
+from delta_pin.robots.linear_delta import linear_delta_closed_form_fk
 
 R, E, L = 0.140, 0.035, 0.215
 D = R - E
@@ -88,6 +90,49 @@ def test_fk_and_ik_with_every_key_set(kinematics: ClosedChainKinematics) -> None
         solved = solve_inverse_kinematics(kinematics, "effector", p, start)
         assert np.allclose(solved, readings, atol=1e-9)
     kinematics.set_parameters({})
+
+
+def _virtual_towers(values: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
+    """SPEC's virtual towers (x, y) and rods with every key set, SI."""
+    towers = np.array([
+        (D + values["delta_radius_mm"] + values[f"tower_{i}_radius_mm"])
+        * _u(a + values[f"tower_{i}_angle_deg"])[:2]
+        for i, a in enumerate(AZIMUTHS, start=1)
+    ])
+    rods = np.array([L + values["rod_mm"] + values[f"rod_{i}_mm"] for i in (1, 2, 3)])
+    return towers, rods
+
+
+def test_closed_form_fk_is_the_models_forward_kinematics(kinematics: ClosedChainKinematics) -> None:
+    """The closed form beside the model puts the effector where Pinocchio's loops do, every key set."""
+    values = _errors(11)
+    kinematics.set_parameters(values)
+    rng = np.random.default_rng(4)
+    points = np.column_stack([rng.uniform(-0.08, 0.08, (20, 2)), rng.uniform(-0.05, 0.3, 20)])
+    readings = np.array([closed_form_readings(values, p) for p in points])
+    world, _ = kinematics.frame_placements_many("effector", readings)
+    towers, rods = _virtual_towers(values)
+    offsets = np.array([values[f"carriage_{i}_off_mm"] for i in (1, 2, 3)])
+    in_base = linear_delta_closed_form_fk(towers, rods, readings + offsets)
+    base = kinematics.base_placement()
+    np.testing.assert_allclose(in_base @ base.rotation.T + base.translation, world, atol=1e-12)
+    np.testing.assert_allclose(world, points, atol=1e-9)
+    kinematics.set_parameters({})
+
+
+def test_closed_form_fk_is_homogeneous_in_length_and_says_when_the_rods_do_not_meet() -> None:
+    towers, rods = _virtual_towers({k: 0.0 for k in KEYS})
+    heights = np.array([[0.20, 0.21, 0.22], [0.3, 0.25, 0.28]])
+    metres = linear_delta_closed_form_fk(towers, rods, heights)
+    np.testing.assert_allclose(linear_delta_closed_form_fk(towers * 1e3, rods * 1e3, heights * 1e3), metres * 1e3,
+                               rtol=1e-14, atol=1e-12)
+    assert np.all(metres[:, 2] < heights.min(axis=1))       # the effector hangs below the carriages
+    with pytest.raises(UnreachablePoseError, match="row 1.*the rods do not meet"):
+        linear_delta_closed_form_fk(towers, rods, [[0.2, 0.2, 0.2], [0.0, 0.0, 0.5]])
+    with pytest.raises(InvalidInputError, match=r"shape \(3, 2\), got \(2, 2\)"):
+        linear_delta_closed_form_fk(towers[:2], rods, heights)
+    with pytest.raises(InvalidInputError, match="on one line"):
+        linear_delta_closed_form_fk(np.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0]]), rods, heights)
 
 
 def test_derivatives_against_finite_differences(kinematics: ClosedChainKinematics) -> None:

@@ -20,7 +20,7 @@ The error keys act on it exactly: ``tower_{i}_angle_deg`` turns the carriage fra
 ``tower_{i}_radius_mm`` shifts ``rod_i_a`` along that turned radial axis; ``rod_{i}_mm`` moves
 ``rod_end_i`` along the rod. Both are linear in the placement errors, so every derivative is exact.
 At zero readings the loops are closed: the carriages at the bed, the effector ``sqrt(L^2 - D^2)``
-below it.
+below it. :func:`linear_delta_closed_form_fk` solves those loops in closed form.
 """
 
 from __future__ import annotations
@@ -28,16 +28,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 from lxml import etree
 
 from ..calibration_parameters import CalibrationParameter, joint_offset, unit_direction
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, UnreachablePoseError
 from ..robot_model import RobotModel
 from .urdf_writer import add_joint, add_link, add_visual
 
 __all__ = [
     "LINEAR_DELTA_FACTOR_KEYS",
     "LinearDeltaGeometry",
+    "linear_delta_closed_form_fk",
     "linear_delta_named_parameters",
     "linear_delta_urdf",
 ]
@@ -182,3 +184,72 @@ def linear_delta_named_parameters(robot: RobotModel) -> tuple[CalibrationParamet
         ),
     ]
     return tuple(params)
+
+
+def linear_delta_closed_form_fk(
+    p_towers_xy: np.ndarray, rod_lengths: np.ndarray, carriage_heights: np.ndarray
+) -> np.ndarray:
+    """Effector centres for carriage heights, the model's three rod loops solved in closed form.
+
+    The virtual tower i is the carriage pivot line moved inwards by the effector's pivot offset
+    ``e u(a_i)``: with every error key, ``T_i = (D + delta_radius + tower_i_radius)
+    u(a_i + tower_i_angle)`` in the base frame, rod ``L_i = L + rod + rod_i``, and height
+    ``h_i = reading_i + carriage_i_off``. The effector centre ``p`` solves
+    ``|(T_i, h_i) - p| = L_i`` for i = 1, 2, 3 (trilateration of three spheres); of the two
+    solutions it is the one below the carriages. The formula is homogeneous in length: the
+    model's lengths are in [m], and lengths in mm give mm.
+
+    Args:
+        p_towers_xy: (3, 2) virtual tower positions (x, y) in the base frame, in [m].
+        rod_lengths: (3,) rod lengths ``L_i``, in [m].
+        carriage_heights: (n, 3) or (3,) true carriage pivot heights ``h_i`` along the towers, in [m].
+
+    Returns:
+        (n, 3) effector centres in the base frame (the world placement is the base's applied to
+        them), in [m].
+
+    Raises:
+        InvalidInputError: A wrong shape, a value that is not finite, or towers on one line.
+        UnreachablePoseError: Carriage heights at which the rods do not meet.
+    """
+    towers = np.asarray(p_towers_xy, dtype=float)
+    rods = np.asarray(rod_lengths, dtype=float)
+    heights = np.atleast_2d(np.asarray(carriage_heights, dtype=float))
+    for name, array, shape in (("p_towers_xy", towers, (3, 2)), ("rod_lengths", rods, (3,))):
+        if array.shape != shape:
+            raise InvalidInputError(f"{name} must have shape {shape}, got {array.shape}")
+    if heights.ndim != 2 or heights.shape[1] != 3:
+        raise InvalidInputError(f"carriage_heights must have shape (n, 3), got {np.shape(carriage_heights)}")
+    for name, array in (("p_towers_xy", towers), ("rod_lengths", rods), ("carriage_heights", heights)):
+        if not np.all(np.isfinite(array)):
+            raise InvalidInputError(f"{name} must be finite, got {array.tolist()}")
+    (ax, ay), (bx, by), (cx, cy) = towers
+    if (bx - ax) * (cy - ay) - (by - ay) * (cx - ax) == 0.0:
+        raise InvalidInputError(f"the virtual towers {towers.tolist()} lie on one line")
+    out = np.empty_like(heights)
+    for k, row in enumerate(heights):
+        point = _lower_sphere_intersection(np.column_stack([towers, row]), rods)
+        if point is None:
+            raise UnreachablePoseError(f"carriage heights {row.tolist()} (row {k}) are out of reach: the rods do not meet")
+        out[k] = point
+    return out
+
+
+def _lower_sphere_intersection(centres: np.ndarray, radii: np.ndarray) -> np.ndarray | None:
+    """The lower intersection point of three spheres (centres (3, 3), radii (3,)), or None."""
+    p1, p2, p3 = centres
+    ex = (p2 - p1) / np.linalg.norm(p2 - p1)
+    i = ex @ (p3 - p1)
+    ey = p3 - p1 - i * ex
+    ey /= np.linalg.norm(ey)
+    ez = np.cross(ex, ey)
+    d = np.linalg.norm(p2 - p1)
+    j = ey @ (p3 - p1)
+    x = (radii[0] ** 2 - radii[1] ** 2 + d**2) / (2 * d)
+    y = (radii[0] ** 2 - radii[2] ** 2 + i**2 + j**2) / (2 * j) - i * x / j
+    z2 = radii[0] ** 2 - x**2 - y**2
+    if z2 < 0:
+        return None
+    point = p1 + x * ex + y * ey
+    # The effector hangs below the carriages: take the intersection with the lower z.
+    return point - math.sqrt(z2) * ez * np.sign(ez[2])

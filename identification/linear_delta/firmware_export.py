@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from delta_pin.errors import InvalidInputError, UnreachablePoseError
+from delta_pin.robots.linear_delta import linear_delta_closed_form_fk
 from identification.errors import IdentificationError
 
 __all__ = [
@@ -139,36 +141,20 @@ class PrinterGeometry:
     def nozzle_mm(self, carriages_mm: np.ndarray) -> np.ndarray:
         """Nozzle positions (firmware x, y, z) for carriage coordinates, (n, 3) -> (n, 3) [mm].
 
-        Trilateration of the three rod spheres, lower intersection, then the tilt removed.
+        The built-in model's forward kinematics (the three rod spheres' lower intersection,
+        :func:`delta_pin.robots.linear_delta.linear_delta_closed_form_fk`), then the tilt removed.
+
+        Raises:
+            FirmwareExportError: Carriage coordinates at which the rods do not meet.
         """
-        c = np.atleast_2d(np.asarray(carriages_mm, dtype=float))
-        out = np.empty_like(c)
-        for k, heights in enumerate(c):
-            centres = np.column_stack([self.towers_xy_mm, heights])
-            x, y, w = _trilaterate(centres, self.rods_mm)
-            out[k] = (x, y, w - self.tilt[0] * x - self.tilt[1] * y)
-        return out
-
-
-def _trilaterate(centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """The lower intersection point of three spheres (centres (3, 3), radii (3,)) [mm]."""
-    p1, p2, p3 = centres
-    ex = (p2 - p1) / np.linalg.norm(p2 - p1)
-    i = ex @ (p3 - p1)
-    ey = p3 - p1 - i * ex
-    ey /= np.linalg.norm(ey)
-    ez = np.cross(ex, ey)
-    d = np.linalg.norm(p2 - p1)
-    j = ey @ (p3 - p1)
-    x = (radii[0] ** 2 - radii[1] ** 2 + d**2) / (2 * d)
-    y = (radii[0] ** 2 - radii[2] ** 2 + i**2 + j**2) / (2 * j) - i * x / j
-    z2 = radii[0] ** 2 - x**2 - y**2
-    if z2 < 0:
-        raise FirmwareExportError("carriage positions out of reach: the rods do not meet")
-    point = p1 + x * ex + y * ey
-    # The effector hangs below the carriages: take the intersection with the lower z.
-    below = point - math.sqrt(z2) * ez * np.sign(ez[2])
-    return below
+        try:
+            nozzle = linear_delta_closed_form_fk(self.towers_xy_mm, self.rods_mm, carriages_mm)
+        except UnreachablePoseError as err:
+            raise FirmwareExportError("carriage positions out of reach: the rods do not meet") from err
+        except InvalidInputError as err:
+            raise FirmwareExportError(str(err)) from err
+        x, y = nozzle[:, 0], nozzle[:, 1]
+        return np.column_stack([x, y, nozzle[:, 2] - self.tilt[0] * x - self.tilt[1] * y])
 
 
 def _check_parameters(parameters: Mapping[str, float]) -> dict[str, float]:
