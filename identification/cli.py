@@ -710,7 +710,9 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     from identification.commands.calibrate import register as register_calibrate
+    from identification.linear_delta.calibrate_output import register_firmware_export
 
+    register_firmware_export()  # the printer's --export: an output calibrate offers, not a part of it
     register_calibrate(sub)
 
     p = sub.add_parser("demo", help="simulate the paper's set-up with known errors, identify, print true vs identified")

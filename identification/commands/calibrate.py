@@ -1,9 +1,11 @@
 """``delta-calib calibrate calibration.toml``: identify any robot from its project file.
 
 Reads the project, identifies the parameters from every measurement file together, prints the
-table and the fit statistics, and writes ``result.json``, the calibrated URDF and the report only
-once everything has succeeded. Exit 3 names every unobservable combination when the data cannot
-separate the parameters (``--drop-unobservable`` fits the largest separable set instead).
+table and the fit statistics, and writes ``result.json``, the calibrated URDF, the report and
+the files of the outputs clients registered (:mod:`identification.outputs.solution_outputs`,
+a printer's firmware settings for one) only once everything has succeeded. Exit 3 names every
+unobservable combination when the data cannot separate the parameters (``--drop-unobservable``
+fits the largest separable set instead).
 """
 
 from __future__ import annotations
@@ -13,16 +15,31 @@ import json
 import math
 import shlex
 import sys
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from identification.outputs.solution_outputs import RenderedOutput, SolutionOutput
+    from identification.project.problem import CalibrationSolution
+    from identification.project.project_file import CalibrationProject
 
 __all__ = ["refuse_worse", "register", "run", "run_resolve"]
 
 
-def register(sub) -> None:
-    """Add the ``calibrate`` sub-command to an argparse sub-parser collection."""
-    from identification.fit.least_squares import LOSSES
+def register(sub, outputs: Sequence[SolutionOutput] | None = None) -> None:
+    """Add the ``calibrate`` and ``resolve`` sub-commands to an argparse sub-parser collection.
 
+    Args:
+        sub: What ``ArgumentParser.add_subparsers`` returned.
+        outputs: The clients' outputs ``calibrate`` offers, their options added after its own;
+            None: every registered one (:func:`~identification.outputs.solution_outputs.register_output`).
+    """
+    from identification.fit.least_squares import LOSSES
+    from identification.outputs.solution_outputs import registered_outputs
+
+    outputs = registered_outputs() if outputs is None else tuple(outputs)
     p = sub.add_parser(
         "calibrate", help="identify any robot's parameters from a calibration.toml project",
         description="Identify the parameters of any robot from all the measurement files of a "
@@ -49,13 +66,11 @@ def register(sub) -> None:
                    help="local-minimum check: N more fits from starts drawn within the priors and bounds (default %(default)s)")
     p.add_argument("--bootstrap", type=int, default=0, metavar="N",
                    help="95 %% intervals from N refits on resampled rows, beside the linearised std (default %(default)s: none)")
-    p.add_argument("--export", choices=("rrf", "klipper", "marlin"),
-                   help="write the linear delta's factors in this firmware's terms (with --export-out; default: none)")
-    p.add_argument("--export-out", metavar="FILE", help="where --export writes (G-code or printer.cfg lines; default: nowhere)")
-    p.add_argument("--homed-height-mm", type=float,
-                   help="with --export: the firmware's homed height H the probes were recorded under, mm (default: none, required)")
+    for output in outputs:
+        for option in output.options:
+            option.add_to(p)
     p.add_argument("--quiet", action="store_true", help="no progress line")
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, outputs=outputs)
 
     p = sub.add_parser(
         "resolve", help="solve a result.json again from its recorded project and files; say what changed",
@@ -64,7 +79,7 @@ def register(sub) -> None:
     )
     p.add_argument("result", help="a result.json written by calibrate --json")
     p.add_argument("--quiet", action="store_true", help="no progress line")
-    p.set_defaults(run=run_resolve)
+    p.set_defaults(run=run_resolve, outputs=outputs)
 
 
 def _table(solution) -> str:
@@ -123,14 +138,29 @@ def _summary(solution) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``calibrate``; returns the exit status (errors propagate to the CLI's handler)."""
-    from delta_pin.calibrated_urdf import calibrated_urdf
-    from identification.errors import SetupError, SolverError
-    from identification.outputs.atomic_output import OutputSet
-    from identification.outputs.run_record import record_run
-    from identification.outputs.text_files import render_json
+    """Run ``calibrate``; returns the exit status (errors propagate to the CLI's handler).
+
+    In steps: read and check everything that can be checked before the fit (the project, its
+    files, every output's options); fit; print the table and the statistics; render the
+    outputs; write every file together.
+    """
+    from identification.errors import SolverError
+
+    project = _read_and_check(args)
+    solution = _fit(args, project)
+    _print_solution(solution)
+    if args.strict and solution.warnings:
+        raise SolverError(f"--strict: {len(solution.warnings)} warning(s), first: {solution.warnings[0]}")
+    result = _result_json(args, project, solution)
+    written = _write_all(args, project, solution, result, _render_outputs(args, solution))
+    if written:
+        print(f"wrote {', '.join(written)}")
+    return 0 if not math.isnan(solution.fit.residual_rms) else 3
+
+
+def _read_and_check(args: argparse.Namespace) -> CalibrationProject:
+    """The project read and said in one line, every output's options checked: all before the fit."""
     from identification.project.project_file import load_project
-    from identification.project.resampling import bootstrap, solve_with_validation
 
     project = load_project(args.project)
     print(
@@ -138,13 +168,19 @@ def run(args: argparse.Namespace) -> int:
         f"{len(project.robot.loops)} loops), {len(project.identify)} parameters to identify from "
         + ", ".join(f"{m.measurement.name} ({m.measurement.kind}, {len(m)} rows)" for m in project.measurements)
     )
+    for output in args.outputs:
+        output.check(args, project)
+    return project
+
+
+def _fit(args: argparse.Namespace, project: CalibrationProject) -> CalibrationSolution:
+    """The solution: the fit with its options, the hold-out and the bootstrap when asked for."""
+    from identification.project.resampling import bootstrap, solve_with_validation
 
     def progress(state) -> None:
         if not args.quiet:
             print(f"\revaluation {state.evaluation}: cost {state.cost:.6g}", end="", file=sys.stderr)
 
-    if args.export and (args.homed_height_mm is None or not args.export_out):
-        raise SetupError(project.path, "--export needs --homed-height-mm and --export-out")
     try:
         if args.validate is not None:
             solution = solve_with_validation(
@@ -161,42 +197,74 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if not args.quiet:
             print(file=sys.stderr)
+    return solution
+
+
+def _print_solution(solution: CalibrationSolution) -> None:
+    """The parameter table, the fit statistics and the bootstrap intervals."""
     print()
     print(_table(solution))
     print()
     print(_summary(solution))
     if solution.bootstrap is not None:
         print(_summary_of_bootstrap(solution))
-    if args.strict and solution.warnings:
-        raise SolverError(f"--strict: {len(solution.warnings)} warning(s), first: {solution.warnings[0]}")
+
+
+def _result_json(args: argparse.Namespace, project: CalibrationProject, solution: CalibrationSolution) -> dict:
+    """``result.json``: the solution, the project and the record of the run (files' SHA-256, command)."""
+    from identification.outputs.run_record import record_run
+
     result = solution.to_json()
     result["project"] = str(Path(args.project))
     result["record"] = record_run(project.path, [m.source for m in project.measurements], getattr(args, "argv", None)).to_json()
-    export = None
-    if args.export:
-        from identification.linear_delta.firmware_export import NominalDelta, export_firmware
+    return result
 
-        refuse_worse(solution, args.export_out, args.force)
-        export = export_firmware(args.export, solution.parameters, NominalDelta(homed_height_mm=args.homed_height_mm))
-        print(f"{args.export}: " + "; ".join(export.text.strip().splitlines()))
-        for text in export.warnings:
-            print(f"warning: {args.export}: {text}")
+
+def _render_outputs(args: argparse.Namespace, solution: CalibrationSolution) -> list[RenderedOutput]:
+    """Every client output asked for, rendered and its lines printed; nothing written yet.
+
+    An output that holds the calibrated model is refused first, like ``--urdf``, when the
+    held-out check says the calibration predicts worse.
+    """
+    rendered = []
+    for output in args.outputs:
+        targets = output.targets(args)
+        if not targets:
+            continue
+        if output.calibrated_model:
+            for target in targets:
+                refuse_worse(solution, target, args.force)
+        rendered.append(output.render(args, solution))
+        for line in rendered[-1].lines:
+            print(line)
+    return rendered
+
+
+def _write_all(
+    args: argparse.Namespace, project: CalibrationProject, solution: CalibrationSolution, result: dict,
+    rendered: Sequence[RenderedOutput],
+) -> list[str]:
+    """Write ``--json``, ``--urdf``, the outputs' files and ``--report``, all or none; their names."""
+    from delta_pin.calibrated_urdf import calibrated_urdf
+    from identification.outputs.atomic_output import OutputSet
+    from identification.outputs.text_files import render_json
+
     with OutputSet() as out:
         if args.json:
             out.add_text(args.json, render_json(result, args.json))
         if args.urdf:
             refuse_worse(solution, args.urdf, args.force)
             out.add_text(args.urdf, calibrated_urdf(solution.problem.kinematics))
-        if export is not None:
-            out.add_text(args.export_out, export.annotated_text())
+        for output in rendered:
+            for target, text in output.files.items():
+                out.add_text(target, text)
         if args.report:
             from identification.report.report_page import project_report
 
             out.add_text(args.report, project_report(solution, project))
-    written = [name for name in (args.json, args.urdf, args.report, args.export_out if args.export else None) if name]
-    if written:
-        print(f"wrote {', '.join(written)}")
-    return 0 if not math.isnan(solution.fit.residual_rms) else 3
+    return [name for name in (args.json, args.urdf, args.report) if name] + [
+        target for output in rendered for target in output.files
+    ]
 
 
 def refuse_worse(solution, target: str, force: bool) -> None:
@@ -240,7 +308,9 @@ def run_resolve(args: argparse.Namespace) -> int:
     if "calibrate" not in command:
         raise InputFileError(args.result, "record.command is not a calibrate command", key="record.command")
     options = command[command.index("calibrate") + 1:]
-    keep, skip = [], {"--json", "--urdf", "--report", "--export-out"}
+    # the files it wrote: solving again writes nothing
+    skip = {"--json", "--urdf", "--report", *(o.flag for out in args.outputs for o in out.options if o.names_file)}
+    keep = []
     iterator = iter(options)
     for item in iterator:
         if item in skip:
@@ -252,7 +322,7 @@ def run_resolve(args: argparse.Namespace) -> int:
     if record.project is not None:
         keep[0] = record.project.path
     parser = argparse.ArgumentParser(prog="delta-calib")
-    register(parser.add_subparsers(dest="command"))
+    register(parser.add_subparsers(dest="command"), args.outputs)
     again = parser.parse_args(["calibrate", *keep, "--quiet"] if args.quiet else ["calibrate", *keep])
     print(f"solving again: delta-calib calibrate {shlex.join(keep)}")
     from identification.project.project_file import load_project

@@ -1,1 +1,3 @@
-"""The linear delta printer, a client of the core: its firmware export."""
+"""The linear delta printer, a client of the core: its firmware export
+(:mod:`~identification.linear_delta.firmware_export`), offered by ``delta-calib calibrate`` as an
+output (:mod:`~identification.linear_delta.calibrate_output`)."""

@@ -1,5 +1,5 @@
 """What the commands write and read back: text, CSV and JSON files, atomic output sets, run records,
-result comparison."""
+result comparison, and the outputs clients add to ``calibrate``."""
 
 from identification.outputs.atomic_output import (
     TEMPORARY_SUFFIX,
@@ -30,6 +30,13 @@ from identification.outputs.run_record import (
     record_run,
     sha256_file,
 )
+from identification.outputs.solution_outputs import (
+    OutputOption,
+    RenderedOutput,
+    SolutionOutput,
+    register_output,
+    registered_outputs,
+)
 from identification.outputs.text_files import (
     MAX_JSON_DEPTH,
     MAX_JSON_DIGITS,
@@ -56,11 +63,14 @@ __all__ = [
     "MAX_JSON_DIGITS",
     "MAX_ROWS",
     "OutputError",
+    "OutputOption",
     "OutputSet",
     "PACKAGES",
     "RecordCheck",
+    "RenderedOutput",
     "ResultComparison",
     "RunRecord",
+    "SolutionOutput",
     "TEMPORARY_SUFFIX",
     "THRESHOLD_STD",
     "Terminated",
@@ -76,6 +86,8 @@ __all__ = [
     "read_result",
     "read_text",
     "record_run",
+    "register_output",
+    "registered_outputs",
     "remove_stale_temporaries",
     "render_json",
     "sha256_file",

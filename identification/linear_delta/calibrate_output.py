@@ -1,0 +1,62 @@
+"""The firmware export as an output of ``delta-calib calibrate``: ``--export``, ``--export-out``,
+``--homed-height-mm`` (docs/command_line.md, docs/firmware_export.md).
+
+The generic command does not know the printer: :func:`register_firmware_export` registers
+:data:`FIRMWARE_EXPORT` with the core's outputs, and ``calibrate`` offers its options, checks
+them before the fit and writes its file with its own.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import TYPE_CHECKING
+
+from identification.errors import SetupError
+from identification.linear_delta.firmware_export import NominalDelta, export_firmware
+from identification.outputs.solution_outputs import OutputOption, RenderedOutput, SolutionOutput, register_output
+
+if TYPE_CHECKING:
+    from identification.project.problem import CalibrationSolution
+    from identification.project.project_file import CalibrationProject
+
+__all__ = ["FIRMWARE_EXPORT", "register_firmware_export"]
+
+
+def _targets(args: argparse.Namespace) -> tuple[str, ...]:
+    return (args.export_out,) if args.export else ()
+
+
+def _check(args: argparse.Namespace, project: CalibrationProject) -> None:
+    if args.export and (args.homed_height_mm is None or not args.export_out):
+        raise SetupError(project.path, "--export needs --homed-height-mm and --export-out")
+
+
+def _render(args: argparse.Namespace, solution: CalibrationSolution) -> RenderedOutput:
+    """The firmware's lines in ``--export-out``; printed on one line with the export's warnings."""
+    export = export_firmware(args.export, solution.parameters, NominalDelta(homed_height_mm=args.homed_height_mm))
+    lines = [f"{args.export}: " + "; ".join(export.text.strip().splitlines())]
+    lines += [f"warning: {args.export}: {text}" for text in export.warnings]
+    return RenderedOutput({args.export_out: export.annotated_text()}, tuple(lines))
+
+
+#: The identified linear delta's factors in a firmware's terms, written to ``--export-out``.
+FIRMWARE_EXPORT = SolutionOutput(
+    name="linear delta firmware export",
+    options=(
+        OutputOption("--export", choices=("rrf", "klipper", "marlin"),
+                     help="write the linear delta's factors in this firmware's terms (with --export-out; default: none)"),
+        OutputOption("--export-out", metavar="FILE", names_file=True,
+                     help="where --export writes (G-code or printer.cfg lines; default: nowhere)"),
+        OutputOption("--homed-height-mm", type=float,
+                     help="with --export: the firmware's homed height H the probes were recorded under, mm "
+                     "(default: none, required)"),
+    ),
+    targets=_targets,
+    check=_check,
+    render=_render,
+)
+
+
+def register_firmware_export() -> None:
+    """Offer the firmware export in every ``calibrate`` parser built from now on (idempotent)."""
+    register_output(FIRMWARE_EXPORT)
