@@ -1,7 +1,8 @@
 """The ``delta-calib`` command line (docs/command_line.md): parses, dispatches, maps errors to exit codes.
 
 The commands live beside the code they drive: the core's in :mod:`identification.commands`
-(``calibrate``, ``compare``), the Delta 4 campaign's in :mod:`identification.delta4.commands`.
+(``calibrate``, ``compare``), the Delta 4 campaign's in :mod:`identification.delta4.commands`; the
+printer's firmware export is an output ``calibrate`` offers, registered here by its client.
 Bad input ends with one line on stderr naming the file, row or key, and exit status 2; numerical
 failure with exit status 3; nothing half-written.
 """
@@ -15,6 +16,7 @@ from collections.abc import Sequence
 from identification.commands import calibrate, compare
 from identification.delta4 import commands as delta4_commands
 from identification.delta4.commands import DEMO_NOISE, DEMO_TRUTH
+from identification.linear_delta.calibrate_output import register_firmware_export
 
 __all__ = ["DEMO_NOISE", "DEMO_TRUTH", "main"]
 
@@ -30,6 +32,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
+    register_firmware_export()  # the printer's --export: an output calibrate offers, not a part of it
     for register in _COMMANDS:
         register(sub)
     return parser
