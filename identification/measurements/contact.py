@@ -8,11 +8,12 @@ the probe's trigger height ``b`` above it (the key ``<name>_bias_mm``, 0 unless 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from identification.measurements.measurement import Measurement, Residual, point_on_frame
+from identification.measurements.measurement import Measurement, Residual, TableReader, point_on_frame
 
 __all__ = ["ContactMeasurement"]
 
@@ -34,6 +35,8 @@ class ContactMeasurement(Measurement):
     units = ("mm",)
     #: ``<name>_bias_mm``: the trigger height, the tip's height above the plane when it fires
     bias_sign = -1.0
+    required_keys = ("plane_point_mm", "plane_normal")
+    optional_keys = ("point_mm",)
 
     def __init__(
         self,
@@ -49,6 +52,22 @@ class ContactMeasurement(Measurement):
         self.plane_point = np.asarray(plane_point, dtype=float).reshape(3).copy()
         normal = np.asarray(plane_normal, dtype=float).reshape(3)
         self.plane_normal = normal / np.linalg.norm(normal)
+
+    @classmethod
+    def options_from_table(cls, table: Mapping[str, Any], reader: TableReader, where: str) -> dict[str, Any]:
+        options = {}
+        if "point_mm" in table:
+            options["point"] = reader.vector(table["point_mm"], f"{where}.point_mm", 3) * 1e-3
+        options["plane_point"] = reader.vector(table["plane_point_mm"], f"{where}.plane_point_mm", 3) * 1e-3
+        options["plane_normal"] = reader.direction(table["plane_normal"], f"{where}.plane_normal")
+        return options
+
+    def options_to_table(self) -> dict[str, Any]:
+        return {
+            "point_mm": (self.point * 1e3).tolist(),
+            "plane_point_mm": (self.plane_point * 1e3).tolist(),
+            "plane_normal": self.plane_normal.tolist(),
+        }
 
     def residuals(self, frames, observed) -> Residual:
         p, dp, da = point_on_frame(frames, self.point)

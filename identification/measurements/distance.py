@@ -1,7 +1,7 @@
 """``distance``: a laser displacement sensor reading along a frame's -z axis to a plane.
 
 The ray leaves the frame origin ``o`` along ``u = -R e_z``; the plane passes through ``P0``
-with unit normal ``n``. The distance read is
+with unit normal ``n`` (the keys ``plane_point_mm`` and ``plane_normal``). The distance read is
 
     t = n.(P0 - o) / n.u,        r = t + b - t_measured        (1 row, m)
 
@@ -14,11 +14,12 @@ and, with ``do`` and ``du = dw x u`` the ray's first-order motion,
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from identification.measurements.measurement import Measurement, Residual, turned
+from identification.measurements.measurement import Measurement, Residual, TableReader, turned
 
 __all__ = ["DistanceMeasurement", "laser_rays", "rays_to_planes"]
 
@@ -68,6 +69,7 @@ class DistanceMeasurement(Measurement):
     units = ("mm",)
     #: ``<name>_bias_mm``: the sensor's zero error, read = true distance + bias
     bias_sign = 1.0
+    required_keys = ("plane_point_mm", "plane_normal")
 
     def __init__(
         self,
@@ -81,6 +83,16 @@ class DistanceMeasurement(Measurement):
         self.plane_point = np.asarray(plane_point, dtype=float).reshape(3).copy()
         normal = np.asarray(plane_normal, dtype=float).reshape(3)
         self.plane_normal = normal / np.linalg.norm(normal)
+
+    @classmethod
+    def options_from_table(cls, table: Mapping[str, Any], reader: TableReader, where: str) -> dict[str, Any]:
+        return {
+            "plane_point": reader.vector(table["plane_point_mm"], f"{where}.plane_point_mm", 3) * 1e-3,
+            "plane_normal": reader.direction(table["plane_normal"], f"{where}.plane_normal"),
+        }
+
+    def options_to_table(self) -> dict[str, Any]:
+        return {"plane_point_mm": (self.plane_point * 1e3).tolist(), "plane_normal": self.plane_normal.tolist()}
 
     def rays(self, frames):
         """``(t, dt_p, dt_a, o, u)`` for a batch of solves."""

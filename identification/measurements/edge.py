@@ -10,19 +10,28 @@ at ``s`` with ``tau = n.(c - o) / n.u``; at a detected edge the spot is on the r
 
 The noise is on the joint readings at the instant of detection, so a row's std is the joint
 noise carried through ``dr/dq``.
+
+In ``calibration.toml`` the cylinders are the list ``cylinders`` of inline tables
+``{ center_mm = [x, y], radius_mm = r, top_mm = z, axis = [ax, ay, az] }`` (``axis`` optional);
+a data row's ``target`` column is a cylinder's index in that list, written as an integer.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from identification.errors import InputFileError
 from identification.measurements.distance import laser_rays, rays_to_planes
-from identification.measurements.measurement import Measurement, Residual
+from identification.measurements.measurement import Measurement, Residual, TableReader
 
 __all__ = ["EdgeMeasurement", "RimTarget"]
+
+#: The keys of one of the ``cylinders`` tables.
+_CYLINDER_KEYS = {"center_mm", "radius_mm", "top_mm", "axis"}
 
 
 @dataclass(frozen=True)
@@ -55,6 +64,7 @@ class EdgeMeasurement(Measurement):
     columns = ("target",)
     units = ("mm",)
     noise_on_joints = True
+    required_keys = ("cylinders",)
 
     def __init__(self, name: str, frame: str, targets: Sequence[RimTarget], **noise) -> None:
         super().__init__(name, frame, **noise)
@@ -63,6 +73,43 @@ class EdgeMeasurement(Measurement):
         axes = np.array([t.axis for t in self.targets], dtype=float).reshape(-1, 3)
         self._axes = axes / np.linalg.norm(axes, axis=1)[:, None] if len(axes) else axes
         self._radii = np.array([t.radius for t in self.targets], dtype=float)
+
+    @classmethod
+    def options_from_table(cls, table: Mapping[str, Any], reader: TableReader, where: str) -> dict[str, Any]:
+        cylinders = table["cylinders"]
+        if not isinstance(cylinders, list) or not cylinders:
+            raise reader.error("must be a non-empty list of tables", f"{where}.cylinders")
+        targets = []
+        for k, cylinder in enumerate(cylinders):
+            at = f"{where}.cylinders[{k}]"
+            reader.table(cylinder, at, _CYLINDER_KEYS)
+            for key in ("center_mm", "radius_mm", "top_mm"):
+                if key not in cylinder:
+                    raise reader.error("missing key", f"{at}.{key}")
+            center = reader.vector(cylinder["center_mm"], f"{at}.center_mm", 2) * 1e-3
+            top = reader.number(cylinder["top_mm"], f"{at}.top_mm") * 1e-3
+            radius = reader.number(cylinder["radius_mm"], f"{at}.radius_mm", positive=True) * 1e-3
+            axis = reader.direction(cylinder.get("axis", [0.0, 0.0, 1.0]), f"{at}.axis")
+            targets.append(RimTarget((float(center[0]), float(center[1]), top), radius, tuple(map(float, axis))))
+        return {"targets": targets}
+
+    def options_to_table(self) -> dict[str, Any]:
+        return {"cylinders": [
+            {"center_mm": [c[0] * 1e3, c[1] * 1e3], "radius_mm": r * 1e3, "top_mm": c[2] * 1e3, "axis": a.tolist()}
+            for c, r, a in zip(self._centers.tolist(), self._radii.tolist(), self._axes)
+        ]}
+
+    def check_observed(self, observed: np.ndarray, source: str, lines: Sequence[int]) -> None:
+        for row, value in enumerate(observed[:, 0]):
+            if value != int(value) or not 0 <= value < len(self.targets):
+                raise InputFileError(
+                    source, f"target {value:g} is not a cylinder index of the set-up (0 to "
+                    f"{len(self.targets) - 1})", row=row + 1, line=lines[row], key="target",
+                )
+
+    def format_observed(self, values: np.ndarray) -> list[str]:
+        # an index, not a length: written as one
+        return [str(int(v)) for v in values]
 
     def from_file_units(self, values: Sequence[float]) -> np.ndarray:
         return np.asarray(values, dtype=float)

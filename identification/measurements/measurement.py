@@ -7,26 +7,67 @@ with derivatives by the calibration parameters and by the actuated readings, bot
 loops (:meth:`delta_pin.ClosedChainKinematics.frame_derivatives`).
 
 A kind also states each residual component's unit (``mm`` or ``deg``) and its known noise, so
-that the fit can weigh rows of different files and test the misfit against the stated noise.
+that the fit can weigh rows of different files and test the misfit against the stated noise, and
+it owns its files: the keys of its ``[[measurements]]`` table in ``calibration.toml``
+(:meth:`Measurement.from_table`, :meth:`Measurement.to_table`) and its own CSV columns
+(:attr:`Measurement.columns`, :meth:`Measurement.check_observed`,
+:meth:`Measurement.format_observed`). The project reader and the data files name no kind.
 """
 
 from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
-from delta_pin import ClosedChainKinematics
+from delta_pin import ClosedChainKinematics, RobotModel
 from delta_pin.closed_chain import FrameDerivatives, FrameDerivativesBatch
 
-__all__ = ["Measurement", "Residual", "one", "point_on_frame", "skew", "turned"]
+__all__ = [
+    "COMMON_KEYS",
+    "Measurement",
+    "Residual",
+    "TableReader",
+    "one",
+    "point_on_frame",
+    "skew",
+    "turned",
+]
 
 #: Weight of a residual component when no noise is stated: one mm, one degree.
 DEFAULT_SCALE = {"mm": 1e-3, "deg": math.pi / 180.0}
+#: Keys every ``[[measurements]]`` table of ``calibration.toml`` may hold, whatever its kind.
+COMMON_KEYS = ("name", "type", "frame", "data", "noise_mm", "noise_deg")
+
+
+class TableReader(Protocol):
+    """What a kind reads its ``[[measurements]]`` table with: the project reader's checks, whose
+    errors (:class:`~identification.errors.SetupError`) name the project file and the key.
+
+    ``key`` is the full key for messages (``measurements[2].plane_normal``).
+    """
+
+    def error(self, reason: str, key: str | None = None) -> Exception:
+        """The error to raise for a value of ``key``."""
+
+    def table(self, value: Any, key: str, allowed: set[str]) -> dict:
+        """``value`` if it is a table whose keys are all in ``allowed``."""
+
+    def number(self, value: Any, key: str, positive: bool = False) -> float:
+        """``value`` if it is a finite number (and positive if asked)."""
+
+    def vector(self, value: Any, key: str, length: int) -> np.ndarray:
+        """``value`` if it is a list of ``length`` numbers."""
+
+    def string(self, value: Any, key: str) -> str:
+        """``value`` if it is a non-empty string."""
+
+    def direction(self, value: Any, key: str) -> np.ndarray:
+        """``value`` as a unit vector, if it is a list of 3 numbers not all zero."""
 
 
 @dataclass(frozen=True)
@@ -102,8 +143,12 @@ class Measurement(ABC):
     """A kind of measurement, configured once per data file.
 
     Subclasses set ``kind``, ``columns`` (their own CSV columns, unit in the name) and
-    ``units`` (the unit of each residual component), and implement :meth:`residual` and
-    :meth:`reading`.
+    ``units`` (the unit of each residual component) and implement :meth:`residuals`. A kind
+    whose ``[[measurements]]`` table has keys of its own lists them in ``required_keys`` and
+    ``optional_keys`` and turns them into its constructor's arguments in
+    :meth:`options_from_table` (and back in :meth:`options_to_table`); a kind whose CSV values
+    need more than a finite-number check or are not written as floats overrides
+    :meth:`check_observed` and :meth:`format_observed`.
 
     Args:
         name: The measurement set's name (for messages).
@@ -122,6 +167,10 @@ class Measurement(ABC):
     #: how the offset enters the residual (+1: added to the modelled reading; -1: subtracted
     #: from the modelled gap); 0 for kinds without one.
     bias_sign: ClassVar[float] = 0.0
+    #: The keys the kind's ``[[measurements]]`` table must hold, beyond :data:`COMMON_KEYS`.
+    required_keys: ClassVar[tuple[str, ...]] = ()
+    #: The keys the kind's table may hold, beyond :data:`COMMON_KEYS` and ``required_keys``.
+    optional_keys: ClassVar[tuple[str, ...]] = ()
 
     @property
     def bias_key(self) -> str | None:
@@ -141,6 +190,7 @@ class Measurement(ABC):
         self.noise_mm = noise_mm
         self.noise_deg = noise_deg
 
+    # ---------------------------------------------------------------- the model
     @property
     def rows(self) -> int:
         """Residual components per measurement."""
@@ -222,6 +272,85 @@ class Measurement(ABC):
     def _reading_offset(self, observed: np.ndarray) -> np.ndarray:
         """What turns a residual of ``observed`` into a reading: the observation itself."""
         return np.zeros(self.rows) if not len(self.columns) else np.asarray(observed, dtype=float)
+
+    # ---------------------------------------------------------------- the project file's table
+    @classmethod
+    def table_keys(cls) -> tuple[str, ...]:
+        """Every key the kind's ``[[measurements]]`` table may hold, sorted."""
+        return tuple(sorted({*COMMON_KEYS, *cls.required_keys, *cls.optional_keys}))
+
+    @classmethod
+    def from_table(cls, table: Any, reader: TableReader, where: str, robot: RobotModel) -> Measurement:
+        """The kind as a ``[[measurements]]`` table of ``calibration.toml`` configures it.
+
+        The common keys are read here (``data`` is only checked to be there: the file is the
+        project's), the kind's own by :meth:`options_from_table`.
+
+        Args:
+            table: The table as TOML parsed it (lengths in mm, angles in deg).
+            reader: The project reader's checks; its errors name the file and the key.
+            where: The table's key in messages (``measurements[2]``).
+            robot: The robot whose frame the table names.
+
+        Raises:
+            SetupError: Not a table, an unknown key (the message lists the valid ones), a missing
+                key, a bad value, or a frame the robot lacks (the message lists its frames).
+        """
+        reader.table(table, where, set(cls.table_keys()))
+        for key in ("name", "frame", "data", *cls.required_keys):
+            if key not in table:
+                raise reader.error("missing key", f"{where}.{key}")
+        name = reader.string(table["name"], f"{where}.name")
+        frame = reader.string(table["frame"], f"{where}.frame")
+        if not robot.model.existFrame(frame):
+            raise reader.error(
+                f"frame {frame!r} is not in {robot.name}; valid: {', '.join(robot.frame_names)}", f"{where}.frame"
+            )
+        noise = {
+            key: reader.number(table[key], f"{where}.{key}", positive=True)
+            for key in ("noise_mm", "noise_deg") if key in table
+        }
+        return cls(name, frame, **cls.options_from_table(table, reader, where), **noise)
+
+    @classmethod
+    def options_from_table(cls, table: Mapping[str, Any], reader: TableReader, where: str) -> dict[str, Any]:
+        """The constructor's own arguments (SI) from the kind's keys of its table.
+
+        The keys are known to be valid and the required ones present; the values are checked
+        here, through ``reader``, with the key ``f"{where}.{key}"`` in messages.
+        """
+        return {}
+
+    def to_table(self) -> dict[str, Any]:
+        """The ``[[measurements]]`` table that configures this measurement (mm, deg), without
+        ``data`` (the file is the project's): :meth:`from_table` reads it back."""
+        table: dict[str, Any] = {"name": self.name, "type": self.kind, "frame": self.frame}
+        for key, value in (("noise_mm", self.noise_mm), ("noise_deg", self.noise_deg)):
+            if value is not None:
+                table[key] = float(value)
+        return {**table, **self.options_to_table()}
+
+    def options_to_table(self) -> dict[str, Any]:
+        """The kind's own keys of its table, in file units (the inverse of
+        :meth:`options_from_table`)."""
+        return {}
+
+    # ---------------------------------------------------------------- the data file's columns
+    def check_observed(self, observed: np.ndarray, source: str, lines: Sequence[int]) -> None:
+        """Refuse own values of a data file the kind cannot use (each is already a finite number).
+
+        Args:
+            observed: (N, k) the rows' own values, SI (see :meth:`from_file_units`).
+            source: The file, as named in messages.
+            lines: The 1-based line of each row in the file.
+
+        Raises:
+            InputFileError: Naming the file, the row, its line and the column.
+        """
+
+    def format_observed(self, values: np.ndarray) -> list[str]:
+        """The CSV cells of one row's own values (SI in, file units out, full precision)."""
+        return [repr(float(v)) for v in self.to_file_units(values)]
 
     def from_file_units(self, values: Sequence[float]) -> np.ndarray:
         """The row's own columns (file units, mm/deg) in SI."""

@@ -2,16 +2,18 @@
 
     r = o + R p_f - p_measured        (3 rows, m)
 
-with ``o, R`` the frame's world pose and ``p_f`` the point in the frame.
+with ``o, R`` the frame's world pose and ``p_f`` the point in the frame (the key ``point_mm``,
+the frame's origin if absent).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from identification.measurements.measurement import Measurement, Residual, point_on_frame
+from identification.measurements.measurement import Measurement, Residual, TableReader, point_on_frame
 
 __all__ = ["PointMeasurement"]
 
@@ -29,10 +31,20 @@ class PointMeasurement(Measurement):
     kind = "point"
     columns = ("x_mm", "y_mm", "z_mm")
     units = ("mm", "mm", "mm")
+    optional_keys = ("point_mm",)
 
     def __init__(self, name: str, frame: str, point: Sequence[float] = (0.0, 0.0, 0.0), **noise) -> None:
         super().__init__(name, frame, **noise)
         self.point = np.asarray(point, dtype=float).reshape(3).copy()
+
+    @classmethod
+    def options_from_table(cls, table: Mapping[str, Any], reader: TableReader, where: str) -> dict[str, Any]:
+        if "point_mm" not in table:
+            return {}
+        return {"point": reader.vector(table["point_mm"], f"{where}.point_mm", 3) * 1e-3}
+
+    def options_to_table(self) -> dict[str, Any]:
+        return {"point_mm": (self.point * 1e3).tolist()}
 
     def residuals(self, frames, observed) -> Residual:
         p, dp, da = point_on_frame(frames, self.point)

@@ -2,8 +2,9 @@
 
 The header holds first one column per actuated joint, ``<joint>_deg`` (revolute) or
 ``<joint>_mm`` (prismatic), in any order, then the measurement kind's own columns
-(``x_mm,y_mm,z_mm`` for a point, ``distance_mm``, ``target``...). Values are in mm and degrees;
-the arrays returned are SI. Every error names the file, the row and the column.
+(:attr:`~identification.measurements.Measurement.columns`), which the kind checks and formats.
+Values are in mm and degrees; the arrays returned are SI. Every error names the file, the row and
+the column.
 """
 
 from __future__ import annotations
@@ -19,8 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from delta_pin import RobotModel, offset_key
-from identification.errors import InputFileError
-from identification.measurements import EdgeMeasurement, Measurement
+from identification.measurements import Measurement
 from identification.outputs.text_files import csv_rows
 
 __all__ = [
@@ -31,7 +31,7 @@ __all__ = [
     "render_measurement_csv",
 ]
 
-#: Most rows accepted in one measurement file (far beyond any campaign).
+#: SI per file unit of a joint column.
 _UNIT_SCALE = {"mm": 1e-3, "deg": math.pi / 180.0}
 
 
@@ -85,8 +85,9 @@ def read_measurement_csv(path: str | PathLike[str], robot: RobotModel, measureme
     """Read a measurement file for a robot and a measurement kind.
 
     Raises:
-        InputFileError: Missing file, wrong header, malformed or non-finite value, a target
-            index the set-up lacks; the message names the file, row and column.
+        InputFileError: Missing file, wrong header, malformed or non-finite value, a value the
+            kind refuses (:meth:`~identification.measurements.Measurement.check_observed`); the
+            message names the file, row and column.
     """
     path = Path(path)
     name = str(path)
@@ -104,13 +105,7 @@ def read_measurement_csv(path: str | PathLike[str], robot: RobotModel, measureme
     scales = np.array([_UNIT_SCALE[c.rsplit("_", 1)[1]] for c in joints])
     actuated_si = np.array(actuated, dtype=float).reshape(len(lines), len(joints)) * scales
     observed_si = np.array([measurement.from_file_units(v) for v in observed], dtype=float).reshape(len(lines), len(own))
-    if isinstance(measurement, EdgeMeasurement):
-        for row, value in enumerate(observed_si[:, 0]):
-            if value != int(value) or not 0 <= value < len(measurement.targets):
-                raise InputFileError(
-                    name, f"target {value:g} is not a cylinder index of the set-up (0 to "
-                    f"{len(measurement.targets) - 1})", row=row + 1, line=lines[row], key="target",
-                )
+    measurement.check_observed(observed_si, name, tuple(lines))
     actuated_si.setflags(write=False)
     observed_si.setflags(write=False)
     return MeasurementData(measurement, actuated_si, observed_si, name, tuple(lines))
@@ -125,11 +120,5 @@ def render_measurement_csv(robot: RobotModel, measurement: Measurement, actuated
     writer.writerow([*joints, *measurement.columns])
     observed = np.asarray(observed, dtype=float).reshape(len(actuated), len(measurement.columns))
     for q, values in zip(np.asarray(actuated, dtype=float), observed):
-        own = measurement.to_file_units(values) if len(measurement.columns) else []
-        cells = [repr(float(v)) for v in q / scales]
-        if isinstance(measurement, EdgeMeasurement):
-            cells += [str(int(v)) for v in own]
-        else:
-            cells += [repr(float(v)) for v in own]
-        writer.writerow(cells)
+        writer.writerow([*(repr(float(v)) for v in q / scales), *measurement.format_observed(values)])
     return out.getvalue()

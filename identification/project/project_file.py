@@ -22,7 +22,7 @@ from delta_pin import ClosedChainKinematics, DeltaPinError, RobotModel, robot_pa
 from delta_pin.calibration_parameters import GROUPS, expand_keys
 from delta_pin.robots import load_robot
 from identification.errors import SetupError
-from identification.measurements import MEASUREMENT_TYPES, Measurement, RimTarget
+from identification.measurements import MEASUREMENT_TYPES, Measurement
 from identification.project.measurement_files import MeasurementData, read_measurement_csv
 from identification.project.problem import CalibrationProblem
 
@@ -31,19 +31,6 @@ __all__ = ["CalibrationProject", "load_project"]
 _TOP_KEYS = {"robot", "parameters", "measurements"}
 _ROBOT_KEYS = {"model", "loops", "base_position_mm"}
 _PARAMETER_KEYS = {"identify", "known", "prior", "bounds"}
-_MEASUREMENT_KEYS = {
-    "common": {"name", "type", "frame", "data", "noise_mm", "noise_deg"},
-    "point": {"point_mm"},
-    "pose": set(),
-    "distance": {"plane_point_mm", "plane_normal"},
-    "contact": {"point_mm", "plane_point_mm", "plane_normal"},
-    "edge": {"cylinders"},
-}
-_REQUIRED = {
-    "point": (), "pose": (), "distance": ("plane_point_mm", "plane_normal"),
-    "contact": ("plane_point_mm", "plane_normal"), "edge": ("cylinders",),
-}
-_CYLINDER_KEYS = {"center_mm", "radius_mm", "top_mm", "axis"}
 #: Largest magnitude accepted for a length in the project file, in mm.
 _LARGEST_MM = 1e6
 
@@ -274,51 +261,12 @@ def _read_parameters(reader: _Reader, table: Any, robot: RobotModel, own_keys: s
 
 
 def _read_measurement(reader: _Reader, table: Any, index: int, robot: RobotModel) -> tuple[Measurement, str]:
+    """A ``[[measurements]]`` table: its kind builds itself from it; the data file is the project's."""
     where = f"measurements[{index}]"
     if not isinstance(table, dict):
         raise reader.error("must be a table", where)
     kind = table.get("type")
     if kind not in MEASUREMENT_TYPES:
         raise reader.error(f"type {kind!r}; valid: {', '.join(MEASUREMENT_TYPES)}", f"{where}.type")
-    reader.table(table, where, _MEASUREMENT_KEYS["common"] | _MEASUREMENT_KEYS[kind])
-    for key in ("name", "frame", "data", *_REQUIRED[kind]):
-        if key not in table:
-            raise reader.error("missing key", f"{where}.{key}")
-    name = reader.string(table["name"], f"{where}.name")
-    frame = reader.string(table["frame"], f"{where}.frame")
-    if not robot.model.existFrame(frame):
-        raise reader.error(
-            f"frame {frame!r} is not in {robot.name}; valid: {', '.join(robot.frame_names)}", f"{where}.frame"
-        )
-    noise = {}
-    for key in ("noise_mm", "noise_deg"):
-        if key in table:
-            noise[key] = reader.number(table[key], f"{where}.{key}", positive=True)
-    options: dict[str, Any] = {}
-    if "point_mm" in table:
-        options["point"] = reader.vector(table["point_mm"], f"{where}.point_mm", 3) * 1e-3
-    if "plane_point_mm" in table:
-        options["plane_point"] = reader.vector(table["plane_point_mm"], f"{where}.plane_point_mm", 3) * 1e-3
-    if "plane_normal" in table:
-        options["plane_normal"] = reader.direction(table["plane_normal"], f"{where}.plane_normal")
-    if kind == "edge":
-        cylinders = table["cylinders"]
-        if not isinstance(cylinders, list) or not cylinders:
-            raise reader.error("must be a non-empty list of tables", f"{where}.cylinders")
-        targets = []
-        for k, cylinder in enumerate(cylinders):
-            at = f"{where}.cylinders[{k}]"
-            reader.table(cylinder, at, _CYLINDER_KEYS)
-            for key in ("center_mm", "radius_mm", "top_mm"):
-                if key not in cylinder:
-                    raise reader.error("missing key", f"{at}.{key}")
-            center = reader.vector(cylinder["center_mm"], f"{at}.center_mm", 2) * 1e-3
-            top = reader.number(cylinder["top_mm"], f"{at}.top_mm") * 1e-3
-            radius = reader.number(cylinder["radius_mm"], f"{at}.radius_mm", positive=True) * 1e-3
-            axis = reader.direction(cylinder.get("axis", [0.0, 0.0, 1.0]), f"{at}.axis")
-            targets.append(RimTarget((float(center[0]), float(center[1]), top), radius, tuple(map(float, axis))))
-        options["targets"] = targets
-    data = reader.string(table["data"], f"{where}.data")
-    return MEASUREMENT_TYPES[kind](name, frame, **options, **noise), data
-
-
+    measurement = MEASUREMENT_TYPES[kind].from_table(table, reader, where, robot)
+    return measurement, reader.string(table["data"], f"{where}.data")
