@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from decimal import Context, Decimal
 from os import PathLike
@@ -17,8 +16,9 @@ from pathlib import Path
 from typing import Any
 
 from delta_pin.robots import BUILTIN_ROBOTS
-from identification.errors import IdentificationError, InputFileError, SetupError
-from identification.outputs.text_files import read_text, write_text_atomic
+from identification.errors import IdentificationError
+from identification.outputs.text_files import write_text_atomic
+from identification.outputs.toml_files import TomlReader, describe_toml
 
 __all__ = [
     "CampaignSetup",
@@ -247,101 +247,15 @@ def _rad_to_deg_text(value: float) -> str:
 # ---- reading --------------------------------------------------------------------------------
 
 
-def _describe(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, Decimal)):
-        return str(value)
-    if isinstance(value, str):
-        return repr(value)
-    if isinstance(value, list):
-        return "a list"
-    if isinstance(value, dict):
-        return "a table"
-    return f"a {type(value).__name__}"
-
-
-def _join(where: str, key: str) -> str:
-    return f"{where}.{key}" if where else key
-
-
-class _Checker:
-    """Checks the parsed TOML of one file, naming each key by its dotted path."""
-
-    def __init__(self, path: str | PathLike[str]) -> None:
-        self.path = path
-
-    def error(self, reason: str, key: str | None = None) -> SetupError:
-        return SetupError(self.path, reason, key=key)
-
-    def table(
-        self, value: Any, where: str, required: tuple[str, ...], optional: tuple[str, ...] = ()
-    ) -> dict[str, Any]:
-        if not isinstance(value, dict):
-            raise self.error(f"{where} must be a table, got {_describe(value)}", where)
-        valid = (*required, *optional)
-        for key in value:
-            if key not in valid:
-                name = _join(where, key)
-                raise self.error(f"unknown key {name!r}; valid: {', '.join(valid)}", name)
-        for key in required:
-            if key not in value:
-                name = _join(where, key)
-                raise self.error(f"missing key {name!r}", name)
-        return value
-
-    def number(self, value: Any, key: str) -> Decimal:
-        if isinstance(value, bool) or not isinstance(value, (int, Decimal)):
-            raise self.error(f"{key} must be a number, got {_describe(value)}", key)
-        value = Decimal(value)
-        if not value.is_finite():
-            raise self.error(f"{key} is {value}; numbers must be finite", key)
-        # checked after conversion too: 1e-999 would read as 0, 1e999 as infinity
-        if abs(value) > MAX_MAGNITUDE:
-            raise self.error(f"{key} {value} is too large (at most {MAX_MAGNITUDE:g} in size)", key)
-        if value != 0 and abs(_mm_to_m(value)) < MIN_MAGNITUDE_SI:
-            raise self.error(f"{key} {value} is too small to represent (it would read as 0)", key)
-        return value
-
-    def numbers(self, value: Any, key: str, length: int | None = None) -> list[Decimal]:
-        count = f"{length} numbers" if length is not None else "numbers"
-        if not isinstance(value, list):
-            raise self.error(f"{key} must be a list of {count}, got {_describe(value)}", key)
-        if length is not None and len(value) != length:
-            raise self.error(f"{key} must be a list of {count}, got {len(value)}", key)
-        if not value:
-            raise self.error(f"{key} must not be empty", key)
-        return [self.number(v, f"{key}[{i}]") for i, v in enumerate(value)]
-
-    def positive(self, value: Decimal, key: str) -> Decimal:
-        if value <= 0:
-            raise self.error(f"{key} {value} must be positive", key)
-        return value
-
-    def integer(self, value: Any, key: str, minimum: int, maximum: int | None = None) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(f"{key} must be an integer, got {_describe(value)}", key)
-        if value < minimum:
-            raise self.error(f"{key} {value} must be at least {minimum}", key)
-        if maximum is not None and value > maximum:
-            raise self.error(f"{key} {value} is too large (at most {maximum})", key)
-        return value
-
-    def string(self, value: Any, key: str) -> str:
-        if not isinstance(value, str) or not value.strip():
-            raise self.error(f"{key} must be a non-empty string, got {_describe(value)}", key)
-        return value
-
-
-def _robot(check: _Checker, value: Any, folder: Path) -> tuple[str, tuple[float, ...]]:
-    robot = check.table(value, "robot", ("model", "base_position_mm"))
+def _robot(check: TomlReader, value: Any, folder: Path) -> tuple[str, tuple[float, ...]]:
+    robot = check.table(value, "robot", ("model", "base_position_mm"), ("model", "base_position_mm"))
     model = check.string(robot["model"], "robot.model")
     if model not in BUILTIN_ROBOTS:
         urdf = Path(model).expanduser()
         urdf = Path(os.path.abspath(urdf if urdf.is_absolute() else folder / urdf))
         if not urdf.is_file():
             raise check.error(
-                f"robot.model {model!r} is neither a built-in robot "
+                f"{model!r} is neither a built-in robot "
                 f"({', '.join(BUILTIN_ROBOTS)}) nor a file (looked for {urdf})",
                 "robot.model",
             )
@@ -350,44 +264,43 @@ def _robot(check: _Checker, value: Any, folder: Path) -> tuple[str, tuple[float,
     return model, tuple(_mm_to_m(v) for v in position)
 
 
-def _sensor(check: _Checker, value: Any) -> tuple[tuple[float, ...], tuple[float, float]]:
-    sensor = check.table(value, "sensor", ("offset_mm", "range_mm"), ("noise_mm", "edge_noise_deg"))
+def _sensor(check: TomlReader, value: Any) -> tuple[tuple[float, ...], tuple[float, float]]:
+    sensor = check.table(
+        value, "sensor", ("offset_mm", "range_mm", "noise_mm", "edge_noise_deg"), ("offset_mm", "range_mm")
+    )
     offset = check.numbers(sensor["offset_mm"], "sensor.offset_mm", 3)
     low, high = check.numbers(sensor["range_mm"], "sensor.range_mm", 2)
     if low < 0:
-        raise check.error(f"sensor.range_mm minimum {low} is negative", "sensor.range_mm")
+        raise check.error(f"minimum {low} is negative", "sensor.range_mm")
     if low >= high:
         raise check.error(
-            f"sensor.range_mm [{low}, {high}]: the minimum must be below the maximum",
+            f"[{low}, {high}]: the minimum must be below the maximum",
             "sensor.range_mm",
         )
     return tuple(_mm_to_m(v) for v in offset), (_mm_to_m(low), _mm_to_m(high))
 
 
-def _stated_noise(check: _Checker, sensor: dict[str, Any]) -> tuple[float | None, float | None]:
+def _stated_noise(check: TomlReader, sensor: dict[str, Any]) -> tuple[float | None, float | None]:
     noise = edge = None
     if "noise_mm" in sensor:
-        noise = _mm_to_m(check.positive(check.number(sensor["noise_mm"], "sensor.noise_mm"),
-                                        "sensor.noise_mm"))
+        noise = _mm_to_m(check.number(sensor["noise_mm"], "sensor.noise_mm", positive=True))
     if "edge_noise_deg" in sensor:
-        edge = _deg_to_rad(check.positive(
-            check.number(sensor["edge_noise_deg"], "sensor.edge_noise_deg"), "sensor.edge_noise_deg"))
+        edge = _deg_to_rad(check.number(sensor["edge_noise_deg"], "sensor.edge_noise_deg", positive=True))
     return noise, edge
 
 
-def _cylinders(check: _Checker, value: Any) -> tuple[Cylinder, ...]:
+def _cylinders(check: TomlReader, value: Any) -> tuple[Cylinder, ...]:
     if not isinstance(value, list):
         raise check.error(
-            f"cylinders must be an array of tables ([[cylinders]]), got {_describe(value)}",
+            f"must be an array of tables ([[cylinders]]), got {describe_toml(value)}",
             "cylinders",
         )
     cylinders = []
     for i, item in enumerate(value):
         where = f"cylinders[{i}]"
-        table = check.table(item, where, ("center_mm", "radius_mm", "top_mm"))
+        table = check.table(item, where, ("center_mm", "radius_mm", "top_mm"), ("center_mm", "radius_mm", "top_mm"))
         center = check.numbers(table["center_mm"], f"{where}.center_mm", 2)
-        radius = check.positive(check.number(table["radius_mm"], f"{where}.radius_mm"),
-                                f"{where}.radius_mm")
+        radius = check.number(table["radius_mm"], f"{where}.radius_mm", positive=True)
         top = check.number(table["top_mm"], f"{where}.top_mm")
         cylinders.append(
             Cylinder(center=tuple(_mm_to_m(v) for v in center), radius=_mm_to_m(radius),
@@ -396,27 +309,27 @@ def _cylinders(check: _Checker, value: Any) -> tuple[Cylinder, ...]:
     return tuple(cylinders)
 
 
-def _theta4(check: _Checker, table: dict[str, Any], where: str) -> tuple[float, ...]:
+def _theta4(check: TomlReader, table: dict[str, Any], where: str) -> tuple[float, ...]:
     if "theta4_deg" not in table:
         return DEFAULT_THETA4
     return tuple(_deg_to_rad(v) for v in check.numbers(table["theta4_deg"], f"{where}.theta4_deg"))
 
 
-def _explicit_grid(check: _Checker, value: Any) -> GridPlan:
-    grid = check.table(value, "grid", ("height_mm", "knots_mm"), ("samples", "theta4_deg"))
+def _explicit_grid(check: TomlReader, value: Any) -> GridPlan:
+    grid = check.table(value, "grid", ("height_mm", "knots_mm", "samples", "theta4_deg"), ("height_mm", "knots_mm"))
     height = _mm_to_m(check.number(grid["height_mm"], "grid.height_mm"))
     rows = grid["knots_mm"]
     if not isinstance(rows, list) or not rows:
         raise check.error(
-            f"grid.knots_mm must be a non-empty list of [x, y] or [x, y, z] lists, got {_describe(rows)}",
+            f"must be a non-empty list of [x, y] or [x, y, z] lists, got {describe_toml(rows)}",
             "grid.knots_mm",
         )
     targets = []
     for i, row in enumerate(rows):
         key = f"grid.knots_mm[{i}]"
         if not isinstance(row, list) or len(row) not in (2, 3):
-            count = len(row) if isinstance(row, list) else _describe(row)
-            raise check.error(f"{key} must be a list of 2 or 3 numbers (x, y[, z]), got {count}", key)
+            count = len(row) if isinstance(row, list) else describe_toml(row)
+            raise check.error(f"must be a list of 2 or 3 numbers (x, y[, z]), got {count}", key)
         xyz = [_mm_to_m(v) for v in check.numbers(row, key)]
         targets.append((xyz[0], xyz[1], xyz[2] if len(xyz) == 3 else height))
     xs, ys = [t[0] for t in targets], [t[1] for t in targets]
@@ -430,19 +343,21 @@ def _explicit_grid(check: _Checker, value: Any) -> GridPlan:
     )
 
 
-def _grid(check: _Checker, value: Any) -> GridPlan:
+def _grid(check: TomlReader, value: Any) -> GridPlan:
     if isinstance(value, dict) and "knots_mm" in value:
         return _explicit_grid(check, value)
-    grid = check.table(value, "grid", ("height_mm", "size_mm", "knots"), ("samples", "theta4_deg", "knots_mm"))
+    grid = check.table(
+        value, "grid", ("height_mm", "size_mm", "knots", "samples", "theta4_deg", "knots_mm"), ("height_mm", "size_mm", "knots")
+    )
     height = check.number(grid["height_mm"], "grid.height_mm")
     size = [
-        check.positive(v, f"grid.size_mm[{i}]")
+        check.number(v, f"grid.size_mm[{i}]", positive=True)
         for i, v in enumerate(check.numbers(grid["size_mm"], "grid.size_mm", 2))
     ]
     knots = grid["knots"]
     if not isinstance(knots, list) or len(knots) != 2:
-        count = len(knots) if isinstance(knots, list) else _describe(knots)
-        raise check.error(f"grid.knots must be a list of 2 integers, got {count}", "grid.knots")
+        count = len(knots) if isinstance(knots, list) else describe_toml(knots)
+        raise check.error(f"must be a list of 2 integers, got {count}", "grid.knots")
     return GridPlan(
         height=_mm_to_m(height),
         size=tuple(_mm_to_m(v) for v in size),
@@ -452,9 +367,9 @@ def _grid(check: _Checker, value: Any) -> GridPlan:
     )
 
 
-def _sweep(check: _Checker, value: Any) -> SweepPlan:
-    sweep = check.table(value, "sweep", ("radius_mm", "height_mm"), ("theta4_deg",))
-    radius = check.positive(check.number(sweep["radius_mm"], "sweep.radius_mm"), "sweep.radius_mm")
+def _sweep(check: TomlReader, value: Any) -> SweepPlan:
+    sweep = check.table(value, "sweep", ("radius_mm", "height_mm", "theta4_deg"), ("radius_mm", "height_mm"))
+    radius = check.number(sweep["radius_mm"], "sweep.radius_mm", positive=True)
     return SweepPlan(
         radius=_mm_to_m(radius),
         height=_mm_to_m(check.number(sweep["height_mm"], "sweep.height_mm")),
@@ -476,20 +391,13 @@ def load_setup(path: str | PathLike[str]) -> CampaignSetup:
             type or length, a non-finite number, a radius or size not positive, a sensor range
             whose minimum is not below its maximum, fewer than 1 knot or sample.
     """
-    try:
-        text = read_text(path)
-    except InputFileError as err:
-        raise SetupError(path, err.reason) from err
-    try:
-        data = tomllib.loads(text, parse_float=Decimal)
-    except tomllib.TOMLDecodeError as err:
-        raise SetupError(path, f"not valid TOML: {err}") from None
-    check = _Checker(path)
-    top = check.table(data, "", ("robot", "sensor", "plane"), ("cylinders", "grid", "sweep"))
+    check = TomlReader(path, exact=True, largest=MAX_MAGNITUDE, smallest=MIN_MAGNITUDE_SI * 1000)
+    data = check.load()
+    top = check.table(data, "", ("robot", "sensor", "plane", "cylinders", "grid", "sweep"), ("robot", "sensor", "plane"))
     robot, base_position = _robot(check, top["robot"], Path(path).parent)
     sensor_offset, sensor_range = _sensor(check, top["sensor"])
     sensor_noise, edge_noise = _stated_noise(check, top["sensor"])
-    plane = check.table(top["plane"], "plane", ("height_mm",))
+    plane = check.table(top["plane"], "plane", ("height_mm",), ("height_mm",))
     return CampaignSetup(
         robot=robot,
         base_position=base_position,

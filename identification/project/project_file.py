@@ -8,8 +8,6 @@ identify, known values, priors and bounds, and one table per measurement file) i
 
 from __future__ import annotations
 
-import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from os import PathLike
@@ -23,6 +21,7 @@ from delta_pin.calibration_parameters import GROUPS, expand_keys
 from delta_pin.robots import load_robot
 from identification.errors import SetupError
 from identification.measurements import MEASUREMENT_TYPES, Measurement
+from identification.outputs.toml_files import TomlReader
 from identification.project.measurement_files import MeasurementData, read_measurement_csv
 from identification.project.problem import CalibrationProblem
 
@@ -36,49 +35,6 @@ _LARGEST_MM = 1e6
 
 
 # ------------------------------------------------------------------ reading the project file
-class _Reader:
-    def __init__(self, path: Path) -> None:
-        self.path = path
-
-    def error(self, reason: str, key: str | None = None) -> SetupError:
-        return SetupError(self.path, f"{key}: {reason}" if key else reason, key=key)
-
-    def table(self, value: Any, key: str, allowed: set[str]) -> dict:
-        if not isinstance(value, dict):
-            raise self.error(f"must be a table, got {type(value).__name__}", key)
-        for name in value:
-            if name not in allowed:
-                raise self.error(f"unknown key {name!r}; valid: {', '.join(sorted(allowed))}", f"{key}.{name}" if key else name)
-        return value
-
-    def number(self, value: Any, key: str, positive: bool = False) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.error(f"must be a number, got {value!r}", key)
-        number = float(value)
-        if not math.isfinite(number) or abs(number) > _LARGEST_MM * 1e3:
-            raise self.error(f"{value!r} is not a usable number", key)
-        if positive and number <= 0.0:
-            raise self.error(f"must be positive, got {value!r}", key)
-        return number
-
-    def vector(self, value: Any, key: str, length: int) -> np.ndarray:
-        if not isinstance(value, list) or len(value) != length:
-            raise self.error(f"must be a list of {length} numbers, got {value!r}", key)
-        return np.array([self.number(v, f"{key}[{i}]") for i, v in enumerate(value)])
-
-    def string(self, value: Any, key: str) -> str:
-        if not isinstance(value, str) or not value:
-            raise self.error(f"must be a non-empty string, got {value!r}", key)
-        return value
-
-    def direction(self, value: Any, key: str) -> np.ndarray:
-        vector = self.vector(value, key, 3)
-        norm = float(np.linalg.norm(vector))
-        if norm < 1e-9:
-            raise self.error(f"{list(value)} is not a direction", key)
-        return vector / norm
-
-
 @dataclass(frozen=True)
 class CalibrationProject:
     """What ``calibration.toml`` states, read and checked.
@@ -144,17 +100,8 @@ def load_project(path: str | PathLike[str]) -> CalibrationProject:
         InputFileError: A data file that cannot be used (names the file, row and column).
     """
     path = Path(path)
-    reader = _Reader(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SetupError(path, "no such file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise SetupError(path, f"cannot read: {err}") from err
-    try:
-        document = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise SetupError(path, f"not valid TOML: {err}") from err
+    reader = TomlReader(path, largest=_LARGEST_MM * 1e3)
+    document = reader.load()
     reader.table(document, "", _TOP_KEYS)
     for required in ("robot", "parameters", "measurements"):
         if required not in document:
@@ -180,7 +127,7 @@ def load_project(path: str | PathLike[str]) -> CalibrationProject:
     )
 
 
-def _read_robot(reader: _Reader, table: Any, folder: Path) -> tuple[RobotModel, np.ndarray]:
+def _read_robot(reader: TomlReader, table: Any, folder: Path) -> tuple[RobotModel, np.ndarray]:
     from delta_pin.robots.registry import BUILTIN_ROBOTS
 
     reader.table(table, "robot", _ROBOT_KEYS)
@@ -213,7 +160,7 @@ def _read_robot(reader: _Reader, table: Any, folder: Path) -> tuple[RobotModel, 
     return robot, base
 
 
-def _read_parameters(reader: _Reader, table: Any, robot: RobotModel, own_keys: set[str]):
+def _read_parameters(reader: TomlReader, table: Any, robot: RobotModel, own_keys: set[str]):
     reader.table(table, "parameters", _PARAMETER_KEYS)
     items = table.get("identify")
     if not isinstance(items, list) or not items or not all(isinstance(i, str) for i in items):
@@ -260,7 +207,7 @@ def _read_parameters(reader: _Reader, table: Any, robot: RobotModel, own_keys: s
     return identify, known, prior, bounds
 
 
-def _read_measurement(reader: _Reader, table: Any, index: int, robot: RobotModel) -> tuple[Measurement, str]:
+def _read_measurement(reader: TomlReader, table: Any, index: int, robot: RobotModel) -> tuple[Measurement, str]:
     """A ``[[measurements]]`` table: its kind builds itself from it; the data file is the project's."""
     where = f"measurements[{index}]"
     if not isinstance(table, dict):
