@@ -54,7 +54,7 @@ def test_a_bad_probe_point_is_flagged_and_the_robust_loss_ignores_it(printer):
     lines[6] = ",".join(repr(float(v) - 0.4) for v in lines[6].split(","))
     (printer / "probe.csv").write_text("\n".join(lines) + "\n")
     plain = _estimates(printer)
-    assert [o["row"] for o in plain["outliers"]][:1] == [6]
+    assert [o["line"] for o in plain["outliers"]][:1] == [7]  # the header is line 1
     assert any("outlying" in w for w in plain["warnings"])
     robust = _estimates(printer, "--loss", "soft_l1")
     moved_plain = max(abs(plain["parameters"][k] - clean["parameters"][k]) / clean["std"][k] for k in clean["identified"])

@@ -374,7 +374,7 @@ def test_a_wrong_target_position_is_a_misfit(ur5, ur5_urdf):
     kinematics = _kinematics(ur5, keys)
     data = [_data(PointMeasurement("tracker", "tool0", wrong, noise_mm=0.01), q, points)]
     solution = CalibrationProblem(kinematics, data, keys, {}, {}, {}).solve()
-    assert solution.fit.misfit
+    assert solution.misfit  # the stated 0.01 mm is rejected, the estimate used
     assert any(w.startswith("misfit") for w in solution.warnings)
 
 

@@ -55,17 +55,24 @@ def register(sub, outputs: Sequence[SolutionOutput] | None = None) -> None:
     )
     p.add_argument(
         "--validate", type=float, metavar="FRACTION",
-        help="hold this fraction of every file's rows out of the fit and report how well the "
-        "nominal and the calibrated model predict them (default: no hold-out)",
+        help="hold this fraction of the poses (their rows in every file) out of the fit and report how well "
+        "the nominal and the calibrated model predict them (default: no hold-out)",
+    )
+    p.add_argument(
+        "--folds", type=int, metavar="K",
+        help="K-fold cross-validation over poses beside the fit: every pose held out once and predicted "
+        "by a fit on the others (K = number of poses is leave-one-out; default: none)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the held-out draw (default %(default)s)")
     p.add_argument("--loss", choices=LOSSES, default="linear", help="robust loss on residuals in noise units (default %(default)s)")
-    p.add_argument("--strict", action="store_true", help="any warning (misfit, bound, held-out check) exits with 3")
+    p.add_argument("--strict", action="store_true",
+                   help="any warning (a stated noise the residuals reject, bound, held-out check) exits with 3")
     p.add_argument("--force", action="store_true", help="write --urdf even when the held-out check says the calibration predicts worse")
     p.add_argument("--restarts", type=int, default=0, metavar="N",
                    help="local-minimum check: N more fits from starts drawn within the priors and bounds (default %(default)s)")
     p.add_argument("--bootstrap", type=int, default=0, metavar="N",
-                   help="95 %% intervals from N refits on resampled rows, beside the linearised std (default %(default)s: none)")
+                   help="95 %% intervals from N refits on poses drawn with replacement, beside the linearised std "
+                   "(default %(default)s: none)")
     for output in outputs:
         for option in output.options:
             option.add_to(p)
@@ -115,11 +122,13 @@ def _summary(solution) -> str:
         lines.append(f"{row['name']} ({row['type']}, {row['rows']} rows): {'; '.join(parts)}")
     noise = (
         f"chi-square {fit.chi_square:.4g} for {fit.chi_square_dof} degrees of freedom (p = {fit.chi_square_p:.3g})"
-        if fit.noise_known else "noise not stated: std from the residual variance"
+        if fit.noise_known else "std from the noise in use (table above)"
     )
+    poses = solution.problem.poses
     lines.append(
-        f"fit: {fit.n_observations} residuals, {len(fit.keys)} parameters, condition number "
-        f"{fit.condition_number:.3g}, {fit.evaluations} evaluations, {solution.time_s:.2f} s; {noise}"
+        f"fit: {len(poses)} poses, {poses.rows} rows, {fit.n_observations} residuals, {len(fit.keys)} parameters, "
+        f"condition number {fit.condition_number:.3g}, {fit.evaluations} of {fit.max_evaluations} evaluations "
+        f"({fit.message}), {solution.time_s:.2f} s; {noise}"
     )
     for combination in solution.dropped:
         lines.append(f"dropped: {combination.absorbed_text()}")
@@ -132,8 +141,28 @@ def _summary(solution) -> str:
                 for u in ("mm", "deg") if f"rms_{u}" in stats
             ]
             lines.append(f"  held-out {name}: rms {'; '.join(parts)}")
+    if solution.cross_validation is not None:
+        cv = solution.cross_validation
+        lines.append(
+            f"cross-validation over poses: {cv['folds']} folds of {cv['poses']} poses ({cv['rows']} rows): held-out "
+            f"rms {cv['rms_noise_units']:.3g} +- {cv['se_noise_units']:.2g} times the noise in use"
+        )
+        for name, stats in cv["rms"].items():
+            parts = [f"{stats[f'rms_{u}']:.4g} {u}" for u in ("mm", "deg") if f"rms_{u}" in stats]
+            lines.append(f"  held-out {name}: rms {'; '.join(parts)}")
     for text in solution.warnings:
         lines.append(f"warning: {text}")
+    return "\n".join(lines)
+
+
+def _noise_table(solution) -> str:
+    """One line per noise: stated, estimated, used, degrees of freedom and where ``used`` came from."""
+    lines = [f"{'noise':<28}{'stated':>10}{'estimated':>11}{'used':>10}{'dof':>9}  source"]
+    for e in solution.noise:
+        c = e.component
+        stated = "-" if c.stated is None else f"{c.stated:.4g}"
+        label = f"{c.name} ({c.unit} {c.per})"
+        lines.append(f"{label:<28}{stated:>10}{e.estimated:>11.4g}{e.used:>10.4g}{e.dof:>9.1f}  {e.source}")
     return "\n".join(lines)
 
 
@@ -175,7 +204,7 @@ def _read_and_check(args: argparse.Namespace) -> CalibrationProject:
 
 def _fit(args: argparse.Namespace, project: CalibrationProject) -> CalibrationSolution:
     """The solution: the fit with its options, the hold-out and the bootstrap when asked for."""
-    from identification.project.resampling import bootstrap, solve_with_validation
+    from identification.project.resampling import bootstrap, cross_validate, solve_with_validation
 
     def progress(state) -> None:
         if not args.quiet:
@@ -185,13 +214,17 @@ def _fit(args: argparse.Namespace, project: CalibrationProject) -> CalibrationSo
         if args.validate is not None:
             solution = solve_with_validation(
                 project, args.validate, seed=args.seed, drop_unobservable=args.drop_unobservable,
-                loss=args.loss, callback=progress, restarts=args.restarts,
+                loss=args.loss, callback=progress, restarts=args.restarts, strict_noise=args.strict,
             )
         else:
             solution = project.problem().solve(
                 drop_unobservable=args.drop_unobservable, loss=args.loss, callback=progress,
-                restarts=args.restarts, seed=args.seed,
+                restarts=args.restarts, seed=args.seed, strict_noise=args.strict,
             )
+        if getattr(args, "folds", None) is not None:
+            solution = replace(solution, cross_validation=cross_validate(
+                project, args.folds, seed=args.seed, drop_unobservable=args.drop_unobservable, loss=args.loss,
+            ))
         if args.bootstrap > 0:
             solution = replace(solution, bootstrap=bootstrap(solution, args.bootstrap, args.seed))
     finally:
@@ -204,6 +237,8 @@ def _print_solution(solution: CalibrationSolution) -> None:
     """The parameter table, the fit statistics and the bootstrap intervals."""
     print()
     print(_table(solution))
+    print()
+    print(_noise_table(solution))
     print()
     print(_summary(solution))
     if solution.bootstrap is not None:
@@ -276,7 +311,8 @@ def refuse_worse(solution, target: str, force: bool) -> None:
 
 
 def _summary_of_bootstrap(solution) -> str:
-    lines = [f"bootstrap: {solution.bootstrap['resamples']} resamples ({solution.bootstrap['failed']} failed)"]
+    b = solution.bootstrap
+    lines = [f"bootstrap over {b['poses']} poses ({b['rows']} rows): {b['resamples']} resamples ({b['failed']} failed)"]
     for key, (low, high) in solution.bootstrap["interval_95"].items():
         spread = solution.bootstrap["std"].get(key)
         lines.append(

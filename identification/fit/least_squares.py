@@ -26,13 +26,16 @@ from identification.errors import SolverError, UnobservableError
 from identification.fit.observability import analyse_observability
 from identification.fit.statistics import ChiSquareTest, chi_square_test, least_squares_covariance
 
-__all__ = ["LOSSES", "FitProblem", "FitResult", "fit", "fit_problem"]
+__all__ = ["CRITERIA", "LOSSES", "FitProblem", "FitResult", "fit", "fit_problem"]
 
 #: Robust losses the solver offers (scipy's names); "linear" is plain least squares.
 LOSSES = ("linear", "soft_l1", "huber")
 
 #: Above this condition number of the unit-scaled Jacobian, the fit is rank deficient.
 RANK_DEFICIENT_CONDITION = 1e9
+#: The solver's convergence criteria (scipy's names): relative change of the cost, of the step,
+#: and the scaled gradient's largest component.
+CRITERIA = {"ftol": 1e-10, "xtol": 1e-10, "gtol": 1e-12}
 #: Above this absolute correlation, two estimates are reported as poorly separated.
 STRONG_CORRELATION = 0.95
 
@@ -60,6 +63,8 @@ class FitResult:
         optimality: First-order optimality (gradient norm) at the solution.
         warnings: What the data could not separate, in words.
         aliases: For each parameter left out: ``{estimated key: shift per unit}`` (key units).
+        max_evaluations: The evaluation budget the solver had (:data:`CRITERIA` are its
+            convergence criteria; ``message`` says which one was met).
     """
 
     keys: tuple[str, ...]
@@ -86,6 +91,7 @@ class FitResult:
     chi_square_p: float = math.nan
     on_bound: tuple[str, ...] = ()
     loss: str = "linear"
+    max_evaluations: int = 200
 
     @property
     def chi_square_test(self) -> ChiSquareTest | None:
@@ -204,6 +210,10 @@ def fit(
     solution = _solve(cached, x0, scales, bounds, loss, max_evaluations)
     elapsed = time.perf_counter() - start
     residuals, jacobian = cached(solution.x)
+    if solution.status == 0:
+        raise SolverError(
+            f"least squares on {', '.join(keys)} did not converge within its budget of {max_evaluations} evaluations"
+        )
     if not solution.success or not np.all(np.isfinite(solution.x)):
         raise SolverError(
             f"least squares on {', '.join(keys)} did not converge: {solution.message}"
@@ -249,6 +259,7 @@ def fit(
         chi_square_p=test.p_value,
         on_bound=tuple(on_bound),
         loss=loss,
+        max_evaluations=max_evaluations,
     )
 
 
@@ -280,7 +291,7 @@ def _solve(cached: _Cached, x0: np.ndarray, scales: np.ndarray, bounds, loss: st
         x0 = np.clip(x0, lower, upper)
     return least_squares(
         cached.residuals, x0, jac=cached.jacobian, x_scale=scales,
-        ftol=1e-10, xtol=1e-10, gtol=1e-12, max_nfev=max_evaluations, **options,
+        max_nfev=max_evaluations, **CRITERIA, **options,
     )
 
 

@@ -29,6 +29,7 @@ from delta_pin.closed_chain import FrameDerivatives, FrameDerivativesBatch
 
 __all__ = [
     "COMMON_KEYS",
+    "NOISE_ESTIMATE",
     "Measurement",
     "Residual",
     "TableReader",
@@ -40,6 +41,8 @@ __all__ = [
 
 #: Weight of a residual component when no noise is stated: one mm, one degree.
 DEFAULT_SCALE = {"mm": 1e-3, "deg": math.pi / 180.0}
+#: The value of ``noise_mm`` / ``noise_deg`` that asks the fit to estimate the noise (as when absent).
+NOISE_ESTIMATE = "estimate"
 #: Keys every ``[[measurements]]`` table of ``calibration.toml`` may hold, whatever its kind.
 COMMON_KEYS = ("name", "type", "frame", "data", "noise_mm", "noise_deg")
 
@@ -153,9 +156,10 @@ class Measurement(ABC):
     Args:
         name: The measurement set's name (for messages).
         frame: The robot frame the sensor, target or probe is fixed on.
-        noise_mm: Known standard deviation of one length reading, in mm, or None.
-        noise_deg: Known standard deviation of one angle reading (or of a revolute joint
-            reading, for kinds whose noise is on the joints), in deg, or None.
+        noise_mm: Stated standard deviation of one length reading, in mm, or None (the fit
+            estimates it: ``noise_mm = "estimate"`` or no key in the table).
+        noise_deg: Stated standard deviation of one angle reading (or of a revolute joint
+            reading, for kinds whose noise is on the joints), in deg, or None (estimated).
     """
 
     kind: ClassVar[str]
@@ -306,10 +310,13 @@ class Measurement(ABC):
             raise reader.error(
                 f"frame {frame!r} is not in {robot.name}; valid: {', '.join(robot.frame_names)}", f"{where}.frame"
             )
-        noise = {
-            key: reader.number(table[key], f"{where}.{key}", positive=True)
-            for key in ("noise_mm", "noise_deg") if key in table
-        }
+        noise = {}
+        for key in ("noise_mm", "noise_deg"):
+            value = table.get(key, NOISE_ESTIMATE)
+            if isinstance(value, str) and value != NOISE_ESTIMATE:
+                raise reader.error(f"must be a positive number or {NOISE_ESTIMATE!r}, got {value!r}", f"{where}.{key}")
+            if value != NOISE_ESTIMATE:
+                noise[key] = reader.number(value, f"{where}.{key}", positive=True)
         return cls(name, frame, **cls.options_from_table(table, reader, where), **noise)
 
     @classmethod

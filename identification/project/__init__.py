@@ -8,14 +8,17 @@ from identification.project.measurement_files import (
     read_measurement_csv,
     render_measurement_csv,
 )
+from identification.project.noise import NoiseComponent, NoiseEstimate
 from identification.project.planning import (
     PosePlan,
     bound,
     noise_study,
     plan_poses,
 )
+from identification.project.poses import PoseIndex, pose_index
 from identification.project.problem import (
-    OUTLIER_Z,
+    NOISE_TOLERANCE,
+    OUTLIER_PROBABILITY,
     CalibrationProblem,
     CalibrationSolution,
     EvaluationState,
@@ -26,7 +29,11 @@ from identification.project.project_file import (
     load_project,
 )
 from identification.project.resampling import (
+    HeldOutPrediction,
     bootstrap,
+    cross_validate,
+    fit_and_predict,
+    held_out_poses,
     held_out_rows,
     solve_with_validation,
 )
@@ -36,18 +43,27 @@ __all__ = [
     "CalibrationProject",
     "CalibrationSolution",
     "EvaluationState",
+    "HeldOutPrediction",
     "MeasurementData",
-    "OUTLIER_Z",
+    "NOISE_TOLERANCE",
+    "OUTLIER_PROBABILITY",
+    "NoiseComponent",
+    "NoiseEstimate",
+    "PoseIndex",
     "PosePlan",
     "Validation",
     "bootstrap",
     "bound",
+    "cross_validate",
+    "fit_and_predict",
+    "held_out_poses",
     "held_out_rows",
     "joint_columns",
     "joint_units",
     "load_project",
     "noise_study",
     "plan_poses",
+    "pose_index",
     "read_measurement_csv",
     "render_measurement_csv",
     "solve_with_validation",

@@ -2,7 +2,9 @@
 
 The header holds first one column per actuated joint, ``<joint>_deg`` (revolute) or
 ``<joint>_mm`` (prismatic), in any order, then the measurement kind's own columns
-(:attr:`~identification.measurements.Measurement.columns`), which the kind checks and formats.
+(:attr:`~identification.measurements.Measurement.columns`), which the kind checks and formats,
+and optionally a column ``pose`` (any text): rows of any file with the same text are one pose of
+the robot (:mod:`identification.project.poses`).
 Values are in mm and degrees; the arrays returned are SI. Every error names the file, the row and
 the column.
 """
@@ -21,9 +23,10 @@ import numpy as np
 
 from delta_pin import RobotModel, offset_key
 from identification.measurements import Measurement
-from identification.outputs.text_files import csv_rows
+from identification.outputs.text_files import csv_rows, read_text
 
 __all__ = [
+    "POSE_COLUMN",
     "MeasurementData",
     "joint_columns",
     "joint_units",
@@ -31,6 +34,8 @@ __all__ = [
     "render_measurement_csv",
 ]
 
+#: The optional column naming the pose a row was read at.
+POSE_COLUMN = "pose"
 #: SI per file unit of a joint column.
 _UNIT_SCALE = {"mm": 1e-3, "deg": math.pi / 180.0}
 
@@ -54,7 +59,8 @@ class MeasurementData:
         actuated: (N, n_act) recorded joint readings, SI (rad, m), read-only.
         observed: (N, k) the kind's own values, SI, read-only (k may be 0).
         source: The file, as named in messages.
-        lines: The 1-based line of each row in the file.
+        lines: The 1-based line of each row in the file (the header is line 1).
+        poses: The ``pose`` column's text of each row, or None when the file has no such column.
     """
 
     measurement: Measurement
@@ -62,6 +68,7 @@ class MeasurementData:
     observed: np.ndarray
     source: str
     lines: tuple[int, ...]
+    poses: tuple[str, ...] | None = None
 
     def __len__(self) -> int:
         return int(self.actuated.shape[0])
@@ -77,7 +84,8 @@ class MeasurementData:
         actuated.setflags(write=False)
         observed.setflags(write=False)
         return MeasurementData(
-            self.measurement, actuated, observed, self.source, tuple(self.lines[r] for r in rows)
+            self.measurement, actuated, observed, self.source, tuple(self.lines[r] for r in rows),
+            None if self.poses is None else tuple(self.poses[r] for r in rows),
         )
 
 
@@ -94,21 +102,33 @@ def read_measurement_csv(path: str | PathLike[str], robot: RobotModel, measureme
     joints = joint_columns(robot)
     own = measurement.columns
     expected = (*joints, *own)
+    labelled = _has_pose_column(path)
     actuated: list[list[float]] = []
     observed: list[list[float]] = []
     lines: list[int] = []
-    for row in csv_rows(path, expected):
+    poses: list[str] = []
+    for row in csv_rows(path, (*expected, POSE_COLUMN) if labelled else expected):
         values = [row.number(column) for column in expected]
         actuated.append(values[: len(joints)])
         observed.append(values[len(joints):])
         lines.append(row.line)
+        if labelled:
+            poses.append(row.fields[POSE_COLUMN].strip())
     scales = np.array([_UNIT_SCALE[c.rsplit("_", 1)[1]] for c in joints])
     actuated_si = np.array(actuated, dtype=float).reshape(len(lines), len(joints)) * scales
     observed_si = np.array([measurement.from_file_units(v) for v in observed], dtype=float).reshape(len(lines), len(own))
     measurement.check_observed(observed_si, name, tuple(lines))
     actuated_si.setflags(write=False)
     observed_si.setflags(write=False)
-    return MeasurementData(measurement, actuated_si, observed_si, name, tuple(lines))
+    return MeasurementData(measurement, actuated_si, observed_si, name, tuple(lines), tuple(poses) if labelled else None)
+
+
+def _has_pose_column(path: Path) -> bool:
+    """Whether the header (the first non-blank line) names a ``pose`` column."""
+    for record in csv.reader(io.StringIO(read_text(path))):
+        if record and any(field.strip() for field in record):
+            return POSE_COLUMN in (field.strip() for field in record)
+    return False
 
 
 def render_measurement_csv(robot: RobotModel, measurement: Measurement, actuated: np.ndarray, observed: np.ndarray) -> str:

@@ -5,10 +5,17 @@ measurement (and prior) and their exact Jacobian, and can be inspected (its resi
 observability) before :meth:`CalibrationProblem.solve` returns a :class:`CalibrationSolution`
 carrying what a report needs.
 
-Every measurement of every file is one block of residuals divided by its standard deviation:
-the stated ``noise_mm`` / ``noise_deg`` of its file, else one mm or one degree. With every file's
-noise stated, the fit's covariance and chi-square come from that noise; else the variance is
-estimated from the residuals. A prior ``[value, std]`` is one more residual ``(x - value) / std``.
+Every measurement of every file is one block of residuals divided by its standard deviation, the
+noise *in use* of its entry and unit (:mod:`identification.project.noise`): the stated
+``noise_mm`` / ``noise_deg`` when the residuals accept it, else the estimate, found by alternating
+the weighted fit with the variance components ``sigma_k^2 = r_k^T r_k / (n_k - p_k)``
+(:mod:`identification.fit.variance_components`) until every sigma moves less than
+:data:`NOISE_TOLERANCE`. The covariance is then ``(J^T J)^-1`` of the Jacobian weighted by the
+noise in use. A prior ``[value, std]`` is one more residual ``(x - value) / std``.
+
+Which keys the data cannot separate is decided at the solution: the keys the start can separate
+are fitted, the whole set is analysed again at their solution, and a key dropped at the start that
+the solution separates is brought back and fitted (:meth:`CalibrationProblem.solve`).
 """
 
 from __future__ import annotations
@@ -19,21 +26,42 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.special import chdtr, chdtrc, chdtri
 
 from delta_pin import ClosedChainKinematics, unit_scale
 from delta_pin.closed_chain import RowError
 from identification.errors import SolverError, UnobservableError
-from identification.fit.least_squares import FitResult, fit
+from identification.fit.least_squares import CRITERIA, FitResult, fit
 from identification.fit.observability import Combination, ObservabilityReport, analyse_observability
+from identification.fit.variance_components import block_variances
 from identification.project.measurement_files import MeasurementData, joint_units
+from identification.project.noise import NoiseEstimate, noise_components
+from identification.project.poses import PoseIndex, pose_index
 
 __all__ = [
-    "OUTLIER_Z",
+    "NOISE_TOLERANCE",
+    "OUTLIER_PROBABILITY",
     "CalibrationProblem",
     "CalibrationSolution",
     "EvaluationState",
     "Validation",
+    "default_max_evaluations",
 ]
+
+#: The variance components are refitted until every sigma moves less than this, relative.
+NOISE_TOLERANCE = 0.01
+#: Refits of the variance components at most (they settle in 2 to 5 on real data).
+_NOISE_ITERATIONS = 30
+#: Refits at most while bringing back keys the solution separates but the start did not.
+_OBSERVABILITY_ROUNDS = 4
+#: A row is an outlier when its squared residual in noise units exceeds the chi-square quantile
+#: ``1 - OUTLIER_PROBABILITY`` of its dimension (300 rows of pure noise: 0.03 false flags).
+OUTLIER_PROBABILITY = 1e-4
+
+
+def default_max_evaluations(n_keys: int) -> int:
+    """The solver's default evaluation budget: 50 per identified key, at least 200."""
+    return max(200, 50 * int(n_keys))
 
 
 @dataclass(frozen=True)
@@ -62,6 +90,9 @@ class CalibrationProblem:
         prior: ``{key: (value, std)}`` pseudo-measurements (SI).
         bounds: ``{key: (low, high)}`` (SI).
         source: The project file, for messages.
+        noise_scale: ``{(entry name, unit): factor}``: the noise in use over the stated one (or
+            over 1 mm / 1 deg when none is stated); 1 for every noise not given.
+        max_evaluations: The solver's budget (default :func:`default_max_evaluations`).
     """
 
     def __init__(
@@ -73,6 +104,8 @@ class CalibrationProblem:
         prior: Mapping[str, tuple[float, float]],
         bounds: Mapping[str, tuple[float, float]],
         source: str = "calibration.toml",
+        noise_scale: Mapping[tuple[str, str], float] | None = None,
+        max_evaluations: int | None = None,
     ) -> None:
         self.kinematics = kinematics
         self.data = tuple(data)
@@ -85,9 +118,49 @@ class CalibrationProblem:
         self.noise_known = all(d.measurement.noise_stated for d in self.data)
         #: the measurements' own keys (a probe's trigger height), not the robot's
         self.measurement_keys = {d.measurement.bias_key for d in self.data if d.measurement.bias_key}
-        # the weights are fixed at the start: the stated noise, or for edges the joint noise
-        # carried through the nominal sensitivity
-        self._sigma = [self._sigmas(d) for d in self.data]
+        self.max_evaluations = max_evaluations
+        #: every noise of every entry (:func:`~identification.project.noise.noise_components`)
+        self.components = noise_components(self.data, self.joint_units)
+        # the stated noise, or 1 mm / 1 deg, and for edges the joint noise carried through the
+        # nominal sensitivity; the noise in use is this times its scale
+        self._base_sigma = [self._sigmas(d) for d in self.data]
+        self.noise_scale: dict[tuple[str, str], float] = {c.key: 1.0 for c in self.components}
+        self.set_noise_scale(noise_scale or {})
+
+    @property
+    def budget(self) -> int:
+        """The solver's evaluation budget: ``max_evaluations``, else the default for the keys."""
+        return self.max_evaluations or default_max_evaluations(len(self.keys))
+
+    @property
+    def poses(self) -> PoseIndex:
+        """The poses the rows were read at (:func:`~identification.project.poses.pose_index`)."""
+        if "_poses" not in self.__dict__:
+            self._poses = pose_index(self.data)
+        return self._poses
+
+    def set_noise_scale(self, scale: Mapping[tuple[str, str], float]) -> None:
+        """Weigh by the noise in use ``base x scale`` (keys ``(entry name, unit)``; others kept)."""
+        self.noise_scale.update({k: float(v) for k, v in scale.items() if k in self.noise_scale})
+        sigma = [np.array(b, dtype=float) for b in self._base_sigma]
+        for c in self.components:
+            sigma[c.entry][:, list(c.columns)] *= self.noise_scale[c.key]
+        self._sigma = sigma
+        self.__dict__.pop("_memo", None)
+
+    def used_noise(self, component) -> float:
+        """The noise in use of a component, in its unit (mm or deg)."""
+        return (1.0 if component.stated is None else component.stated) * self.noise_scale[component.key]
+
+    def component_rows(self) -> list[np.ndarray]:
+        """Each noise component's rows in the weighted residual vector of :meth:`evaluate`."""
+        offsets = np.cumsum([0] + [len(d) * d.measurement.rows for d in self.data])
+        out = []
+        for c in self.components:
+            width = self.data[c.entry].measurement.rows
+            grid = np.arange(len(self.data[c.entry]))[:, None] * width + np.array(c.columns)[None, :]
+            out.append(offsets[c.entry] + grid.reshape(-1))
+        return out
 
     @property
     def n_measurements(self) -> int:
@@ -182,8 +255,10 @@ class CalibrationProblem:
         callback: Callable[[EvaluationState], None] | None = None,
         restarts: int = 0,
         seed: int = 0,
+        start: Mapping[str, float] | None = None,
+        strict_noise: bool = False,
     ) -> CalibrationSolution:
-        """Identify the keys.
+        """Identify the keys, with the noise of every entry tested or estimated.
 
         Args:
             drop_unobservable: Identify the largest separable set instead of refusing.
@@ -195,80 +270,162 @@ class CalibrationProblem:
                 times the estimate, whichever is larger. Distinct minima are reported, and the
                 lowest is the solution.
             seed: Seed of the restarts' draws.
+            start: Start values ``{key: value}`` in the keys' units (mm, deg); others start at
+                their nominal 0.
+            strict_noise: A stated noise the residuals reject raises instead of being replaced.
 
         Raises:
-            UnobservableError: The data cannot separate some keys (without
+            UnobservableError: The data cannot separate some keys at the solution (without
                 ``drop_unobservable``); the message names every combination.
-            SolverError: No convergence, a pose the loops cannot close (names file and row).
+            SolverError: No convergence within the budget (names ``[fit] max_evaluations``), a
+                pose the loops cannot close (names file and row), or with ``strict_noise`` a
+                stated noise the residuals reject.
         """
-        start = time.perf_counter()
-        report = self.observability()
-        dropped: tuple[Combination, ...] = ()
-        problem = self
-        if not report.separable:
-            if not drop_unobservable:
-                raise UnobservableError(f"{self.source}: {report.message()}", report)
-            dropped = report.dropped
-            held = {**self.known, **{c.key: 0.0 for c in dropped}}
-            problem = CalibrationProblem(
-                self.kinematics, self.data, report.kept, held, self.prior, self.bounds, self.source
-            )
-        before = problem.raw_residuals(np.zeros(len(problem.keys)))
+        began = time.perf_counter()
+        x_start = np.array([(start or {}).get(k, 0.0) * unit_scale(k) for k in self.keys])
+        report = self.observability(x_start)
         count = [0]
+        problem, result, estimates, noise_notes = self, None, (), []
+        for _ in range(_OBSERVABILITY_ROUNDS):
+            problem = self._kept(report, x_start)
+            x0 = np.array([x_start[self.keys.index(k)] for k in problem.keys])
+            result, estimates, noise_notes = problem._fit_noise(x0, loss, callback, count)
+            x_start = self._full_x(problem, result)
+            self.set_noise_scale(problem.noise_scale)
+            again = self.observability(x_start)
+            if again.kept == report.kept:
+                break
+            report = again
+        if not report.separable and not drop_unobservable:
+            raise UnobservableError(f"{self.source}: {report.message()}", report)
+        rejected = [e for e in estimates if e.rejected]
+        if rejected and strict_noise:
+            raise SolverError(f"{self.source}: --strict: {rejected[0].message()}")
+        minima: list[dict] = []
+        warnings: list[str] = [*noise_notes]
+        if restarts > 0:
+            result, minima, note = problem._restart(result, restarts, seed, problem._bounds(), loss)
+            if note:
+                warnings.append(note)
+        before = problem.raw_residuals(np.zeros(len(problem.keys)))
+        x = np.array([result.estimates[k] * unit_scale(k) for k in problem.keys])
+        after = problem.raw_residuals(x)
+        problem.kinematics.set_parameters(problem._robot_values(x))
+        warnings = list(result.warnings) + warnings
+        tested = self.noise_known and not rejected
+        result = replace(result, noise_known=tested)
+        solution = CalibrationSolution(
+            problem=problem, fit=result, dropped=report.dropped, before=tuple(before), after=tuple(after),
+            warnings=tuple(warnings), time_s=time.perf_counter() - began, minima=tuple(minima),
+            noise=tuple(estimates),
+        )
+        flagged = solution.outliers()
+        if flagged:
+            shown = ", ".join(f"{o['file']} line {o['line']}" for o in flagged[:5])
+            more = f" and {len(flagged) - 5} more" if len(flagged) > 5 else ""
+            solution = replace(solution, warnings=solution.warnings + (
+                f"{len(flagged)} outlying measurement(s), beyond the chi-square quantile 1 - "
+                f"{OUTLIER_PROBABILITY:g} of the noise in use: {shown}{more}; check them, or refit with --loss soft_l1",
+            ))
+        return solution
 
+    def _kept(self, report: ObservabilityReport, x: np.ndarray) -> CalibrationProblem:
+        """The problem on the keys a report keeps, the others held at their value in ``x``."""
+        if report.separable:
+            return self
+        held = {**self.known, **{c.key: float(x[self.keys.index(c.key)]) for c in report.dropped}}
+        return CalibrationProblem(
+            self.kinematics, self.data, report.kept, held, self.prior, self.bounds, self.source,
+            noise_scale=self.noise_scale, max_evaluations=self.max_evaluations,
+        )
+
+    def _full_x(self, problem: CalibrationProblem, result: FitResult) -> np.ndarray:
+        """Every key's value (SI) from a fit of some of them, the rest as ``problem`` holds them."""
+        values = {**problem.known, **{k: result.estimates[k] * unit_scale(k) for k in problem.keys}}
+        return np.array([values[k] for k in self.keys])
+
+    def _bounds(self):
+        if not self.bounds:
+            return None
+        return (
+            [self.bounds.get(k, (-np.inf, np.inf))[0] for k in self.keys],
+            [self.bounds.get(k, (-np.inf, np.inf))[1] for k in self.keys],
+        )
+
+    def _fit(self, x0: np.ndarray, loss: str, evaluate=None) -> FitResult:
+        """One weighted fit from ``x0`` (SI) with the noise in use; the budget named when it runs out."""
+        try:
+            return fit(
+                evaluate or self.evaluate, self.keys, x0, noise_known=True, bounds=self._bounds(), loss=loss,
+                max_evaluations=self.budget,
+            )
+        except UnobservableError as err:
+            raise UnobservableError(f"{self.source}: {err}", err.report) from err
+        except SolverError as err:
+            if "budget" in str(err):
+                raise SolverError(
+                    f"{self.source}: {err}; raise [fit] max_evaluations (now {self.budget}) in the project file"
+                ) from err
+            raise
+
+    def _fit_noise(self, x0: np.ndarray, loss: str, callback, count: list[int]):
+        """Alternate the weighted fit and the variance components until every sigma settles.
+
+        A stated noise the residuals reject (chi-square, 1 % on both tails) joins the estimated
+        ones. Returns the last fit, one :class:`NoiseEstimate` per component and the warnings.
+        """
         def evaluate(x, keys=None):
-            r, j = problem.evaluate(x, keys)
+            r, j = self.evaluate(x, keys)
             if keys is None and callback is not None:
                 count[0] += 1
                 callback(EvaluationState(count[0], np.array(x), float(r @ r)))
             return r, j
 
-        bounds = None
-        if problem.bounds:
-            bounds = (
-                [problem.bounds.get(k, (-np.inf, np.inf))[0] for k in problem.keys],
-                [problem.bounds.get(k, (-np.inf, np.inf))[1] for k in problem.keys],
-            )
-        try:
-            result = fit(
-                evaluate, problem.keys, None, noise_known=problem.noise_known, bounds=bounds, loss=loss,
-            )
-        except UnobservableError as err:
-            raise UnobservableError(f"{self.source}: {err}", err.report) from err
-        minima: list[dict] = []
-        warnings: list[str] = []
-        if restarts > 0:
-            result, minima, note = problem._restart(result, restarts, seed, bounds, loss)
-            if note:
-                warnings.append(note)
-        x = np.array([result.estimates[k] * unit_scale(k) for k in problem.keys])
-        after = problem.raw_residuals(x)
-        problem.kinematics.set_parameters(problem._robot_values(x))
-        warnings = list(result.warnings) + warnings
-        stated = [d.measurement.noise_stated for d in self.data]
-        if any(stated) and not all(stated):
-            warnings.append(
-                "only some measurement files state their noise: the std come from the residuals, "
-                "and no misfit test is made"
-            )
-        if self.prior and not problem.noise_known:
-            warnings.append(
-                "priors weigh against data whose noise is not stated (taken as 1 mm / 1 deg): "
-                "state noise_mm / noise_deg for a meaningful balance"
-            )
-        solution = CalibrationSolution(
-            problem=problem, fit=result, dropped=dropped, before=tuple(before), after=tuple(after),
-            warnings=tuple(warnings), time_s=time.perf_counter() - start, minima=tuple(minima),
-        )
-        flagged = solution.outliers()
-        if flagged:
-            shown = ", ".join(f"{o['file']} row {o['row']} (z {o['z']:.1f})" for o in flagged[:5])
-            more = f" and {len(flagged) - 5} more" if len(flagged) > 5 else ""
-            solution = replace(solution, warnings=solution.warnings + (
-                f"{len(flagged)} outlying measurement(s), more than {OUTLIER_Z:g} std from the model: "
-                f"{shown}{more}; check them, or refit with --loss soft_l1",
-            ))
-        return solution
+        blocks = self.component_rows()
+        estimated = {i for i, c in enumerate(self.components) if c.stated is None}
+        rejected: set[int] = set()
+        x = np.asarray(x0, dtype=float)
+        notes: list[str] = []
+        settled = False
+        for _ in range(_NOISE_ITERATIONS):
+            result = self._fit(x, loss, evaluate)
+            x = np.array([result.estimates[k] * unit_scale(k) for k in self.keys])
+            variances = block_variances(*_robust_rows(result.residuals, result.jacobian, loss), blocks)
+            for i, (c, v) in enumerate(zip(self.components, variances)):
+                if c.stated is not None and i not in rejected and v.rejected:
+                    rejected.add(i)
+            active = estimated | rejected
+            scale = {
+                self.components[i].key: self.noise_scale[self.components[i].key] * variances[i].factor
+                for i in active if math.isfinite(variances[i].factor) and variances[i].factor > 0.0
+            }
+            moved = [abs(v / self.noise_scale[k] - 1.0) for k, v in scale.items()]
+            if not moved or max(moved) < NOISE_TOLERANCE:
+                settled = True
+                break
+            self.set_noise_scale(scale)
+        if not settled:
+            notes.append(f"the noise estimates did not settle to {NOISE_TOLERANCE:.0%} in {_NOISE_ITERATIONS} refits")
+        estimates = []
+        for i, (c, v) in enumerate(zip(self.components, variances)):
+            used = self.used_noise(c)
+            p_above = p_below = math.nan
+            if c.stated is not None and v.dof > 0.0:
+                # the test of the stated noise itself, whatever the fit weighed by in the end
+                statistic = v.statistic * (used / c.stated) ** 2
+                p_above, p_below = float(chdtrc(v.dof, statistic)), float(chdtr(v.dof, statistic))
+            estimates.append(NoiseEstimate(c, float(used * v.factor), used, v.dof, v.rows, i in rejected, p_above, p_below))
+        for e in estimates:
+            if e.rejected:
+                side = ("larger" if e.estimated > e.component.stated else "smaller")
+                notes.insert(0, (
+                    ("misfit: " if side == "larger" else "") + f"{e.message()}: the residuals are {side} than "
+                    "the stated noise (chi-square at 1 %), so every std, bound and outlier test uses the estimate"
+                    + ("; likelier causes, in order: a model too poor for the data (see the held-out figures), a "
+                       "wrong set-up value (frame, point, plane, target), data that do not belong together"
+                       if side == "larger" else "; the readings may be averaged, or the noise overstated")
+                ))
+        return result, tuple(estimates), notes
 
     def _restart(self, first: FitResult, restarts: int, seed: int, bounds, loss: str):
         """Fits from perturbed starts; the distinct minima found, the lowest as the result."""
@@ -290,7 +447,7 @@ class CalibrationProblem:
                     spread = max(30.0 * std[k], 3.0 * abs(estimate[k]))
                     start.append((estimate[k] + rng.normal(0.0, spread)) * scales[k])
             try:
-                result = fit(self.evaluate, self.keys, np.array(start), noise_known=self.noise_known, bounds=bounds, loss=loss)
+                result = self._fit(np.array(start), loss)
             except SolverError:
                 continue
             values = np.array([result.estimates[k] for k in self.keys])
@@ -319,8 +476,15 @@ class CalibrationProblem:
         return best, minima, note
 
 
-#: A measurement whose largest residual component is this many std from the model is flagged.
-OUTLIER_Z = 4.0
+
+def _robust_rows(residuals: np.ndarray, jacobian: np.ndarray, loss: str) -> tuple[np.ndarray, np.ndarray]:
+    """Rows weighed as a robust loss weighs them at the solution (``sqrt rho'``), as the covariance
+    does: a row the loss discounts does not inflate the noise estimate either."""
+    if loss == "linear":
+        return residuals, jacobian
+    z = residuals**2
+    weight = np.sqrt(1.0 / np.sqrt(1.0 + z) if loss == "soft_l1" else np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(z)))
+    return residuals * weight, jacobian * weight[:, None]
 
 
 def unit_rms(data: MeasurementData, residuals: np.ndarray) -> dict[str, float]:
@@ -346,6 +510,8 @@ class Validation:
         calibrated: The same under the calibrated model.
         nominal_cost: Sum of squared weighted held-out residuals, nominal.
         calibrated_cost: The same, calibrated.
+        poses: Number of held-out poses (each with its rows in every file).
+        fitted_poses: Number of poses fitted.
     """
 
     rows: dict[str, int]
@@ -353,6 +519,8 @@ class Validation:
     calibrated: dict[str, dict[str, float]]
     nominal_cost: float
     calibrated_cost: float
+    poses: int = 0
+    fitted_poses: int = 0
 
     @property
     def improved(self) -> bool:
@@ -365,12 +533,13 @@ class Validation:
         word = "better" if self.improved else "WORSE"
         return (
             f"held-out check: the calibrated model predicts {sum(self.rows.values())} held-out "
-            f"measurements {word} than the nominal one (weighted rms ratio {ratio:.3g})"
+            f"rows at {self.poses} held-out poses {word} than the nominal one (weighted rms ratio {ratio:.3g})"
         )
 
     def to_dict(self) -> dict:
         return {
-            "rows": dict(self.rows), "nominal": self.nominal, "calibrated": self.calibrated,
+            "rows": dict(self.rows), "poses": self.poses, "fitted_poses": self.fitted_poses,
+            "nominal": self.nominal, "calibrated": self.calibrated,
             "nominal_cost": self.nominal_cost, "calibrated_cost": self.calibrated_cost,
             "improved": self.improved, "verdict": self.verdict(),
         }
@@ -389,6 +558,10 @@ class CalibrationSolution:
         warnings: What looks wrong or could not be separated, in words.
         time_s: Wall time, in [s].
         validation: The held-out check, when asked for.
+        minima: The distinct minima the restarts found.
+        bootstrap: The pose bootstrap, when asked for.
+        noise: What the residuals say about every noise, and the noise in use.
+        cross_validation: The K-fold cross-validation over poses, when asked for.
     """
 
     problem: CalibrationProblem
@@ -401,28 +574,41 @@ class CalibrationSolution:
     validation: Validation | None = None
     minima: tuple[dict, ...] = ()
     bootstrap: dict | None = None
+    noise: tuple[NoiseEstimate, ...] = ()
+    cross_validation: dict | None = None
 
-    def outliers(self, threshold: float = OUTLIER_Z) -> list[dict]:
-        """Measurements whose largest residual is more than ``threshold`` std from the model.
+    @property
+    def misfit(self) -> bool:
+        """Whether the residuals reject a stated noise (or, all stated, the fit's chi-square test)."""
+        return any(e.rejected for e in self.noise) or self.fit.misfit
 
-        With the noise stated, a residual component's z-score is ``r / sigma``; without, the
-        std is estimated robustly from all components (1.4826 times their median absolute
-        value), so one gross error does not hide itself by inflating the scale.
+    def outliers(self, probability: float = OUTLIER_PROBABILITY) -> list[dict]:
+        """Rows whose squared residual in units of the noise in use is improbably large.
+
+        A row of dimension d (3 for a point, 6 for a pose) is flagged when
+        ``sum_i (r_i / sigma_i)^2`` exceeds the chi-square(d) quantile ``1 - probability``; each is
+        named by its file and the line of that file (the header is line 1).
         """
-        whitened = [r / s for r, s in zip(self.after, self.problem._sigma)]
-        scale = 1.0
-        if not self.fit.noise_known:
-            every = np.concatenate([np.abs(w).reshape(-1) for w in whitened])
-            scale = max(1.4826 * float(np.median(every)), 1e-300)
         out = []
-        for data, w in zip(self.problem.data, whitened):
-            z = np.max(np.abs(w), axis=1) / scale
-            for row in np.flatnonzero(z > threshold):
+        for data, r, sigma in zip(self.problem.data, self.after, self.problem._sigma):
+            statistic = np.sum((r / sigma) ** 2, axis=1)
+            threshold = float(chdtri(data.measurement.rows, probability))
+            for row in np.flatnonzero(statistic > threshold):
                 out.append({
-                    "measurement": data.measurement.name, "file": data.source, "row": int(row) + 1,
-                    "line": data.lines[row], "z": float(z[row]),
+                    "measurement": data.measurement.name, "file": data.source, "line": data.lines[row],
+                    "chi_square": float(statistic[row]), "threshold": threshold,
+                    "p_value": float(chdtrc(data.measurement.rows, statistic[row])),
                 })
-        return sorted(out, key=lambda o: -o["z"])
+        return sorted(out, key=lambda o: o["p_value"])
+
+    def noise_json(self) -> dict[str, dict]:
+        """``{entry: {stated_mm, estimated_mm, used_mm, dof_mm, (the same in _deg), dof}}``."""
+        out: dict[str, dict] = {}
+        for e in self.noise:
+            entry = out.setdefault(e.component.name, {})
+            entry.update(e.to_json())
+            entry["dof"] = entry.get("dof", 0.0) + e.dof
+        return out
 
     @property
     def parameters(self) -> dict[str, float]:
@@ -451,7 +637,8 @@ class CalibrationSolution:
 
     def to_json(self) -> dict:
         """``result.json``: ``parameters`` and ``std`` (mm, deg), then the rest."""
-        fit = self.fit.to_dict()
+        fit = {**self.fit.to_dict(), "max_evaluations": self.fit.max_evaluations,
+               "criteria": {**CRITERIA, "met": self.fit.message}}
         return {
             "parameters": self.parameters,
             "std": self.std,
@@ -470,16 +657,20 @@ class CalibrationSolution:
             "chi_square": self.fit.chi_square if self.fit.noise_known else None,
             "chi_square_dof": self.fit.chi_square_dof,
             "chi_square_p": self.fit.chi_square_p if self.fit.noise_known else None,
-            "misfit": self.fit.misfit,
+            "misfit": self.misfit,
+            "noise": self.noise_json(),
+            "poses": len(self.problem.poses),
+            "rows": self.problem.n_measurements,
             "residuals": self.residual_table(),
             "validation": self.validation.to_dict() if self.validation else None,
             "outliers": self.outliers(),
             "minima": list(self.minima),
             "bootstrap": self.bootstrap,
+            "cross_validation": self.cross_validation,
             "warnings": list(self.warnings),
             "fit": {k: fit[k] for k in (
                 "correlation", "condition_number", "singular_values", "n_observations", "evaluations",
-                "success", "message", "optimality", "loss",
+                "success", "message", "optimality", "loss", "max_evaluations", "criteria",
             )},
             "time_s": self.time_s,
         }

@@ -28,9 +28,10 @@ from identification.project.problem import CalibrationProblem
 
 __all__ = ["CalibrationProject", "load_project"]
 
-_TOP_KEYS = {"robot", "parameters", "measurements"}
+_TOP_KEYS = {"robot", "parameters", "measurements", "fit"}
 _ROBOT_KEYS = {"model", "loops", "base_position_mm"}
 _PARAMETER_KEYS = {"identify", "known", "prior", "bounds"}
+_FIT_KEYS = {"max_evaluations"}
 #: Largest magnitude accepted for a length in the project file, in mm.
 _LARGEST_MM = 1e6
 
@@ -92,6 +93,8 @@ class CalibrationProject:
         prior: ``{key: (value, std)}`` measured values of identified keys, SI.
         bounds: ``{key: (low, high)}`` the estimates must stay inside, SI.
         measurements: One :class:`MeasurementData` per measurement table, in file order.
+        max_evaluations: ``[fit] max_evaluations``: the solver's budget, or None for the default
+            (:func:`~identification.project.problem.default_max_evaluations`).
     """
 
     path: str
@@ -102,6 +105,7 @@ class CalibrationProject:
     prior: dict[str, tuple[float, float]]
     bounds: dict[str, tuple[float, float]]
     measurements: tuple[MeasurementData, ...]
+    max_evaluations: int | None = None
 
     def kinematics(self) -> ClosedChainKinematics:
         """Kinematics with every identified and known parameter, at the known values."""
@@ -132,7 +136,7 @@ class CalibrationProject:
         )
         return CalibrationProblem(
             kinematics or self.kinematics(), data, tuple(keys or self.identify), self.known,
-            self.prior, self.bounds, self.path,
+            self.prior, self.bounds, self.path, max_evaluations=self.max_evaluations,
         )
 
 
@@ -174,10 +178,23 @@ def load_project(path: str | PathLike[str]) -> CalibrationProject:
         configured.append((measurement, data_path))
     own_keys = {m.bias_key for m, _ in configured if m.bias_key}
     identify, known, prior, bounds = _read_parameters(reader, document["parameters"], robot, own_keys)
+    max_evaluations = _read_fit(reader, document.get("fit", {}))
     measurements = [read_measurement_csv(folder / data_path, robot, m) for m, data_path in configured]
     return CalibrationProject(
-        str(path), robot, tuple(base_position), identify, known, prior, bounds, tuple(measurements)
+        str(path), robot, tuple(base_position), identify, known, prior, bounds, tuple(measurements),
+        max_evaluations,
     )
+
+
+def _read_fit(reader: _Reader, table: Any) -> int | None:
+    """``[fit]``: ``max_evaluations``, a whole number of residual evaluations (at least 1)."""
+    reader.table(table, "fit", _FIT_KEYS)
+    if "max_evaluations" not in table:
+        return None
+    value = table["max_evaluations"]
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise reader.error(f"must be a whole number of evaluations, at least 1, got {value!r}", "fit.max_evaluations")
+    return value
 
 
 def _read_robot(reader: _Reader, table: Any, folder: Path) -> tuple[RobotModel, np.ndarray]:
