@@ -287,7 +287,7 @@ class CalibrationProblem:
         count = [0]
         problem, result, estimates, noise_notes = self, None, (), []
         for _ in range(_OBSERVABILITY_ROUNDS):
-            problem = self._kept(report, x_start)
+            problem = self._kept(report)
             x0 = np.array([x_start[self.keys.index(k)] for k in problem.keys])
             result, estimates, noise_notes = problem._fit_noise(x0, loss, callback, count)
             x_start = self._full_x(problem, result)
@@ -329,11 +329,12 @@ class CalibrationProblem:
             ))
         return solution
 
-    def _kept(self, report: ObservabilityReport, x: np.ndarray) -> CalibrationProblem:
-        """The problem on the keys a report keeps, the others held at their value in ``x``."""
+    def _kept(self, report: ObservabilityReport) -> CalibrationProblem:
+        """The problem on the keys a report keeps, the others held at their nominal 0 (a start
+        value would make the answer depend on the start)."""
         if report.separable:
             return self
-        held = {**self.known, **{c.key: float(x[self.keys.index(c.key)]) for c in report.dropped}}
+        held = {**self.known, **{c.key: 0.0 for c in report.dropped}}
         return CalibrationProblem(
             self.kinematics, self.data, report.kept, held, self.prior, self.bounds, self.source,
             noise_scale=self.noise_scale, max_evaluations=self.max_evaluations,
