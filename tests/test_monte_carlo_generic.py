@@ -112,7 +112,7 @@ def test_kind_spread_and_reported_std_agree_with_the_bound(kinematics, name):
     g = np.linalg.inv(jacobian.T @ jacobian)
     k = g @ jacobian.T
     exact_std = np.sqrt(np.diag(g)) / scales
-    fit, twin, reported = [], [], []
+    fit, twin, reported, rejected = [], [], [], []
     for _ in range(TRIALS):
         e = rng.normal(0.0, sigma, (n, measurement.rows))
         if name == "contact":
@@ -125,12 +125,16 @@ def test_kind_spread_and_reported_std_agree_with_the_bound(kinematics, name):
         solution = problem.solve()
         fit.append([solution.parameters[key] for key in KEYS])
         reported.append([solution.std[key] for key in KEYS])
+        rejected.append(any(e.rejected for e in solution.noise))
         # residual model - observed = -e for values; +e for a trigger height above the plane
         nu = (e if name == "contact" else -e).reshape(-1) / sigma
         twin.append(truth - (k @ nu) / scales)
     fit, twin, reported = np.array(fit), np.array(twin), np.array(reported)
-    # the reported std with the noise stated is the bound, in every trial
-    np.testing.assert_allclose(reported, np.broadcast_to(exact_std, reported.shape), rtol=0.02)
+    # the reported std with the noise stated is the bound, in every trial whose residuals accept the
+    # stated noise; the test rejects the right noise in 1 % of trials (then the estimate is used)
+    accepted = ~np.array(rejected)
+    assert accepted.sum() >= TRIALS - 8
+    np.testing.assert_allclose(reported[accepted], np.broadcast_to(exact_std, reported[accepted].shape), rtol=0.02)
     twin_rms = np.sqrt(np.mean(((fit - twin) / exact_std) ** 2, axis=0))
     assert np.all(twin_rms < 0.2), twin_rms
     errors = fit - truth

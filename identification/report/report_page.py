@@ -49,6 +49,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "MisfitTest",
+    "NoiseRow",
     "ParameterRow",
     "PositioningMap",
     "ReportData",
@@ -108,6 +109,27 @@ class MisfitTest:
 
 
 @dataclass(frozen=True)
+class NoiseRow:
+    """One noise of one measurement table: stated, estimated from the residuals, and in use.
+
+    Attributes:
+        name: The table and what one std is of (``marker1 (mm per coordinate)``).
+        stated: The stated std, or None.
+        estimated: What the residuals say.
+        used: What the fit weighed by and the std come from.
+        dof: Degrees of freedom of the estimate.
+        source: ``stated``, ``estimated`` or ``estimate (stated rejected)``.
+    """
+
+    name: str
+    stated: float | None
+    estimated: float
+    used: float
+    dof: float
+    source: str
+
+
+@dataclass(frozen=True)
 class PositioningMap:
     """Positioning error at workspace targets, in [mm], before and after calibration."""
 
@@ -135,6 +157,8 @@ class ReportData:
     scene_view_js: str = ""
     warnings: tuple[str, ...] = ()
     facts: Mapping[str, str] = field(default_factory=dict)
+    noise: tuple[NoiseRow, ...] = ()
+    held_out: tuple[str, ...] = ()
 
     @classmethod
     def from_dict(cls, data: Mapping) -> ReportData:
@@ -161,6 +185,8 @@ class ReportData:
         values["correlation"] = tuple(tuple(map(float, row)) for row in data.get("correlation", ()))
         values["unobservable"] = tuple(data.get("unobservable", ()))
         values["warnings"] = tuple(data.get("warnings", ()))
+        values["noise"] = tuple(n if isinstance(n, NoiseRow) else NoiseRow(**n) for n in data.get("noise", ()))
+        values["held_out"] = tuple(data.get("held_out", ()))
         return cls(**values)
 
 
@@ -322,6 +348,28 @@ def _section_misfit(data: ReportData) -> str:
             + rows + "</table>")
 
 
+def _section_noise(data: ReportData) -> str:
+    if not data.noise:
+        return ""
+    rows = "".join(
+        f"<tr><td class='key'>{html.escape(n.name)}</td><td>{_number(n.stated)}</td><td>{n.estimated:.4g}</td>"
+        f"<td>{n.used:.4g}</td><td>{n.dof:.1f}</td><td class='{'fail' if 'rejected' in n.source else 'ok'}'>"
+        f"{html.escape(n.source)}</td></tr>"
+        for n in data.noise
+    )
+    return ("<h2 id='noise'>Noise</h2><p>Per measurement table and unit: the stated noise, what the residuals "
+            "say (variance components), and the noise in use, which weighs the files and gives every std, "
+            "bound and outlier test.</p><table id='noise-table'><tr><th class='key'>noise</th><th>stated</th>"
+            "<th>estimated</th><th>used</th><th>dof</th><th>source</th></tr>" + rows + "</table>")
+
+
+def _section_held_out(data: ReportData) -> str:
+    if not data.held_out:
+        return ""
+    return ("<h2 id='held-out'>Held-out poses</h2><p>Whole poses (their rows in every file) kept out of the "
+            "fit and predicted.</p><ul>" + "".join(f"<li>{html.escape(t)}</li>" for t in data.held_out) + "</ul>")
+
+
 def _figure_section(anchor: str, title: str, text: str, png: str) -> str:
     return (f"<h2 id='{anchor}'>{html.escape(title)}</h2><p>{text}</p>"
             f"<img alt='{html.escape(title)}' src='data:image/png;base64,{png}'>")
@@ -356,6 +404,8 @@ def render_report(data: ReportData | Mapping) -> str:
             "Of each stage's Jacobian, columns per mm and per deg; a small one is a direction the data "
             "barely see.", _singular_figure(data.singular_values)))
     parts.append(_section_misfit(data))
+    parts.append(_section_noise(data))
+    parts.append(_section_held_out(data))
     parts.append("<h2 id='unobservable'>What the data cannot separate</h2>")
     parts.append("<ul>" + "".join(f"<li>{html.escape(t)}</li>" for t in data.unobservable) + "</ul>"
                  if data.unobservable else "<p>Nothing: every identified parameter is observable.</p>")
@@ -416,18 +466,39 @@ def project_report_data(solution, project=None, *, title: str | None = None) -> 
         MisfitTest.of("all files, weighted by their stated noise", test,
                       "noise_mm / noise_deg of each [[measurements]] table"),
     )
+    noise = []
+    for e in getattr(solution, "noise", ()):
+        c = e.component
+        label = f"{c.name} ({c.unit} {c.per})"
+        noise.append(NoiseRow(label, c.stated, e.estimated, e.used, e.dof, e.source))
+        if c.stated is not None and test is None:
+            # each stated noise's own test, against the residuals (the whole fit's is not made)
+            misfit += (MisfitTest(
+                label, (e.estimated / c.stated) ** 2 * e.dof, int(round(e.dof)), e.p_above, not e.rejected,
+                f"stated {c.stated:g} {c.unit}; the residuals say {e.estimated:.3g} {c.unit}"),)
+    held_out = []
+    if getattr(solution, "validation", None) is not None:
+        v = solution.validation
+        held_out.append(f"{v.poses} poses held out ({sum(v.rows.values())} rows), {v.fitted_poses} fitted: {v.verdict()}")
+    if getattr(solution, "cross_validation", None) is not None:
+        cv = solution.cross_validation
+        held_out.append(
+            f"{cv['folds']}-fold cross-validation over {cv['poses']} poses ({cv['rows']} rows): held-out rms "
+            f"{cv['rms_noise_units']:.3g} +- {cv['se_noise_units']:.2g} times the noise in use")
     unobservable = tuple(c.describe() + " (dropped)" for c in solution.dropped) + tuple(
         w for w in solution.warnings if "separate" in w or "correlated" in w)
     robot = getattr(getattr(solution.problem, "kinematics", None), "robot", None)
     facts = {"project": str(getattr(project, "path", "") or getattr(solution.problem, "source", "-")),
              "robot": str(getattr(robot, "source", "-")),
-             "measurements": ", ".join(f"{d.measurement.name}: {len(d)} rows" for d in solution.problem.data)}
+             "measurements": ", ".join(f"{d.measurement.name}: {len(d)} rows" for d in solution.problem.data),
+             "poses": str(len(solution.problem.poses))}
     return ReportData(
         title=title or "Calibration report", parameters=parameters, correlation_keys=tuple(fit.keys),
         correlation=tuple(tuple(float(c) for c in row) for row in fit.correlation),
         residuals=tuple(residuals), singular_values={"all measurements": fit.singular_values.tolist()},
         misfit=misfit, unobservable=unobservable,
         warnings=tuple(w for w in solution.warnings if w not in unobservable), facts=facts,
+        noise=tuple(noise), held_out=tuple(held_out),
     )
 
 
