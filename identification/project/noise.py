@@ -49,7 +49,9 @@ class NoiseComponent:
         """What one std is the std of, in words."""
         if self.on_joints:
             return "per joint reading"
-        return "per coordinate" if self.unit == "mm" else "per angle"
+        if self.unit == "deg":
+            return "per angle"
+        return "per coordinate" if len(self.columns) > 1 else "per reading"
 
 
 def noise_components(data: Sequence[MeasurementData], joint_units: Sequence[str]) -> tuple[NoiseComponent, ...]:
