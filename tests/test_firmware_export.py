@@ -190,7 +190,7 @@ class Klipper:
 class Marlin:
     """Marlin's delta: recalc_delta_settings, DELTA_Z, forward_kinematics, home_delta."""
 
-    def __init__(self, text: str) -> None:
+    def __init__(self, text: str, min_backoff_mm: float = 6.0 / 80.0) -> None:
         m665, m666 = _gcode(text, "M665"), _gcode(text, "M666")
         radius, rod, self.height = float(m665["R"]), float(m665["L"]), float(m665["H"])
         trims = [float(m665[c]) for c in "XYZ"]
@@ -200,9 +200,11 @@ class Marlin:
         self.tower = [(math.cos(math.radians(az + tr)) * radius, math.sin(math.radians(az + tr)) * radius)
                       for az, tr in zip(AZIMUTHS, trims)]
         self.rod2 = [(rod + t) ** 2 for t in rod_trims]
-        # homing: each carriage backs off its endstop by -M666 and that spot is (0, 0, H)
+        # homing: each carriage backs off its endstop by -M666 and that spot is (0, 0, H);
+        # homeaxis() skips a back-off of MIN_STEPS_PER_SEGMENT steps or less
         home = self.delta_z((0.0, 0.0, self.height))
-        self.endstop = [home[i] - self.adjust[i] for i in range(3)]
+        backoff = [a if abs(a) > min_backoff_mm else 0.0 for a in self.adjust]
+        self.endstop = [home[i] - backoff[i] for i in range(3)]
 
     def delta_z(self, v) -> list[float]:
         return [v[2] + math.sqrt(self.rod2[t] - ((self.tower[t][0] - v[0]) ** 2 + (self.tower[t][1] - v[1]) ** 2))
@@ -446,3 +448,253 @@ def test_the_true_printers_forward_kinematics_is_the_models_closed_form():
     np.testing.assert_array_equal(truth.nozzle_mm(carriages)[:, :2], in_base[:, :2])
     with pytest.raises(FirmwareExportError, match="carriage positions out of reach: the rods do not meet"):
         truth.nozzle_mm([[300.0, 300.0, 800.0]])
+
+
+# ---- the firmware's own calibration from the same probes --------------------------------------
+#
+# Klipper's DELTA_CALIBRATE (klippy/extras/delta_calibrate.py, klippy/mathutil.py), written here
+# from its algorithm: the probes are kept as stepper positions counted from the endstops; the
+# six parameters radius, angle_a, angle_b, endstop_a..c are moved by coordinate descent (each
+# tried up and down by its step, a success grows the step by 1.1, a failure shrinks it by 0.9,
+# until the steps sum below 1e-5) to minimise the sum of squared probe heights given by the
+# delta's forward kinematics. RepRapFirmware's G32 and Marlin's G33 are least squares over
+# their factors (G32 solves the normal equations of the factors' height derivatives; G33
+# iterates towards the same minimum): here a least-squares fit of the factors through each
+# firmware's own forward kinematics above.
+
+
+def _klipper_heights(params: dict, steps_from_endstop: np.ndarray, step_mm: float) -> np.ndarray:
+    """Probe heights: Klipper's get_position_from_stable (towers, abs_endstops, trilateration), vectorised."""
+    towers = np.array([[math.cos(math.radians(params[f"angle_{a}"])) * params["radius"],
+                        math.sin(math.radians(params[f"angle_{a}"])) * params["radius"]] for a in "abc"])
+    arm2 = np.array([params[f"arm_{a}"] ** 2 for a in "abc"])
+    abs_endstops = np.array([params[f"endstop_{a}"] for a in "abc"]) + np.sqrt(arm2 - params["radius"] ** 2)
+    z = abs_endstops[None, :] - steps_from_endstop * step_mm
+    s1 = np.column_stack([np.full(len(z), towers[0, 0]), np.full(len(z), towers[0, 1]), z[:, 0]])
+    s21 = np.column_stack([np.full(len(z), towers[1, 0] - towers[0, 0]), np.full(len(z), towers[1, 1] - towers[0, 1]),
+                           z[:, 1] - z[:, 0]])
+    s31 = np.column_stack([np.full(len(z), towers[2, 0] - towers[0, 0]), np.full(len(z), towers[2, 1] - towers[0, 1]),
+                           z[:, 2] - z[:, 0]])
+    d = np.sqrt(np.sum(s21**2, axis=1))
+    ex = s21 / d[:, None]
+    i = np.sum(ex * s31, axis=1)
+    vect_ey = s31 - ex * i[:, None]
+    ey = vect_ey / np.sqrt(np.sum(vect_ey**2, axis=1))[:, None]
+    ez = np.cross(ex, ey)
+    j = np.sum(ey * s31, axis=1)
+    x = (arm2[0] - arm2[1] + d**2) / (2.0 * d)
+    y = (arm2[0] - arm2[2] - x**2 + (x - i) ** 2 + j**2) / (2.0 * j)
+    zz = -np.sqrt(arm2[0] - x**2 - y**2)
+    return (s1 + ex * x[:, None] + ey * y[:, None] + ez * zz[:, None])[:, 2]
+
+
+def klipper_delta_calibrate(readings: np.ndarray, step_mm: float = 0.0125) -> str:
+    """DELTA_CALIBRATE from the nominal printer.cfg: the printer.cfg lines it saves."""
+    params = {"radius": 105.0, "angle_a": 210.0, "angle_b": 330.0, "angle_c": 90.0}
+    params |= {f"arm_{a}": L_ROD for a in "abc"} | {f"endstop_{a}": 250.0 for a in "abc"}
+    steps = (ENDSTOP_READING - readings) / step_mm        # the saved heightN_pos
+
+    def error(values: dict) -> float:
+        with np.errstate(invalid="ignore"):
+            heights = _klipper_heights(values, steps, step_mm)
+        return float(np.sum(heights**2)) if np.all(np.isfinite(heights)) else 9999999999999.9
+
+    adjust = ("radius", "angle_a", "angle_b", "endstop_a", "endstop_b", "endstop_c")
+    step = dict.fromkeys(adjust, 1.0)
+    best, rounds = error(params), 0
+    while sum(step.values()) > 0.00001 and rounds < 10000:
+        rounds += 1
+        for name in adjust:
+            original = params[name]
+            for trial in (original + step[name], original - step[name]):
+                params[name] = trial
+                value = error(params)
+                if value < best:
+                    best = value
+                    step[name] *= 1.1
+                    break
+            else:
+                params[name] = original
+                step[name] *= 0.9
+    lines = ["[printer]", "kinematics: delta", f"delta_radius: {params['radius']:.17g}"]
+    for a in "abc":
+        lines += [f"[stepper_{a}]", f"position_endstop: {params[f'endstop_{a}']:.17g}",
+                  f"angle: {params[f'angle_{a}']:.17g}", f"arm_length: {params[f'arm_{a}']:.17g}"]
+    return "\n".join(lines) + "\n"
+
+
+def _rrf_text(v) -> str:
+    x, y, z, radius, ax, ay, rod, tilt_a, tilt_b = v
+    return (f"M665 L{rod:.17g} R{radius:.17g} H250 X{ax:.17g} Y{ay:.17g} Z0\n"
+            f"M666 X{x:.17g} Y{y:.17g} Z{z:.17g} A{tilt_a:.17g} B{tilt_b:.17g}\n")
+
+
+def _marlin_text(v) -> str:
+    e, radius, ax, ay = np.asarray(v[:3]), v[3], v[4], v[5]
+    adjust = -5.0 - e  # M666 <= 0: H 5 mm below the nominal keeps every endstop above it
+    return (f"M665 L{L_ROD:.17g} R{radius:.17g} H245 X{ax:.17g} Y{ay:.17g} Z0\n"
+            f"M666 X{adjust[0]:.17g} Y{adjust[1]:.17g} Z{adjust[2]:.17g}\n")
+
+
+#: G32's nine factors and G33's M666 X Y Z, R and two angle trims, from the nominal printer.
+OWN_LEAST_SQUARES = {
+    "rrf": (_rrf_text, [0.0, 0.0, 0.0, 105.0, 0.0, 0.0, L_ROD, 0.0, 0.0]),
+    "marlin": (_marlin_text, [0.0, 0.0, 0.0, 105.0, 0.0, 0.0]),
+}
+
+
+def firmware_own_calibration(firmware: str, readings: np.ndarray) -> str:
+    """The firmware's own calibration from the probe readings: its configuration text."""
+    if firmware == "klipper":
+        return klipper_delta_calibrate(readings)
+    from scipy.optimize import least_squares
+
+    text, start = OWN_LEAST_SQUARES[firmware]
+    reader = {"rrf": RRF, "marlin": lambda t: Marlin(t, min_backoff_mm=0.0)}[firmware]
+
+    def heights(v):
+        firmware_reader = reader(text(v))
+        return np.array([firmware_reader.position(r - ENDSTOP_READING)[2] for r in readings])
+
+    return text(least_squares(heights, start, x_scale=1.0, diff_step=1e-7).x)
+
+
+def spec_readings(p: dict, nozzle: np.ndarray) -> np.ndarray:
+    """SPEC's recorded readings for the nozzle at a base-frame point (as ``spec_probe``, off the bed too)."""
+    g = lambda k: p.get(k, 0.0)  # noqa: E731
+    d = R_CARRIAGE - E_EFFECTOR
+    out = np.empty(3)
+    for i in range(3):
+        n = i + 1
+        line_xy = E_EFFECTOR * _u(AZIMUTHS[i]) + (d + g("delta_radius_mm") + g(f"tower_{n}_radius_mm")) * _u(
+            AZIMUTHS[i] + g(f"tower_{n}_angle_deg"))
+        rod = L_ROD + g("rod_mm") + g(f"rod_{n}_mm")
+        offset = line_xy - nozzle[:2] - E_EFFECTOR * _u(AZIMUTHS[i])
+        out[i] = nozzle[2] + math.sqrt(rod**2 - offset @ offset) - g(f"carriage_{n}_off_mm")
+    return out
+
+
+def spec_nozzle_height(p: dict, readings: np.ndarray, guess: np.ndarray) -> float:
+    """The true nozzle's height above the bed (world z) at recorded readings: SPEC's readings inverted."""
+    g = lambda k: math.radians(p.get(k, 0.0))  # noqa: E731
+    rot = _rot_z(g("delta_z_deg")) @ _rot_y(g("delta_y_deg")) @ _rot_x(g("delta_x_deg"))
+    nozzle = np.array(guess, dtype=float)
+    for _ in range(20):
+        residual = spec_readings(p, nozzle) - readings
+        jacobian = np.column_stack([(spec_readings(p, nozzle + 1e-6 * e) - spec_readings(p, nozzle - 1e-6 * e)) / 2e-6
+                                    for e in np.eye(3)])
+        nozzle = nozzle - np.linalg.solve(jacobian, residual)
+        if np.max(np.abs(residual)) < 1e-12:
+            break
+    return float((rot @ nozzle)[2] + p.get("d_z_mm", 0.0))
+
+
+def held_out_rms_mm(firmware: str, text: str, p: dict, grid: np.ndarray) -> float:
+    """RMS true nozzle height where the firmware, configured by ``text``, aims at the bed's grid points."""
+    reader = READERS[firmware](text)
+    heights = [spec_nozzle_height(p, ENDSTOP_READING + reader.travel((x, y, 0.0)), np.array([x, y, 0.0]))
+               for x, y in grid]
+    return float(np.sqrt(np.mean(np.square(heights))))
+
+
+def probe_rings() -> np.ndarray:
+    """37 probe points: the centre and rings of 6, 12 and 18 at 27, 54 and 80 mm."""
+    points = [(0.0, 0.0)]
+    for radius, count in ((27.0, 6), (54.0, 12), (80.0, 18)):
+        points += [(radius * math.cos(a), radius * math.sin(a)) for a in np.arange(count) * 2 * math.pi / count + 0.2]
+    return np.array(points)
+
+
+def held_out_grid() -> np.ndarray:
+    """Points the fit does not see: a 10 mm square grid, offset from the rings, within 75 mm."""
+    ticks = np.arange(-75.0, 76.0, 10.0) + 3.0
+    x, y = np.meshgrid(ticks, ticks)
+    inside = np.hypot(x, y) <= 75.0
+    return np.column_stack([x[inside], y[inside]])
+
+
+NEARLY_TRIMMED = {
+    "carriage_1_off_mm": 0.3, "carriage_2_off_mm": -0.2, "carriage_3_off_mm": 0.1, "delta_radius_mm": 0.4,
+    "tower_1_angle_deg": 0.1, "tower_2_angle_deg": -0.08, "rod_mm": 0.3,
+}
+PRINTERS = {
+    "tilted bed 0.3 deg": NEARLY_TRIMMED | {"delta_x_deg": 0.3 * math.cos(1.0), "delta_y_deg": 0.3 * math.sin(1.0)},
+    "probe noise 0.01 mm": dict(NEARLY_TRIMMED),
+    "rods 0.5 mm unequal": NEARLY_TRIMMED | {"rod_1_mm": 0.25, "rod_2_mm": -0.25},
+}
+
+
+def calibrated_printer(tmp_path, p: dict, seed: int = 0):
+    """The nine-factor calibration of SPEC's printer ``p`` from 37 probes with 0.01 mm trigger noise."""
+    from identification.project.project_file import load_project
+
+    rng = np.random.default_rng(seed)
+    # a trigger noise dz lifts the nozzle, hence all three carriages, by dz
+    readings = np.array([spec_probe(p, xy)[1] + rng.normal(0.0, 0.01) for xy in probe_rings()])
+    (tmp_path / "probe.csv").write_text(
+        "carriage_1_mm,carriage_2_mm,carriage_3_mm\n" + "".join(f"{a:.17g},{b:.17g},{c:.17g}\n" for a, b, c in readings))
+    factors = ["carriage_1_off_mm", "carriage_2_off_mm", "carriage_3_off_mm", "delta_radius_mm",
+               "tower_1_angle_deg", "tower_2_angle_deg", "rod_mm", "delta_x_deg", "delta_y_deg"]
+    (tmp_path / "calibration.toml").write_text(
+        f'[robot]\nmodel = "linear_delta"\n\n[parameters]\nidentify = {factors!r}\nknown = {{ d_z_mm = 0.0 }}\n\n'
+        .replace("'", '"')
+        + '[[measurements]]\nname = "bed"\ntype = "contact"\nframe = "effector"\npoint_mm = [0.0, 0.0, 0.0]\n'
+        'plane_point_mm = [0.0, 0.0, 0.0]\nplane_normal = [0.0, 0.0, 1.0]\ndata = "probe.csv"\nnoise_mm = 0.01\n'
+    )
+    return load_project(tmp_path / "calibration.toml").problem().solve(), readings
+
+
+@pytest.mark.parametrize("firmware", ["klipper", "marlin", "rrf"])
+@pytest.mark.parametrize("printer", list(PRINTERS))
+def test_export_is_never_worse_than_the_firmwares_own_calibration(tmp_path, firmware, printer):
+    from identification.linear_delta.firmware_refit import refit_for_firmware
+
+    p = PRINTERS[printer]
+    solution, readings = calibrated_printer(tmp_path, p)
+    refit = refit_for_firmware(firmware, solution, NOMINAL)
+    grid = held_out_grid()
+    ours = held_out_rms_mm(firmware, refit.export.text, p, grid)
+    own = held_out_rms_mm(firmware, firmware_own_calibration(firmware, readings), p, grid)
+    # the same least squares, ours solved exactly and written to 7 decimals: equal within 1 %
+    assert ours <= 1.01 * own + 1e-4, (ours, own)
+    # and the plain export of the nine factors, the tilt dropped, is what the refit repairs
+    if firmware != "rrf" and printer == "tilted bed 0.3 deg":
+        plain = held_out_rms_mm(firmware, export_firmware(firmware, solution.parameters, NOMINAL).text, p, grid)
+        assert plain > 4.0 * ours
+
+
+def test_warnings_are_judged_on_values_not_on_printed_text():
+    # a tilt and radii that round to nothing change the nozzle by far less than a micrometre
+    p = {"delta_x_deg": 1e-9, "delta_y_deg": -2e-9, "tower_1_radius_mm": 1e-8}
+    for firmware in ("klipper", "marlin", "rrf"):
+        export = export_firmware(firmware, p, NOMINAL)
+        assert export.warnings == (), (firmware, export.warnings)
+        assert "-0.0000" not in export.annotated_text()
+    tilted = export_firmware("klipper", {"delta_x_deg": 0.2}, NOMINAL)
+    assert any("bed tilt 0.2 deg" in w for w in tilted.warnings)
+    assert not any("-0.0000" in w or "+0.0000" in w for w in tilted.warnings)
+
+
+@pytest.mark.parametrize("small", [0.02, 0.07])
+def test_marlin_moves_every_endstop_correction_past_the_homing_back_off(small):
+    """A correction within MIN_STEPS_PER_SEGMENT steps is skipped by Marlin's homing: the export shifts them all."""
+    # the classic normalisation (lowest endstop base at 0) would leave tower Y at -small
+    p = {"carriage_1_off_mm": -0.3, "carriage_2_off_mm": -0.3 + small, "carriage_3_off_mm": 0.4}
+    export = export_firmware("marlin", p, NOMINAL)
+    m666 = [float(v) for v in _gcode(export.text, "M666").values()]
+    assert all(v < -NOMINAL.marlin_min_backoff_mm for v in m666), m666
+    reader = Marlin(export.text)                   # homing as Marlin does it, back-offs skipped
+    rng = np.random.default_rng(1)
+    for xy in probe_points(rng, n=5):
+        _, readings = spec_probe(p, xy)
+        assert np.max(np.abs(reader.travel((*xy, 0.0)) - (readings - ENDSTOP_READING))) < TOL_MM
+    assert not [w for w in export.warnings if "skips" in w]
+
+
+
+def test_marlin_shift_is_judged_on_values_and_survives_few_decimals():
+    # 0.04 mm rounds to 0 at one decimal: the shift is decided on the value, and clears the back-off written
+    export = export_firmware("marlin", {"carriage_1_off_mm": 0.04, "carriage_3_off_mm": 0.5}, NOMINAL, decimals=1)
+    m666 = [float(v) for v in _gcode(export.text, "M666").values()]
+    assert all(v < -NOMINAL.marlin_min_backoff_mm for v in m666), m666
+    assert not [w for w in export.warnings if "skips" in w]

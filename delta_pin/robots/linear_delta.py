@@ -40,6 +40,7 @@ __all__ = [
     "LINEAR_DELTA_FACTOR_KEYS",
     "LinearDeltaGeometry",
     "linear_delta_closed_form_fk",
+    "linear_delta_geometry",
     "linear_delta_named_parameters",
     "linear_delta_urdf",
 ]
@@ -160,6 +161,39 @@ def linear_delta_urdf(geometry: LinearDeltaGeometry = LinearDeltaGeometry()) -> 
         etree.SubElement(robot, "actuated_joint", name=f"carriage_{i}")
     return etree.tostring(robot, pretty_print=True, xml_declaration=True,
                           encoding="utf-8").decode()
+
+
+def linear_delta_geometry(robot: RobotModel) -> LinearDeltaGeometry:
+    """The nominal dimensions a linear delta model was built with, read back from its joints.
+
+    The inverse of :func:`linear_delta_urdf`: ``e`` and the azimuths from each ``carriage_i``
+    joint's origin ``e u(a_i)``, ``D`` from ``rod_i_a`` at ``(D, 0, 0)`` on the carriage, ``L``
+    from ``rod_end_i`` at ``(0, 0, -L)`` on the rod (tower 1's, the URDF writes them equal).
+
+    Raises:
+        InvalidInputError: The robot lacks a linear delta's joints or frames (names the first).
+    """
+    model = robot.model
+
+    def placement(kind: str, name: str) -> np.ndarray:
+        if kind == "joint":
+            if not model.existJointName(name):
+                raise InvalidInputError(f"robot {model.name!r} is not a linear delta: it has no joint {name!r}")
+            return np.asarray(model.jointPlacements[model.getJointId(name)].translation, dtype=float)
+        if not model.existFrame(name):
+            raise InvalidInputError(f"robot {model.name!r} is not a linear delta: it has no frame {name!r}")
+        return np.asarray(model.frames[model.getFrameId(name)].placement.translation, dtype=float)
+
+    # the URDF's decimal text: rounded to a nanometre and a nanodegree, the values written come back
+    origins = [placement("joint", f"carriage_{i}") for i in (1, 2, 3)]
+    effector_radius = round(float(np.hypot(*origins[0][:2])), 9)
+    azimuths = tuple(math.radians(round(math.degrees(math.atan2(o[1], o[0])) % 360.0, 9)) for o in origins)
+    delta_radius = round(float(placement("joint", "rod_1_a")[0]), 9)
+    rod_length = round(float(-placement("frame", "rod_end_1")[2]), 9)
+    return LinearDeltaGeometry(
+        name=model.name, carriage_radius=delta_radius + effector_radius, effector_radius=effector_radius,
+        rod_length=rod_length, tower_azimuths=azimuths,
+    )
 
 
 def linear_delta_named_parameters(robot: RobotModel) -> tuple[CalibrationParameter, ...]:

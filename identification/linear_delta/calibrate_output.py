@@ -9,10 +9,13 @@ them before the fit and writes its file with its own.
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
+from delta_pin.robots.linear_delta import linear_delta_geometry
 from identification.errors import SetupError
-from identification.linear_delta.firmware_export import NominalDelta, export_firmware
+from identification.linear_delta.firmware_export import NominalDelta
+from identification.linear_delta.firmware_refit import refit_for_firmware
 from identification.outputs.solution_outputs import OutputOption, RenderedOutput, SolutionOutput, register_output
 
 if TYPE_CHECKING:
@@ -32,9 +35,19 @@ def _check(args: argparse.Namespace, project: CalibrationProject) -> None:
 
 
 def _render(args: argparse.Namespace, solution: CalibrationSolution) -> RenderedOutput:
-    """The firmware's lines in ``--export-out``; printed on one line with the export's warnings."""
-    export = export_firmware(args.export, solution.parameters, NominalDelta(homed_height_mm=args.homed_height_mm))
+    """The firmware's own refit in ``--export-out``; printed on one line, then what it leaves.
+
+    The nominal printer is the project's own (its ``[robot] geometry``), read back from the model.
+    """
+    geometry = linear_delta_geometry(solution.problem.kinematics.robot)
+    nominal = NominalDelta.from_geometry(geometry, homed_height_mm=args.homed_height_mm)
+    refit = refit_for_firmware(args.export, solution, nominal)
+    export = replace(refit.export, warnings=refit.warnings)
     lines = [f"{args.export}: " + "; ".join(export.text.strip().splitlines())]
+    lines.append(
+        f"{args.export}: refitted with its own calibration set ({', '.join(refit.keys)}): probe rms "
+        f"{refit.fit_rms_mm:.4f} mm, the full calibration {refit.full_rms_mm:.4f} mm"
+    )
     lines += [f"warning: {args.export}: {text}" for text in export.warnings]
     return RenderedOutput({args.export_out: export.annotated_text()}, tuple(lines))
 

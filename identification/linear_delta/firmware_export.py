@@ -23,12 +23,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from delta_pin.errors import InvalidInputError, UnreachablePoseError
-from delta_pin.robots.linear_delta import linear_delta_closed_form_fk
+from delta_pin.robots.linear_delta import LinearDeltaGeometry, linear_delta_closed_form_fk
 from identification.errors import IdentificationError
 
 __all__ = [
     "FIRMWARES",
     "LINEAR_DELTA_KEYS",
+    "NEGLIGIBLE_MM",
     "FirmwareExport",
     "FirmwareExportError",
     "NominalDelta",
@@ -55,6 +56,9 @@ _SILENT_BASE_KEYS = ("d_x_mm", "d_y_mm", "delta_z_deg")
 #: Each firmware's nominal tower azimuths, deg (towers X/Y/Z = A/B/C = 1/2/3).
 _NOMINAL_AZIMUTHS_DEG = (210.0, 330.0, 90.0)
 _EQUAL_TOL_MM = 1e-9
+#: What the export leaves out is warned about when it moves the nozzle by more than this over
+#: the print area [mm]: judged on the values, so round-off never warns about ``-0.0000``.
+NEGLIGIBLE_MM = 1e-4
 
 
 class FirmwareExportError(IdentificationError):
@@ -74,6 +78,8 @@ class NominalDelta:
         effector_radius_mm: e, effector centre to its pivots [mm].
         rod_mm: L, the diagonal rod length [mm].
         print_radius_mm: Radius of the bed area over which height errors are reported [mm].
+        marlin_min_backoff_mm: Marlin's homing skips an M666 back-off of this length or less
+            (``MIN_STEPS_PER_SEGMENT`` steps, 6 at 80 steps/mm by default) [mm].
     """
 
     homed_height_mm: float
@@ -82,6 +88,25 @@ class NominalDelta:
     effector_radius_mm: float = 35.0
     rod_mm: float = 215.0
     print_radius_mm: float = 80.0
+    marlin_min_backoff_mm: float = 6.0 / 80.0
+
+    @classmethod
+    def from_geometry(cls, geometry: LinearDeltaGeometry, homed_height_mm: float, **more: float) -> NominalDelta:
+        """The nominal printer of a linear delta model's geometry record (lengths in [m], angles in [rad]).
+
+        Args:
+            geometry: The model's nominal dimensions (:func:`delta_pin.robots.linear_delta.linear_delta_geometry`).
+            homed_height_mm: The firmware's homed height H the readings were recorded under [mm].
+            more: Any other field (``print_radius_mm``).
+        """
+        return cls(
+            homed_height_mm=homed_height_mm,
+            tower_azimuths_deg=tuple(round(math.degrees(a), 9) for a in geometry.tower_azimuths),
+            carriage_radius_mm=round(geometry.carriage_radius * 1e3, 9),
+            effector_radius_mm=round(geometry.effector_radius * 1e3, 9),
+            rod_mm=round(geometry.rod_length * 1e3, 9),
+            **more,
+        )
 
     @property
     def delta_radius_mm(self) -> float:
@@ -340,8 +365,7 @@ def export_firmware(
         )
     radii = truth.tower_radii_mm
     radius = float(np.mean(radii))
-    lossy = bool(np.ptp(radii) > _EQUAL_TOL_MM)
-    if lossy:
+    if np.ptp(radii) > NEGLIGIBLE_MM:
         hint = (" (Marlin: DELTA_RADIUS_TRIM_TOWER in Configuration.h, at compile time)"
                 if firmware == "marlin" else "")
         warnings.append(
@@ -349,11 +373,10 @@ def export_firmware(
             f"delta radius; exported their mean{hint}; use recentre to express them exactly"
         )
     builder = {"rrf": _rrf, "klipper": _klipper, "marlin": _marlin}[firmware]
-    text, numbers, geometry, more = builder(truth, radius, decimals)
+    text, numbers, geometry, more = builder(truth, radius, decimals, nominal)
     warnings.extend(more)
-    lossy = lossy or geometry.tilt != truth.tilt
     height, horizontal = nozzle_errors_mm(geometry, truth, nominal.print_radius_mm)
-    if lossy:
+    if max(height, horizontal) > NEGLIGIBLE_MM:
         warnings.append(
             f"what {firmware} cannot hold leaves nozzle errors of up to {height:.4f} mm in height "
             f"and {horizontal:.4f} mm across within {nominal.print_radius_mm:g} mm of the centre"
@@ -366,7 +389,7 @@ def _towers_at(radius: float, azimuths_deg: np.ndarray) -> np.ndarray:
     return radius * np.column_stack([np.cos(angles), np.sin(angles)])
 
 
-def _rrf(truth: PrinterGeometry, radius: float, decimals: int):
+def _rrf(truth: PrinterGeometry, radius: float, decimals: int, nominal: NominalDelta):
     """RepRapFirmware: LinearDeltaKinematics.cpp's Recalc, Transform, NormaliseEndstopAdjustments."""
     corrections = [_wrap_deg(az - nom) for az, nom in zip(truth.tower_azimuths_deg, _NOMINAL_AZIMUTHS_DEG)]
     rods = truth.rods_mm
@@ -394,7 +417,7 @@ def _rrf(truth: PrinterGeometry, radius: float, decimals: int):
     return text, numbers, geometry, []
 
 
-def _klipper(truth: PrinterGeometry, radius: float, decimals: int):
+def _klipper(truth: PrinterGeometry, radius: float, decimals: int, nominal: NominalDelta):
     """Klipper: klippy/kinematics/delta.py (abs_endstops, towers, arm2)."""
     angles = truth.tower_azimuths_deg
     rods = truth.rods_mm
@@ -415,14 +438,14 @@ def _klipper(truth: PrinterGeometry, radius: float, decimals: int):
             f"arm_length: {f(rods[i])}", "",
         ]
     warnings = []
-    if any(truth.tilt):
+    if _tilt_matters(truth.tilt, nominal):
         warnings.append(_tilt_warning("klipper", truth.tilt))
     towers = _towers_at(radius, angles)
     geometry = PrinterGeometry(towers, rods, endstops + np.sqrt(rods**2 - radius**2), (0.0, 0.0), truth.origin_mm)
     return "\n".join(lines), numbers, geometry, warnings
 
 
-def _marlin(truth: PrinterGeometry, radius: float, decimals: int):
+def _marlin(truth: PrinterGeometry, radius: float, decimals: int, nominal: NominalDelta):
     """Marlin: module/delta.cpp (recalc_delta_settings, DELTA_Z) and homeaxis/home_delta."""
     trims = [_wrap_deg(az - nom) for az, nom in zip(truth.tower_azimuths_deg, _NOMINAL_AZIMUTHS_DEG)]
     rods = truth.rods_mm
@@ -434,11 +457,19 @@ def _marlin(truth: PrinterGeometry, radius: float, decimals: int):
     height = float(np.min(base))
     adjust = height - base
     f = lambda v: _fmt(v, decimals)  # noqa: E731
+    # homeaxis() skips a back-off of minDistance or less: a tower corrected by less would keep
+    # its endstop error. A common shift of every correction, taken by H, moves them all past it.
+    backoff = nominal.marlin_min_backoff_mm
+    if np.any((adjust < -NEGLIGIBLE_MM) & (adjust >= -backoff)):
+        shift = backoff + max(1e-3, 10.0**-decimals)
+        adjust, height = adjust - shift, height - shift
+    # only the text's round-off can still put a correction inside the back-off
+    written = np.array([float(f(a)) for a in adjust])
     numbers = {"M665 L": diagonal, "M665 R": radius, "M665 H": height}
     numbers.update({f"M665 {c}": trims[i] for i, c in enumerate("XYZ")})
     numbers.update({f"M666 {c}": float(adjust[i]) for i, c in enumerate("XYZ")})
     rod_text = ""
-    if np.ptp(rods) > _EQUAL_TOL_MM:
+    if any(f(t) != "0" for t in rod_trims):
         numbers.update({f"M665 {c}": float(rod_trims[i]) for i, c in enumerate("ABC")})
         rod_text = f" A{f(rod_trims[0])} B{f(rod_trims[1])} C{f(rod_trims[2])}"
     text = (
@@ -446,13 +477,17 @@ def _marlin(truth: PrinterGeometry, radius: float, decimals: int):
         f"Z{f(trims[2])}{rod_text}\n"
         f"M666 X{f(adjust[0])} Y{f(adjust[1])} Z{f(adjust[2])}\n"
     )
-    warnings = []
+    warnings = [
+        f"M666 {c}{f(adjust[i])}: Marlin's homing skips a back-off of {backoff:g} mm or less, so tower {c} "
+        "keeps that endstop error (write more decimals)"
+        for i, c in enumerate("XYZ") if -backoff <= written[i] < 0.0
+    ]
     if rod_text:
         warnings.append(
             "rods differ: written as M665 A B C diagonal rod trims, which only recent Marlin 2.x "
             "reads; older Marlin needs DELTA_DIAGONAL_ROD_TRIM_TOWER at compile time"
         )
-    if any(truth.tilt):
+    if _tilt_matters(truth.tilt, nominal):
         warnings.append(_tilt_warning("marlin", truth.tilt))
     towers = _towers_at(radius, np.add(_NOMINAL_AZIMUTHS_DEG, trims))
     endstops = height + np.sqrt(rods**2 - radius**2) - adjust
@@ -460,8 +495,14 @@ def _marlin(truth: PrinterGeometry, radius: float, decimals: int):
     return text, numbers, geometry, warnings
 
 
+def _tilt_matters(tilt: tuple[float, float], nominal: NominalDelta) -> bool:
+    """The tilt moves the nozzle by more than :data:`NEGLIGIBLE_MM` at the print area's edge."""
+    return math.hypot(*tilt) * nominal.print_radius_mm > NEGLIGIBLE_MM
+
+
 def _tilt_warning(firmware: str, tilt: tuple[float, float]) -> str:
+    slope = math.hypot(*tilt)
     return (
-        f"bed tilt ({100 * tilt[0]:+.4f} % in x, {100 * tilt[1]:+.4f} % in y) cannot be held by "
-        f"{firmware}'s delta kinematics: not exported (level the bed, or use a bed mesh)"
+        f"bed tilt {math.degrees(math.atan(slope)):.4g} deg ({100 * tilt[0]:+.4g} % in x, {100 * tilt[1]:+.4g} % "
+        f"in y) cannot be held by {firmware}'s delta kinematics: not exported (level the bed, or use a bed mesh)"
     )
