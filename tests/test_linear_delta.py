@@ -305,3 +305,70 @@ def test_probe_noise_within_three_sigma_of_the_bound(tmp_path) -> None:
     solution = project.problem().solve()
     for key in FACTORS:
         assert abs(solution.parameters[key] - TRUTH_MM_DEG[key]) < 3.0 * solution.std[key], key
+
+
+def _readings_of(values_si: dict[str, float], p_world: np.ndarray, delta_m: float, rod_m: float) -> np.ndarray:
+    """SPEC's closed form for a printer of delta radius ``delta_m`` and rods ``rod_m`` (SI)."""
+    full = {k: 0.0 for k in KEYS} | values_si
+    base = pin.SE3(pin.rpy.rpyToMatrix(full["delta_x_deg"], full["delta_y_deg"], full["delta_z_deg"]),
+                   np.array([full["d_x_mm"], full["d_y_mm"], full["d_z_mm"]]))
+    p = base.actInv(p_world)
+    out = []
+    for i, a in enumerate(AZIMUTHS, start=1):
+        foot = (delta_m + full["delta_radius_mm"] + full[f"tower_{i}_radius_mm"]) * _u(a + full[f"tower_{i}_angle_deg"])
+        rod = rod_m + full["rod_mm"] + full[f"rod_{i}_mm"]
+        out.append(p[2] + math.sqrt(rod**2 - (p[0] - foot[0]) ** 2 - (p[1] - foot[1]) ** 2) - full[f"carriage_{i}_off_mm"])
+    return np.array(out)
+
+
+def _printer_project(folder, geometry: str, delta_m: float, rod_m: float, noise_mm: float, scale: float):
+    from identification.project.project_file import load_project
+
+    rng = np.random.default_rng(7)
+    rows = []
+    for x, y in _probe_points() * scale:
+        reading = _readings_of(_si(TRUTH_MM_DEG), np.array([x, y, 0.0]), delta_m, rod_m)
+        rows.append((reading + rng.normal(0.0, noise_mm * 1e-3)) * 1e3)
+    (folder / "bed.csv").write_text("carriage_1_mm,carriage_2_mm,carriage_3_mm\n"
+                                    + "".join(",".join(f"{v:.12f}" for v in row) + "\n" for row in rows))
+    (folder / "calibration.toml").write_text(
+        f'[robot]\nmodel = "linear_delta"\n{geometry}\n[parameters]\nidentify = {list(FACTORS)!r}\n\n'.replace("'", '"')
+        + '[[measurements]]\nname = "bed"\ntype = "contact"\nframe = "effector"\npoint_mm = [0.0, 0.0, 0.0]\n'
+        f'plane_point_mm = [0.0, 0.0, 0.0]\nplane_normal = [0.0, 0.0, 1.0]\ndata = "bed.csv"\nnoise_mm = {noise_mm}\n'
+    )
+    return load_project(folder / "calibration.toml")
+
+
+@pytest.mark.parametrize("noise_mm", [1e-9, 0.01])
+def test_a_printer_of_its_own_geometry_calibrates_as_well_as_the_builtin(tmp_path, noise_mm) -> None:
+    from identification.linear_delta.calibrate_output import _render
+
+    big, small = tmp_path / "big", tmp_path / "small"
+    big.mkdir(), small.mkdir()
+    geometry = "geometry = { delta_radius_mm = 124.0, rod_mm = 250.0 }\n"
+    solution = _printer_project(big, geometry, 0.124, 0.250, noise_mm, 124.0 / 105.0).problem().solve()
+    builtin = _printer_project(small, "", D, L, noise_mm, 1.0).problem().solve()
+    for key in FACTORS:
+        assert abs(solution.parameters[key] - TRUTH_MM_DEG[key]) < max(1e-6, 3.0 * solution.std[key]), key
+        # the same probes, scaled with the printer: the bound is as tight within a factor 1.5
+        assert solution.std[key] < 1.5 * builtin.std[key], key
+    # the export takes the project's printer as its nominal one
+    import argparse
+
+    args = argparse.Namespace(export="rrf", export_out="x.g", homed_height_mm=300.0)
+    m665 = next(line for line in next(iter(_render(args, solution).files.values())).splitlines()
+                if line.startswith("M665"))
+    words = {w[0]: float(w[1:]) for w in m665.split()[1:]}
+    assert words["R"] == pytest.approx(124.0 + solution.parameters["delta_radius_mm"], abs=1e-6)
+    assert words["L"] == pytest.approx(250.0 + solution.parameters["rod_mm"], abs=1e-6)
+
+
+def test_geometry_table_errors_name_the_key(tmp_path) -> None:
+    from identification.errors import SetupError
+
+    with pytest.raises(SetupError, match="robot.geometry.rod_length.*valid: delta_radius_mm, rod_mm"):
+        _printer_project(tmp_path, "geometry = { rod_length = 250.0 }\n", D, L, 0.01, 1.0)
+    with pytest.raises(SetupError, match="robot.geometry.rod_mm.*positive"):
+        _printer_project(tmp_path, "geometry = { rod_mm = -250.0 }\n", D, L, 0.01, 1.0)
+    with pytest.raises(SetupError, match="robot.geometry.*below rod_length"):
+        _printer_project(tmp_path, "geometry = { rod_mm = 100.0, delta_radius_mm = 124.0 }\n", D, L, 0.01, 1.0)

@@ -28,7 +28,9 @@ from identification.project.problem import CalibrationProblem
 __all__ = ["CalibrationProject", "load_project"]
 
 _TOP_KEYS = {"robot", "parameters", "measurements"}
-_ROBOT_KEYS = {"model", "loops", "base_position_mm"}
+_ROBOT_KEYS = {"model", "loops", "base_position_mm", "geometry"}
+#: ``[robot] geometry`` of ``model = "linear_delta"``: the printer's own nominal dimensions.
+_LINEAR_DELTA_GEOMETRY_KEYS = ("delta_radius_mm", "rod_mm", "effector_radius_mm", "tower_azimuth_deg")
 _PARAMETER_KEYS = {"identify", "known", "prior", "bounds"}
 #: Largest magnitude accepted for a length in the project file, in mm.
 _LARGEST_MM = 1e6
@@ -136,11 +138,16 @@ def _read_robot(reader: TomlReader, table: Any, folder: Path) -> tuple[RobotMode
     model = reader.string(table["model"], "robot.model")
     base = reader.vector(table.get("base_position_mm", [0.0, 0.0, 0.0]), "robot.base_position_mm", 3) * 1e-3
     loops = table.get("loops")
+    geometry = None
+    if "geometry" in table:
+        if model != "linear_delta":
+            raise reader.error(f'only for model = "linear_delta", not {model!r}', "robot.geometry")
+        geometry = _read_linear_delta_geometry(reader, table["geometry"])
     try:
         if model in BUILTIN_ROBOTS:
             if loops is not None:
                 raise reader.error(f"a built-in robot ({model}) has its loops already", "robot.loops")
-            robot = load_robot(model)
+            robot = load_robot(model, geometry=geometry)
         else:
             urdf = folder / model
             if not urdf.is_file():
@@ -158,6 +165,33 @@ def _read_robot(reader: TomlReader, table: Any, folder: Path) -> tuple[RobotMode
     except DeltaPinError as err:
         raise SetupError(reader.path, f"robot.model: {err}", key="robot.model") from err
     return robot, base
+
+
+def _read_linear_delta_geometry(reader: TomlReader, table: Any) -> Any:
+    """``[robot] geometry = { delta_radius_mm, rod_mm, effector_radius_mm, tower_azimuth_deg }``; defaults: the built-in's."""
+    import math
+
+    from delta_pin.robots.linear_delta import LinearDeltaGeometry
+
+    reader.table(table, "robot.geometry", _LINEAR_DELTA_GEOMETRY_KEYS)
+    nominal = LinearDeltaGeometry()
+    lengths = {
+        key: float(reader.number(table[key], f"robot.geometry.{key}", positive=True)) * 1e-3 if key in table else None
+        for key in ("delta_radius_mm", "rod_mm", "effector_radius_mm")
+    }
+    effector = lengths["effector_radius_mm"] or nominal.effector_radius
+    delta = lengths["delta_radius_mm"] or nominal.delta_radius
+    azimuths = nominal.tower_azimuths
+    if "tower_azimuth_deg" in table:
+        azimuths = tuple(math.radians(float(a)) for a in reader.numbers(table["tower_azimuth_deg"],
+                                                                       "robot.geometry.tower_azimuth_deg", 3))
+    try:
+        return LinearDeltaGeometry(
+            carriage_radius=delta + effector, effector_radius=effector,
+            rod_length=lengths["rod_mm"] or nominal.rod_length, tower_azimuths=azimuths,
+        )
+    except DeltaPinError as err:
+        raise reader.error(str(err).replace("LinearDeltaGeometry: ", ""), "robot.geometry") from err
 
 
 def _read_parameters(reader: TomlReader, table: Any, robot: RobotModel, own_keys: set[str]):
