@@ -6,7 +6,7 @@ code, with keys of its own); the built-in robots themselves live in :mod:`delta_
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -87,6 +87,11 @@ class BuiltinRobot:
         groups: ``(group, keys)`` pairs that replace or add parameter groups.
         home: ``geometry record or None -> (joint, value) pairs`` (SI) near which the loops
             close, for a robot whose zero configuration is not assembled.
+        geometry_keys: The keys a project file may give for the robot's own nominal dimensions,
+            units in their names (``rod_mm``, ``tower_azimuth_deg``); empty: none.
+        geometry_from: ``{key: number or list of numbers, boundary units} -> geometry record``,
+            keys absent taking the nominal values; raises
+            :class:`~delta_pin.errors.InvalidInputError` for dimensions that do not make a robot.
     """
 
     name: str
@@ -95,6 +100,8 @@ class BuiltinRobot:
     parameters: Callable[[Any], tuple]
     groups: tuple[tuple[str, tuple[str, ...]], ...] = ()
     home: Callable[[Any], tuple] | None = None
+    geometry_keys: tuple[str, ...] = ()
+    geometry_from: Callable[[Mapping[str, Any]], Any] | None = None
 
 
 def _build(xml: str, source: str, free_flyer: bool, package_dirs: list[str]) -> RobotModel:

@@ -30,13 +30,21 @@ def _delta4() -> BuiltinRobot:
 
 
 def _linear_delta() -> BuiltinRobot:
-    from .linear_delta import LinearDeltaGeometry, linear_delta_named_parameters, linear_delta_urdf
+    from .linear_delta import (
+        GEOMETRY_KEYS,
+        LinearDeltaGeometry,
+        linear_delta_geometry_from,
+        linear_delta_named_parameters,
+        linear_delta_urdf,
+    )
 
     return BuiltinRobot(
         name="linear_delta",
         description="a linear delta printer: three carriages on vertical towers, parallelogram rods",
         urdf=lambda geometry: linear_delta_urdf(geometry or LinearDeltaGeometry()),
         parameters=linear_delta_named_parameters,
+        geometry_keys=GEOMETRY_KEYS,
+        geometry_from=linear_delta_geometry_from,
     )
 
 

@@ -8,7 +8,7 @@ identify, known values, priors and bounds, and one table per measurement file) i
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
@@ -28,7 +28,7 @@ from identification.project.problem import CalibrationProblem
 __all__ = ["CalibrationProject", "load_project"]
 
 _TOP_KEYS = {"robot", "parameters", "measurements", "fit"}
-_ROBOT_KEYS = {"model", "loops", "base_position_mm"}
+_ROBOT_KEYS = {"model", "loops", "base_position_mm", "geometry"}
 _PARAMETER_KEYS = {"identify", "known", "prior", "bounds"}
 _FIT_KEYS = {"max_evaluations"}
 #: Largest magnitude accepted for a length in the project file, in mm.
@@ -145,7 +145,7 @@ def _read_fit(reader: TomlReader, table: Any) -> int | None:
 
 
 def _read_robot(reader: TomlReader, table: Any, folder: Path) -> tuple[RobotModel, np.ndarray]:
-    from delta_pin.robots.registry import BUILTIN_ROBOTS
+    from delta_pin.robots.registry import BUILTIN_ROBOTS, builtin_robot
 
     reader.table(table, "robot", _ROBOT_KEYS)
     if "model" not in table:
@@ -153,11 +153,14 @@ def _read_robot(reader: TomlReader, table: Any, folder: Path) -> tuple[RobotMode
     model = reader.string(table["model"], "robot.model")
     base = reader.vector(table.get("base_position_mm", [0.0, 0.0, 0.0]), "robot.base_position_mm", 3) * 1e-3
     loops = table.get("loops")
+    geometry = None
+    if "geometry" in table:
+        geometry = _read_geometry(reader, table["geometry"], model, BUILTIN_ROBOTS, builtin_robot)
     try:
         if model in BUILTIN_ROBOTS:
             if loops is not None:
                 raise reader.error(f"a built-in robot ({model}) has its loops already", "robot.loops")
-            robot = load_robot(model)
+            robot = load_robot(model, geometry=geometry)
         else:
             urdf = folder / model
             if not urdf.is_file():
@@ -175,6 +178,25 @@ def _read_robot(reader: TomlReader, table: Any, folder: Path) -> tuple[RobotMode
     except DeltaPinError as err:
         raise SetupError(reader.path, f"robot.model: {err}", key="robot.model") from err
     return robot, base
+
+
+def _read_geometry(reader: TomlReader, table: Any, model: str, names: Sequence[str], builtin: Callable) -> Any:
+    """``[robot] geometry``: a built-in robot's own nominal dimensions, the keys it declares."""
+    takes = [name for name in names if builtin(name).geometry_from is not None]
+    if model not in takes:
+        raise reader.error(f"only for a built-in robot that takes one ({', '.join(takes)}), not {model!r}",
+                           "robot.geometry")
+    robot = builtin(model)
+    reader.table(table, "robot.geometry", robot.geometry_keys)
+    values = {
+        key: reader.numbers(value, f"robot.geometry.{key}") if isinstance(value, list)
+        else reader.number(value, f"robot.geometry.{key}", positive=key.endswith("_mm"))
+        for key, value in table.items()
+    }
+    try:
+        return robot.geometry_from(values)
+    except DeltaPinError as err:
+        raise reader.error(str(err), "robot.geometry") from err
 
 
 def _read_parameters(reader: TomlReader, table: Any, robot: RobotModel, own_keys: set[str]):
