@@ -179,6 +179,7 @@ def test_bad_input_one_line_status_2_nothing_written(campaign, tmp_path, capsys,
     folder = _copy(campaign, tmp_path)
     corrupt(folder)
     out = tmp_path / "out"
+    out.mkdir()     # a missing output folder is refused first, before the inputs are checked by the fit
     capsys.readouterr()
     assert main(_command(kind, folder, out)) == 2
     captured = capsys.readouterr()

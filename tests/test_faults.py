@@ -476,7 +476,6 @@ TRACEBACK_INPUTS = {
                       "identify", ("setup.toml", "cylinders[0].radius_mm")),
     "range 1e999": (lambda f: _edit(f / "setup.toml", "range_mm = [30.0, 50.0]", "range_mm = [0.0, 1e999]"),
                     "identify", ("setup.toml", "sensor.range_mm")),
-    "negative noise": (lambda f: None, "simulate --noise-mm -1", ("--noise-mm",)),
 }
 
 
@@ -495,8 +494,6 @@ def test_bounded_inputs_give_one_line_and_status_2(campaign, tmp_path, capsys, n
     out = tmp_path / "out"
     if kind.startswith("simulate"):
         args = _simulate_args(folder / "setup.toml", folder / "truth.json", out)
-        if kind.endswith("-1"):
-            args[args.index("--noise-mm") + 1] = "-1"
     elif kind == "fk":
         args = ["fk", "0", "0", "0", "--result", str(folder / "truth.json")]
     else:

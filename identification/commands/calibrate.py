@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from identification.outputs.atomic_output import OutputSet
     from identification.outputs.solution_outputs import RenderedOutput, SolutionOutput
     from identification.project.problem import CalibrationSolution
     from identification.project.project_file import CalibrationProject
@@ -36,6 +37,7 @@ def register(sub, outputs: Sequence[SolutionOutput] | None = None) -> None:
         outputs: The clients' outputs ``calibrate`` offers, their options added after its own;
             None: every registered one (:func:`~identification.outputs.solution_outputs.register_output`).
     """
+    from identification.commands.option_types import count, fraction, seed
     from identification.fit.least_squares import LOSSES
     from identification.outputs.solution_outputs import registered_outputs
 
@@ -54,17 +56,18 @@ def register(sub, outputs: Sequence[SolutionOutput] | None = None) -> None:
         help="identify the largest separable set instead of refusing; keys listed later are dropped first",
     )
     p.add_argument(
-        "--validate", type=float, metavar="FRACTION",
+        "--validate", type=fraction, metavar="FRACTION",
         help="hold this fraction of every file's rows out of the fit and report how well the "
         "nominal and the calibrated model predict them (default: no hold-out)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the held-out draw (default %(default)s)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the held-out draw (default %(default)s)")
     p.add_argument("--loss", choices=LOSSES, default="linear", help="robust loss on residuals in noise units (default %(default)s)")
     p.add_argument("--strict", action="store_true", help="any warning (misfit, bound, held-out check) exits with 3")
-    p.add_argument("--force", action="store_true", help="write --urdf even when the held-out check says the calibration predicts worse")
-    p.add_argument("--restarts", type=int, default=0, metavar="N",
+    p.add_argument("--force", action="store_true", help="write --urdf even when the held-out check says the calibration "
+                   "predicts worse (an output never replaces an input, even so)")
+    p.add_argument("--restarts", type=count(0), default=0, metavar="N",
                    help="local-minimum check: N more fits from starts drawn within the priors and bounds (default %(default)s)")
-    p.add_argument("--bootstrap", type=int, default=0, metavar="N",
+    p.add_argument("--bootstrap", type=count(0), default=0, metavar="N",
                    help="95 %% intervals from N refits on resampled rows, beside the linearised std (default %(default)s: none)")
     for output in outputs:
         for option in output.options:
@@ -147,12 +150,13 @@ def run(args: argparse.Namespace) -> int:
     from identification.errors import SolverError
 
     project = _read_and_check(args)
+    outputs = _claim_outputs(args, project)
     solution = _fit(args, project)
     _print_solution(solution)
     if args.strict and solution.warnings:
         raise SolverError(f"--strict: {len(solution.warnings)} warning(s), first: {solution.warnings[0]}")
     result = _result_json(args, project, solution)
-    written = _write_all(args, project, solution, result, _render_outputs(args, solution))
+    written = _write_all(args, project, solution, result, _render_outputs(args, solution), outputs)
     if written:
         print(f"wrote {', '.join(written)}")
     return 0 if not math.isnan(solution.fit.residual_rms) else 3
@@ -160,8 +164,10 @@ def run(args: argparse.Namespace) -> int:
 
 def _read_and_check(args: argparse.Namespace) -> CalibrationProject:
     """The project read and said in one line, every output's options checked: all before the fit."""
+    from identification.commands.command_files import project_inputs
     from identification.project.project_file import load_project
 
+    args.inputs = project_inputs(args.project)
     project = load_project(args.project)
     print(
         f"{project.path}: {project.robot.name} ({len(project.robot.actuated_joints)} actuated joints, "
@@ -171,6 +177,19 @@ def _read_and_check(args: argparse.Namespace) -> CalibrationProject:
     for output in args.outputs:
         output.check(args, project)
     return project
+
+
+def _claim_outputs(args: argparse.Namespace, project: CalibrationProject) -> OutputSet:
+    """Every output checked against the project's files and the other outputs, before the fit."""
+    from identification.commands.command_files import claim_outputs
+
+    files = [("--json", args.json), ("--urdf", args.urdf), ("--report", args.report)]
+    for output in args.outputs:
+        flags = [option.flag for option in output.options if option.names_file]
+        for target in output.targets(args):
+            flag = next((f for f in flags if getattr(args, f[2:].replace("-", "_"), None) == target), output.name)
+            files.append((flag, target))
+    return claim_outputs(args.inputs, files)
 
 
 def _fit(args: argparse.Namespace, project: CalibrationProject) -> CalibrationSolution:
@@ -242,14 +261,13 @@ def _render_outputs(args: argparse.Namespace, solution: CalibrationSolution) -> 
 
 def _write_all(
     args: argparse.Namespace, project: CalibrationProject, solution: CalibrationSolution, result: dict,
-    rendered: Sequence[RenderedOutput],
+    rendered: Sequence[RenderedOutput], outputs: OutputSet,
 ) -> list[str]:
     """Write ``--json``, ``--urdf``, the outputs' files and ``--report``, all or none; their names."""
     from delta_pin.calibrated_urdf import calibrated_urdf
-    from identification.outputs.atomic_output import OutputSet
     from identification.outputs.text_files import render_json
 
-    with OutputSet() as out:
+    with outputs as out:
         if args.json:
             out.add_text(args.json, render_json(result, args.json))
         if args.urdf:
@@ -325,8 +343,10 @@ def run_resolve(args: argparse.Namespace) -> int:
     register(parser.add_subparsers(dest="command"), args.outputs)
     again = parser.parse_args(["calibrate", *keep, "--quiet"] if args.quiet else ["calibrate", *keep])
     print(f"solving again: delta-calib calibrate {shlex.join(keep)}")
+    from identification.commands.command_files import project_inputs
     from identification.project.project_file import load_project
 
+    project_inputs(again.project)  # the project's files checked as every input is, before they are read
     project = load_project(again.project)
     solution = project.problem().solve(
         drop_unobservable=again.drop_unobservable, loss=again.loss, restarts=again.restarts, seed=again.seed,

@@ -158,15 +158,6 @@ def _report_page(result, setup, plane, edges, **options) -> str:
     return render_report(delta_report_data(result, setup, plane, edges, **options))
 
 
-def _write_report(path: str, result, setup, plane, edges, **options) -> None:
-    from identification.outputs.text_files import write_text_atomic
-
-    text = _report_page(result, setup, plane, edges, **options)
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(path, text)
-    print(f"wrote {path}")
-
-
 def _workspace_targets(setup) -> np.ndarray:
     x0, y0, _ = setup.base_position
     grid = setup.grid
@@ -248,15 +239,41 @@ def _add_campaign(out, folder: Path, files: dict[str, str], force: bool) -> None
         out.add_folder(folder, files, keep_others=True, drop=CAMPAIGN_FILES)
 
 
+def _claim_campaign(outputs, folder: Path, force: bool, also: Sequence[str] = ()) -> None:
+    """Before any work: ``--out`` refused over another campaign unless ``force``, and checked
+    against the command's inputs and other outputs (``also``: more names it writes)."""
+    _add_campaign(None, folder, {}, force)
+    outputs.claim_folder("--out", folder, replaces=(*CAMPAIGN_FILES, *also), force=force)
+
+
+def _setup_inputs(path: str, setup) -> list[tuple[str, str]]:
+    """The files a campaign's set-up reads: the file itself and its robot's URDF (checked as inputs are)."""
+    from identification.outputs.text_files import check_input_file
+
+    inputs = [(path, "the campaign's setup")]
+    if Path(setup.robot).is_absolute():
+        check_input_file(setup.robot)
+        inputs.append((setup.robot, "the robot's URDF"))
+    return inputs
+
+
 def _cmd_demo(args) -> int:
     from identification.delta4.procedure import calibrate, calibration_kinematics, campaign_planner, positioning_error
     from identification.delta4.setup import paper_setup
-    from identification.outputs.atomic_output import OutputSet
+    from identification.outputs.atomic_output import OutputError, OutputSet
     from identification.outputs.text_files import render_json
 
     setup = _with_stated_noise(paper_setup(), DEMO_NOISE["noise_mm"], DEMO_NOISE["edge_noise_deg"])
-    if args.out is not None and not args.force:
-        _add_campaign(None, Path(args.out), {}, False)
+    outputs = OutputSet()
+    # a report beside the campaign's files goes into the folder, written with them
+    report_inside = (args.out is not None and args.report is not None
+                     and Path(args.report).resolve().parent == Path(args.out).resolve())
+    if report_inside and Path(args.report).name in CAMPAIGN_FILES:
+        raise OutputError(args.report, f"is the campaign's {Path(args.report).name}, which --out writes", "--report")
+    if args.out is not None:
+        _claim_campaign(outputs, Path(args.out), args.force, (Path(args.report).name,) if report_inside else ())
+    if args.report is not None and not report_inside:
+        outputs.claim_file("--report", args.report)
     truth = dict(DEMO_TRUTH)
     print("delta-calib demo: the paper's set-up (plane at -650 mm, 10 x 10 knots on 200 x 200 mm at "
           "theta4 and theta4 + 180 deg, 30 readings each; 8 cylinders on a 200 mm circle)")
@@ -286,12 +303,12 @@ def _cmd_demo(args) -> int:
     if args.report:
         report = _report_page(result, setup, plane, edges, truth_mm_deg=truth,
                               noise_mm=DEMO_NOISE["noise_mm"], edge_noise_deg=DEMO_NOISE["edge_noise_deg"])
-    with OutputSet() as out:        # the report and the campaign folder together, or neither
+    with outputs as out:        # the report and the campaign folder together, or neither
         if args.out is not None:
             folder = Path(args.out)
             files = _campaign_files(setup, truth, plane, edges)
             files["result.json"] = render_json({**result.to_json(), "positioning_error": figures}, "result.json")
-            if report is not None and Path(args.report).resolve().parent == folder.resolve():
+            if report is not None and report_inside:
                 files[Path(args.report).name], report = report, None
             _add_campaign(out, folder, files, args.force)
         if report is not None:
@@ -304,20 +321,18 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
+    from identification.commands.command_files import claim_outputs
     from identification.delta4.setup import load_setup
-    from identification.outputs.atomic_output import OutputSet
     from identification.outputs.text_files import read_parameters_json
 
-    for flag, value in (("--noise-mm", args.noise_mm), ("--edge-noise-deg", args.edge_noise_deg)):
-        if not (math.isfinite(value) and value >= 0.0):
-            raise UsageError(f"{flag} {value:g}: a noise amplitude must be finite and >= 0")
     setup = load_setup(args.setup)
     truth = read_parameters_json(args.truth, _all_keys())
     out = Path(args.out)
-    _add_campaign(None, out, {}, args.force)
+    outputs = claim_outputs([*_setup_inputs(args.setup, setup), (args.truth, "the truth")], [])
+    _claim_campaign(outputs, out, args.force)
     setup = _with_stated_noise(setup, args.noise_mm, args.edge_noise_deg, args.noise_kind)
     _, _, plane, edges = _simulate(setup, truth, None, args.seed, args.noise_mm, args.edge_noise_deg, args.noise_kind)
-    with OutputSet() as outputs:
+    with outputs:
         _add_campaign(outputs, out, _campaign_files(setup, truth, plane, edges), args.force)
     print(f"wrote {out / 'setup.toml'}, {out / 'truth.json'}"
           + (f", {out / 'plane.csv'} ({len(plane)} readings)" if plane is not None else "")
@@ -328,17 +343,20 @@ def _cmd_simulate(args) -> int:
 
 def _cmd_identify(args) -> int:
     from delta_pin.calibrated_urdf import calibrated_urdf
+    from identification.commands.command_files import claim_outputs
     from identification.delta4.files import read_edges_csv, read_plane_csv
     from identification.delta4.procedure import calibrate, calibration_kinematics, campaign_robot
     from identification.delta4.setup import load_setup
-    from identification.outputs.atomic_output import OutputSet
     from identification.outputs.text_files import render_json
 
     if args.plane is None and args.edges is None:
         raise UsageError("identify needs --plane, --edges or both")
     setup = load_setup(args.setup)
+    inputs = _setup_inputs(args.setup, setup)
+    inputs += [(path, what) for path, what in ((args.plane, "the plane readings"), (args.edges, "the edge crossings")) if path]
     plane = read_plane_csv(args.plane, tuple(setup.sensor_range)) if args.plane else None
     edges = read_edges_csv(args.edges, len(setup.cylinders)) if args.edges else None
+    outputs = claim_outputs(inputs, [("--json", args.json), ("--urdf", args.urdf), ("--report", args.report)])
     if args.average_edges and edges is not None:
         import dataclasses
 
@@ -400,7 +418,7 @@ def _cmd_identify(args) -> int:
         for line in _assumptions(args, result):
             print(line)
         _check_strict(args, result)
-        with OutputSet() as out:
+        with outputs as out:
             if args.json:
                 out.add_text(args.json, render_json(result.to_json(), args.json))
             if args.urdf:
@@ -458,8 +476,6 @@ _MAX_TARGET_MM = 1e5
 def _cmd_fk(args) -> int:
     setup, _, kinematics = _result_kinematics(args.result)
     readings = np.radians([args.t1, args.t2, args.t3, args.theta4])
-    if not np.all(np.isfinite(readings)):
-        raise UsageError("joint angles must be finite numbers")
     if np.any(np.abs(np.degrees(readings)) > _MAX_JOINT_DEG):
         raise UsageError(f"joint angles must lie within +-{_MAX_JOINT_DEG:g} deg")
     from delta_pin.errors import DeltaPinError
@@ -480,8 +496,6 @@ def _cmd_ik(args) -> int:
     from identification.delta4.procedure import compensated_commands
 
     target = np.array([args.x, args.y, args.z]) * 1e-3
-    if not np.all(np.isfinite(target)):
-        raise UsageError("the target must be finite numbers")
     if np.any(np.abs(target) > _MAX_TARGET_MM * 1e-3) or abs(args.theta4) > _MAX_JOINT_DEG:
         raise UsageError(f"the target must lie within +-{_MAX_TARGET_MM:g} mm (theta4 +-{_MAX_JOINT_DEG:g} deg)")
     from delta_pin.errors import UnreachablePoseError
@@ -509,21 +523,19 @@ def _cmd_plan(args) -> int:
         return plan_project(args)
     if not args.setup:
         raise UsageError("plan needs --setup (a Delta campaign) or --project (a calibration.toml)")
+    from identification.commands.command_files import claim_outputs
     from identification.delta4.planner import DEFAULT_PRIOR_BOX_MM_DEG, format_plan_comparison, propose_plan
     from identification.delta4.setup import load_setup
 
-    if not (math.isfinite(args.prior_scale) and args.prior_scale >= 0.0):
-        raise UsageError(f"--prior-scale {args.prior_scale:g} must be finite and >= 0")
-    if not (math.isfinite(args.half_extent_mm) and 0.0 < args.half_extent_mm <= 1000.0):
-        raise UsageError(f"--half-extent-mm {args.half_extent_mm:g} must be in (0, 1000]")
     setup = load_setup(args.setup)
+    outputs = claim_outputs(_setup_inputs(args.setup, setup), [])
+    if args.out:
+        _claim_campaign(outputs, Path(args.out), args.force)
     box = {k: v * args.prior_scale for k, v in DEFAULT_PRIOR_BOX_MM_DEG.items()}
     readings_budget = None
     if args.time_budget is not None:
         from identification.delta4.duration import largest_grid_within
 
-        if not (math.isfinite(args.time_budget) and args.time_budget > 0.0):
-            raise UsageError(f"--time-budget {args.time_budget:g} must be a positive number of minutes")
         if setup.grid is None:
             raise UsageError(f"{args.setup}: --time-budget needs a [grid] (its samples and theta4 set the pace)")
         side = largest_grid_within(args.time_budget * 60.0, setup.grid)
@@ -549,13 +561,11 @@ def _cmd_plan(args) -> int:
               f"{plane_stage_duration(setup.grid).total / 60.0:.1f} min")
     if args.out:
         from identification.delta4.setup import render_setup
-        from identification.outputs.atomic_output import OutputSet
 
         path = Path(args.out) / "setup.toml"
         text = render_setup(plan.to_setup(), path)
-        with OutputSet() as out:
-            out.add_text(path, text)
-            path.parent.mkdir(parents=True, exist_ok=True)
+        with outputs as out:        # a new campaign: the old one's readings and results go with it
+            _add_campaign(out, Path(args.out), {"setup.toml": text}, args.force)
         print(f"wrote {path} (the chosen knots in [grid] knots_mm; simulate, view and identify read it)")
     return 0
 
@@ -596,8 +606,15 @@ class _PhaseBar:
 
 
 def _cmd_view(args) -> int:
+    from identification.commands.command_files import claim_outputs
+    from identification.delta4.setup import load_setup
     from identification.delta4.view import view_campaign
 
+    if args.html:
+        inputs = _setup_inputs(args.setup, load_setup(args.setup))
+        inputs += [(path, what) for path, what in ((args.plane, "the plane readings"), (args.edges, "the edge crossings"),
+                                                   (args.result, "the result")) if path]
+        claim_outputs(inputs, [("--html", args.html)])
     location, viewer = view_campaign(args.setup, args.plane, args.edges, args.result, args.html, host=args.host)
     if viewer is None:
         print(f"wrote {location}")
@@ -605,6 +622,15 @@ def _cmd_view(args) -> int:
     print(f"viewer: {location}", flush=True)
     _wait(viewer)
     return 0
+
+
+#: The files each study writes into its ``--out`` folder (identification/delta4/studies/runner.py).
+_STUDY_FILES = {
+    "sensor-location": ("sensor-location.csv", "sensor-location.png", "summary.txt"),
+    "grid-size": ("grid-size.csv", "grid-size.png"),
+    "noise": ("noise.csv", "noise.png"),
+    "tables": ("tables.csv", "tables.png", "tables.txt"),
+}
 
 
 def _cmd_study(args) -> int:
@@ -619,9 +645,12 @@ def _cmd_study(args) -> int:
         raise UsageError("--dask starts a local cluster and --scheduler names one: give one of them")
     if args.scheduler and args.workers is not None:
         raise UsageError("--workers sets the local pool or --dask cluster; a --scheduler cluster has its own workers")
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers {args.workers}: at least 1")
     setup = load_setup(args.setup) if args.setup else paper_setup()
+    folder = Path(args.out)
+    if args.setup and folder.is_dir():
+        from identification.commands.command_files import claim_outputs
+
+        claim_outputs(_setup_inputs(args.setup, setup), [("--out", folder / name) for name in _STUDY_FILES[args.name]])
     state = {"bar": None}
 
     def progress(done: int, total: int) -> None:
@@ -637,7 +666,6 @@ def _cmd_study(args) -> int:
         state["bar"].n = done
         state["bar"].refresh()
 
-    folder = Path(args.out)
     before = {p: p.stat().st_mtime_ns for p in folder.iterdir()} if folder.is_dir() else {}
     try:
         with contextlib.ExitStack() as stack:
@@ -684,9 +712,11 @@ def _study_summary(csv_path: Path, written: Sequence[Path], lines: int = 12) -> 
 
 def register(sub) -> None:
     """Add the Delta 4 campaign's commands to the ``delta-calib`` parser's sub-commands."""
+    from identification.commands.option_types import count, finite, fraction, seed
+
     p = sub.add_parser("demo", help="simulate the paper's set-up with known errors, identify, print true vs identified")
     p.add_argument("--out", help="folder for the campaign files and result.json (default: write nothing)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the simulated noise (default %(default)s)")
+    p.add_argument("--seed", type=seed, default=1, help="seed of the simulated noise (default %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--report", metavar="HTML", help="write a self-contained calibration report page here (default: not written)")
     p.add_argument("--force", action="store_true", help="replace a campaign already in --out, whole")
@@ -696,10 +726,10 @@ def register(sub) -> None:
     p.add_argument("--setup", required=True, help="the campaign's setup.toml (docs/file_formats.md)")
     p.add_argument("--truth", required=True, help="truth.json: the true errors, mm and deg (missing keys are 0)")
     p.add_argument("--out", required=True, help="folder for setup.toml, truth.json, plane.csv, edges.csv")
-    p.add_argument("--seed", type=int, default=1, help="seed of the noise (default %(default)s)")
-    p.add_argument("--noise-mm", type=float, default=DEMO_NOISE["noise_mm"],
+    p.add_argument("--seed", type=seed, default=1, help="seed of the noise (default %(default)s)")
+    p.add_argument("--noise-mm", type=finite(at_least=0.0), default=DEMO_NOISE["noise_mm"],
                    help="distance noise, mm: half-width of the uniform law, the paper's (default %(default)s; 0: clean)")
-    p.add_argument("--edge-noise-deg", type=float, default=DEMO_NOISE["edge_noise_deg"],
+    p.add_argument("--edge-noise-deg", type=finite(at_least=0.0), default=DEMO_NOISE["edge_noise_deg"],
                    help="noise on each joint at an edge detection, deg: half-width (default %(default)s; 0: clean)")
     p.add_argument("--noise-kind", choices=("uniform", "gaussian"), default="uniform",
                    help="law of the noise; gaussian: the amplitude is the standard deviation (default %(default)s)")
@@ -724,25 +754,25 @@ def register(sub) -> None:
                    help="fit the mean of each theta4 / theta4 + 180 deg pair of edge detections (the paper's section 5) "
                    "instead of every detection")
     p.add_argument("--joint", action="store_true", help="also identify all nine on both data sets")
-    p.add_argument("--validate", type=float, metavar="FRACTION",
+    p.add_argument("--validate", type=fraction, metavar="FRACTION",
                    help="hold this fraction of the knots and edges out of the fit and report how well the nominal "
                    "and the identified model predict them (default: no hold-out)")
-    p.add_argument("--seed", type=int, default=0, help="with --validate: seed of the held-out draw (default %(default)s)")
+    p.add_argument("--seed", type=seed, default=0, help="with --validate: seed of the held-out draw (default %(default)s)")
     p.add_argument("--force", action="store_true", help="write --urdf even when the held-out check says the model predicts worse")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_identify)
 
     p = sub.add_parser("fk", help="plate centre and sensor origin for joint angles (deg)")
     for i, name in enumerate(("t1", "t2", "t3"), start=1):
-        p.add_argument(name, type=float, help=f"recorded angle of motor {i}, deg")
-    p.add_argument("--theta4", type=float, default=0.0, help="4th axis angle, deg (default %(default)s)")
+        p.add_argument(name, type=finite(), help=f"recorded angle of motor {i}, deg")
+    p.add_argument("--theta4", type=finite(), default=0.0, help="4th axis angle, deg (default %(default)s)")
     p.add_argument("--result", help="result.json: use its identified parameters (default: the nominal robot)")
     p.set_defaults(run=_cmd_fk)
 
     p = sub.add_parser("ik", help="joint angles (deg) for a plate centre (mm)")
     for name in ("x", "y", "z"):
-        p.add_argument(name, type=float, help=f"plate centre {name}, mm (base frame; world with --result)")
-    p.add_argument("--theta4", type=float, default=0.0, help="4th axis angle, deg (default %(default)s)")
+        p.add_argument(name, type=finite(), help=f"plate centre {name}, mm (base frame; world with --result)")
+    p.add_argument("--theta4", type=finite(), default=0.0, help="4th axis angle, deg (default %(default)s)")
     p.add_argument("--result", help="result.json: compensated commands under its parameters (default: nominal)")
     p.set_defaults(run=_cmd_ik)
 
@@ -750,19 +780,21 @@ def register(sub) -> None:
     p.add_argument("--setup", help="the Delta campaign's setup.toml; its [grid] is the reference plan (default: none, give --project)")
     p.add_argument("--project", help="instead of --setup: a calibration.toml of any robot; plans its first measurement file's poses "
                    "(default: none)")
-    p.add_argument("--poses", type=int, help="with --project: poses to choose (default: as many as the file has)")
-    p.add_argument("--candidates", type=int, default=400, help="with --project: reachable candidates to draw (default %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="with --project: seed of the candidates (default %(default)s)")
+    p.add_argument("--poses", type=count(1), help="with --project: poses to choose (default: as many as the file has)")
+    p.add_argument("--candidates", type=count(0), default=400,
+                   help="with --project: reachable candidates to draw (default %(default)s)")
+    p.add_argument("--seed", type=seed, default=0, help="with --project: seed of the candidates (default %(default)s)")
     p.add_argument("--out", help="folder to write the planned setup.toml into ([grid] knots_mm), or with --project the "
                    "planned readings' CSV file (default: print only)")
     p.add_argument("--criterion", choices=("D", "A"), default="D",
                    help="D: log det of the covariance, A: its trace (default %(default)s)")
-    p.add_argument("--prior-scale", type=float, default=1.0,
+    p.add_argument("--prior-scale", type=finite(at_least=0.0), default=1.0,
                    help="scale of the prior error box every reading must tolerate, 0: nominal only (default %(default)s)")
-    p.add_argument("--time-budget", type=float, metavar="MINUTES",
+    p.add_argument("--time-budget", type=finite(above=0.0), metavar="MINUTES",
                    help="stage 1 may take at most this long: as many knots as fit at the grid's pace (default: the grid's readings)")
-    p.add_argument("--half-extent-mm", type=float, default=200.0,
+    p.add_argument("--half-extent-mm", type=finite(above=0.0, at_most=1000.0), default=200.0,
                    help="half-side of the square of candidate knots around the base axis, mm (default %(default)s)")
+    p.add_argument("--force", action="store_true", help="replace a campaign already in --out, whole")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_plan)
 
@@ -781,9 +813,9 @@ def register(sub) -> None:
     p.add_argument("--project", help="with noise: a calibration.toml of any robot, simulated on its own poses with its stated noise "
                    "(default: none, the Delta campaign)")
     p.add_argument("--out", required=True, help="folder for the study's CSV, PNG and text files")
-    p.add_argument("--trials", type=int, default=50, help="Monte Carlo trials per point (default %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="base seed (default %(default)s)")
-    p.add_argument("--workers", type=int, help="worker processes, of the local pool or with --dask (default: one per CPU)")
+    p.add_argument("--trials", type=count(2), default=50, help="Monte Carlo trials per point (default %(default)s)")
+    p.add_argument("--seed", type=seed, default=0, help="base seed (default %(default)s)")
+    p.add_argument("--workers", type=count(1), help="worker processes, of the local pool or with --dask (default: one per CPU)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run the trials on the dask.distributed scheduler at this address (needs the "
                         "distributed extra; default: a local process pool)")

@@ -9,8 +9,10 @@ them before the fit and writes its file with its own.
 from __future__ import annotations
 
 import argparse
+import math
 from typing import TYPE_CHECKING
 
+from identification.commands.option_types import finite
 from identification.errors import SetupError
 from identification.linear_delta.firmware_export import NominalDelta, export_firmware
 from identification.outputs.solution_outputs import OutputOption, RenderedOutput, SolutionOutput, register_output
@@ -29,6 +31,9 @@ def _targets(args: argparse.Namespace) -> tuple[str, ...]:
 def _check(args: argparse.Namespace, project: CalibrationProject) -> None:
     if args.export and (args.homed_height_mm is None or not args.export_out):
         raise SetupError(project.path, "--export needs --homed-height-mm and --export-out")
+    if args.export and not (math.isfinite(args.homed_height_mm) and args.homed_height_mm > 0.0):
+        # argparse's type checks the command line; a namespace built in code comes here unchecked
+        raise SetupError(project.path, f"--homed-height-mm {args.homed_height_mm}: a height in mm, finite and > 0")
 
 
 def _render(args: argparse.Namespace, solution: CalibrationSolution) -> RenderedOutput:
@@ -47,7 +52,7 @@ FIRMWARE_EXPORT = SolutionOutput(
                      help="write the linear delta's factors in this firmware's terms (with --export-out; default: none)"),
         OutputOption("--export-out", metavar="FILE", names_file=True,
                      help="where --export writes (G-code or printer.cfg lines; default: nowhere)"),
-        OutputOption("--homed-height-mm", type=float,
+        OutputOption("--homed-height-mm", type=finite(above=0.0),
                      help="with --export: the firmware's homed height H the probes were recorded under, mm "
                      "(default: none, required)"),
     ),

@@ -8,6 +8,21 @@ content`` maps) in an :class:`OutputSet`, and commits it only once everything ha
         out.add_bytes("plot.png", png)
         out.add_folder("campaign", {"calibration.toml": project_text, "tracker.csv": tracker_text})
 
+Before any work, a command declares the files it reads (:meth:`OutputSet.add_input`) and claims
+its outputs by option (:meth:`OutputSet.claim_file`, :meth:`OutputSet.claim_folder`): an output
+that would replace an input (after symbolic links, or the same file under another name), that
+another output also names, or that lies on a folder, a device node, a FIFO or a socket is refused
+then, in one line naming the option and the file, with nothing written and nothing computed::
+
+    out = OutputSet()
+    out.add_input("tracker.toml", "the project file")
+    out.claim_file("--json", args.json)       # raises OutputError: --json tracker.toml: ...
+    ...                                       # the fit
+    with out:
+        out.add_text(args.json, text)
+
+An output named through a symbolic link is written to the link's target; the link stays a link.
+
 The commit writes every file to a temporary file in its destination folder (a folder to a
 temporary sibling folder), then renames them all onto their targets; an existing folder is
 swapped in one ``renameat2(RENAME_EXCHANGE)`` where Linux offers it. While it runs, SIGINT,
@@ -32,6 +47,7 @@ import os
 import re
 import shutil
 import signal
+import stat
 import tempfile
 from collections.abc import Collection, Iterator, Mapping
 from dataclasses import dataclass
@@ -46,6 +62,7 @@ __all__ = [
     "OutputSet",
     "TEMPORARY_SUFFIX",
     "Terminated",
+    "made_folder",
     "remove_stale_temporaries",
     "signals_raise",
 ]
@@ -68,12 +85,15 @@ class OutputError(IdentificationError):
     Attributes:
         path: The output at fault.
         reason: Why (``No space left on device``).
+        option: The command-line option that named it (``--json``), or None.
     """
 
-    def __init__(self, path: str | PathLike[str], reason: str) -> None:
+    def __init__(self, path: str | PathLike[str], reason: str, option: str | None = None) -> None:
         self.path = str(path)
         self.reason = reason
-        super().__init__(f"cannot write {self.path}: {reason}")
+        self.option = option
+        where = f"{option} {self.path}" if option else f"cannot write {self.path}"
+        super().__init__(f"{where}: {reason}")
 
 
 class Terminated(BaseException):
@@ -157,6 +177,26 @@ def remove_stale_temporaries(folder: str | PathLike[str]) -> list[Path]:
     return removed
 
 
+@contextlib.contextmanager
+def made_folder(path: str | PathLike[str]) -> Iterator[Path]:
+    """Make a folder and its missing parents for the block; remove those it made if the block fails.
+
+    For a command that writes files into a folder of its own (a study): a commit that fails on
+    a full disk leaves no empty folder behind. Only folders this call created, and only empty
+    ones, are removed.
+    """
+    folder = Path(os.path.abspath(path))
+    missing = [p for p in (folder, *folder.parents) if not p.exists()]
+    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        yield folder
+    except BaseException:
+        for made in missing:        # deepest first
+            with contextlib.suppress(OSError):
+                os.rmdir(made)
+        raise
+
+
 def _write_all(fd: int, data: bytes) -> None:
     """Write every byte of ``data`` to ``fd`` (the one place where outputs touch the disk)."""
     view = memoryview(data)
@@ -213,19 +253,56 @@ class _Folder:
     drop: frozenset[str] = frozenset()
 
 
+@dataclass(frozen=True)
+class _Input:
+    """A file the command reads: as given, what it is (for messages), where it really is."""
+
+    path: str
+    what: str
+    real: Path
+    identity: tuple[int, int] | None     # (device, inode) when it exists: the same file under another name
+
+
+def _identity(path: Path) -> tuple[int, int] | None:
+    try:
+        info = os.stat(path)
+    except OSError:
+        return None
+    return info.st_dev, info.st_ino
+
+
+def _kind(mode: int) -> str | None:
+    """What a file that is not a regular file is, in words; None for a regular file."""
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return None if stat.S_ISREG(mode) else "not a regular file"
+
+
+def _resolve(path: str | PathLike[str]) -> Path:
+    """The absolute path a write to ``path`` lands on: symbolic links followed (a dangling one: its target)."""
+    return Path(os.path.realpath(path))
+
+
 class OutputSet:
     """The outputs of one command, written all together by :meth:`commit`, or not at all.
 
     Args:
         hold_signals: Hold SIGINT, SIGTERM and SIGHUP back during the commit (main thread only).
 
-    As a context manager it commits on a clean exit and discards on an exception.
+    As a context manager it commits on a clean exit and discards on an exception. The inputs
+    declared by :meth:`add_input` and the claims of :meth:`claim_file` and :meth:`claim_folder`
+    are checked before any work; every ``add_*`` checks its target again.
     """
 
     def __init__(self, *, hold_signals: bool = True) -> None:
         self._files: dict[Path, bytes] = {}
         self._folders: dict[Path, _Folder] = {}
         self._hold_signals = hold_signals
+        self._inputs: list[_Input] = []
+        self._claimed_files: dict[Path, str] = {}      # target -> the option that named it
+        self._claimed_folders: dict[Path, str] = {}
         self.committed = False
 
     def __enter__(self) -> OutputSet:
@@ -247,20 +324,132 @@ class OutputSet:
 
     @property
     def paths(self) -> tuple[Path, ...]:
-        """The targets collected so far, files then folders, absolute."""
+        """The targets collected so far, files then folders, absolute (symbolic links followed)."""
         return (*self._files, *self._folders)
 
-    def _target(self, path: str | PathLike[str]) -> Path:
-        target = Path(os.path.abspath(path))
+    # ---- before any work: the inputs, and the outputs claimed by option ----------------------
+
+    def add_input(self, path: str | PathLike[str], what: str = "an input of this command") -> None:
+        """Declare a file the command reads: no output of this set may replace it.
+
+        Args:
+            path: The file, as the user named it.
+            what: What it is, for the message (``the project file``, ``measurement tracker's data``).
+        """
+        real = _resolve(path)
+        self._inputs.append(_Input(str(path), what, real, _identity(real)))
+
+    def _input_at(self, target: Path) -> _Input | None:
+        identity = _identity(target)
+        for item in self._inputs:
+            if item.real == target or (identity is not None and item.identity == identity):
+                return item
+        return None
+
+    def _check_file(self, target: Path, option: str | None, given: str | PathLike[str], *, need_folder: bool) -> None:
+        """Refuse a file target that is an input, a folder or a special file (or in a missing folder)."""
+        item = self._input_at(target)
+        if item is not None:
+            named = "" if item.path == str(given) else f": {item.path}"
+            raise OutputError(given, f"is an input of this command ({item.what}{named}); an output never replaces "
+                              "an input", option)
+        try:
+            info = os.stat(target)
+        except FileNotFoundError:
+            info = None
+        except OSError as err:
+            raise OutputError(given, f"cannot be resolved: {err.strerror}", option) from err
+        if info is not None:
+            kind = _kind(info.st_mode)
+            if kind is not None:
+                raise OutputError(given, f"is {kind}; outputs are written to regular files only", option)
+        if need_folder and not target.parent.is_dir():
+            raise OutputError(given, f"the folder {target.parent} does not exist", option)
+
+    def _check_overlap(self, target: Path, option: str, given: str | PathLike[str], *, folder: bool) -> None:
+        for claimed, other in (*self._claimed_files.items(), *self._claimed_folders.items()):
+            if claimed == target:
+                raise OutputError(given, f"is also the output of {other}; every output needs its own file", option)
+        for claimed, other in self._claimed_folders.items():
+            if claimed in target.parents:
+                raise OutputError(given, f"lies inside {claimed}, the folder {other} writes whole", option)
+        if folder:
+            for claimed, other in self._claimed_files.items():
+                if target in claimed.parents:
+                    raise OutputError(given, f"holds {claimed}, the output of {other}; a folder is written whole",
+                                      option)
+
+    def claim_file(self, option: str, path: str | PathLike[str]) -> Path:
+        """Check, before any work, that ``path`` can take the output file of ``option``.
+
+        Refused: an input of the command (after symbolic links, or the same file under another
+        name), a file another output claimed or one inside a claimed folder, an existing folder,
+        device node, FIFO or socket, a file in a folder that does not exist.
+
+        Returns:
+            The file that will be written: a symbolic link's target.
+
+        Raises:
+            OutputError: Naming the option and the file, and why.
+        """
+        target = _resolve(path)
+        self._check_overlap(target, option, path, folder=False)
+        self._check_file(target, option, path, need_folder=True)
+        self._claimed_files[target] = option
+        return target
+
+    def claim_folder(
+        self, option: str, path: str | PathLike[str], *, replaces: Collection[str] = (), force: bool = False,
+    ) -> Path:
+        """Check, before any work, that ``path`` can take the folder ``option`` writes whole.
+
+        Args:
+            option: The option that names it (``--out``).
+            path: The folder; it may be missing (its parent must exist).
+            replaces: The names of its files the new folder writes or drops.
+            force: Whether the command was told to replace them (``--force``): without it, an
+                input of the command among them is refused.
+
+        Returns:
+            The folder that will be written: a symbolic link's target.
+
+        Raises:
+            OutputError: A file, device or FIFO in its place, a missing parent folder, an
+                overlap with another output, or an input it would replace without ``force``.
+        """
+        target = _resolve(path)
+        self._check_overlap(target, option, path, folder=True)
+        if target.exists() and not target.is_dir():
+            kind = _kind(os.stat(target).st_mode) or "a file"
+            raise OutputError(path, f"is {kind}, not a folder", option)
+        if not target.parent.is_dir():
+            raise OutputError(path, f"the folder {target.parent} does not exist", option)
+        names = set(replaces)
+        for item in self._inputs:
+            if item.real.parent == target and item.real.name in names and not force:
+                raise OutputError(path, f"holds {item.path} ({item.what}), which the new folder replaces; "
+                                  "give --force to replace it", option)
+        self._claimed_folders[target] = option
+        return target
+
+    # ---- after the work: the contents ---------------------------------------------------------
+
+    def _target(self, path: str | PathLike[str], folder: bool = False) -> Path:
+        target = _resolve(path)
+        option = (self._claimed_folders if folder else self._claimed_files).get(target)
         if target in self._files or target in self._folders:
-            raise OutputError(target, "named twice among the outputs of one command")
-        for folder in self._folders:
-            if folder in target.parents or target in folder.parents:
-                raise OutputError(target, f"overlaps the output folder {folder}")
+            raise OutputError(target, "named twice among the outputs of one command", option)
+        for other in self._folders:
+            if other in target.parents or target in other.parents:
+                raise OutputError(target, f"overlaps the output folder {other}", option)
+        if not folder:
+            self._check_file(target, option, target, need_folder=False)
+        elif self._input_at(target) is not None:
+            raise OutputError(target, "is an input of its command, not a folder", option)
         return target
 
     def add_bytes(self, path: str | PathLike[str], data: bytes) -> None:
-        """Collect a file's whole content."""
+        """Collect a file's whole content (a symbolic link: its target's)."""
         self._files[self._target(path)] = bytes(data)
 
     def add_text(self, path: str | PathLike[str], text: str) -> None:
@@ -286,7 +475,7 @@ class OutputSet:
                 files that the new one does not have).
         """
         # a symbolic link to a folder: swap the folder it names, keep the link
-        target = self._target(os.path.realpath(path))
+        target = self._target(path, folder=True)
         for other in self._files:
             if target in other.parents:
                 raise OutputError(other, f"lies inside the output folder {target}")
@@ -298,7 +487,7 @@ class OutputSet:
         self._folders[target] = _Folder(content, keep_others, frozenset(drop))
 
     def discard(self) -> None:
-        """Forget everything collected; nothing is written."""
+        """Forget every content collected; nothing is written (the inputs and claims stay)."""
         self._files.clear()
         self._folders.clear()
 
@@ -326,6 +515,8 @@ class OutputSet:
                 current = target
                 if target.is_dir():
                     raise IsADirectoryError(errno.EISDIR, "is a folder", str(target))
+                if target.exists() and not target.is_file():
+                    raise OSError(errno.EINVAL, "is not a regular file", str(target))
                 staged.append((_write_file(target.parent, _temporary_name(target), data,
                                            _new_mode(target, 0o666)), target))
             for target, folder in self._folders.items():

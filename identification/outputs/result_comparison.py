@@ -5,6 +5,11 @@ result's ``parameters`` gets both values, the difference ``B - A`` in the key's 
 difference over ``sqrt(std_A^2 + std_B^2)``; beyond :data:`THRESHOLD_STD` the two runs disagree
 by more than their stated uncertainties allow. A key missing from ``parameters`` reads
 as 0 (held at nominal), with no uncertainty of its own.
+
+Only results of one robot compare. A result does not store its robot's name; its keys name it:
+beside the six base keys every robot has, each key names a joint or a frame of its robot
+(``shoulder_pan_joint_off_deg``, ``carriage_1_off_mm``). Two results that share no key, or
+whose robots' own keys are disjoint (a parallel robot against a UR5), are refused.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from dataclasses import dataclass
 from os import PathLike
 from typing import Any
 
+from delta_pin.calibration_parameters import BASE_KEYS
 from identification.errors import InputFileError
 from identification.outputs.text_files import read_json
 
@@ -24,6 +30,7 @@ __all__ = [
     "IdentifiedValues",
     "KeyComparison",
     "ResultComparison",
+    "check_same_robot",
     "compare_files",
     "compare_results",
     "format_comparison",
@@ -139,10 +146,37 @@ def _row(key: str, a: IdentifiedValues, b: IdentifiedValues, threshold: float) -
     return KeyComparison(key, value_a, value_b, std_a, std_b, difference, combined, units, flagged)
 
 
+def _few(keys: list[str], most: int = 3) -> str:
+    return ", ".join(keys[:most]) + (f" and {len(keys) - most} more" if len(keys) > most else "")
+
+
+def check_same_robot(a: IdentifiedValues, b: IdentifiedValues) -> None:
+    """Refuse two results that cannot be of one robot (module docstring).
+
+    Raises:
+        InputFileError: Naming B: no key in common, or robot keys of A and B that are disjoint.
+    """
+    if not set(a.parameters) & set(b.parameters):
+        raise InputFileError(b.path, f"shares no parameter key with {a.path} (A: {_few(list(a.parameters))}; "
+                             f"B: {_few(list(b.parameters))}): nothing to compare", key="parameters")
+    own_a = [k for k in a.parameters if k not in BASE_KEYS]
+    own_b = [k for k in b.parameters if k not in BASE_KEYS]
+    if own_a and own_b and not set(own_a) & set(own_b):
+        raise InputFileError(
+            b.path, f"is a result of another robot than {a.path}: beside the base's keys they share none "
+            f"(A: {_few(own_a)}; B: {_few(own_b)}); compare results of one robot", key="parameters",
+        )
+
+
 def compare_results(
     a: IdentifiedValues, b: IdentifiedValues, threshold: float = THRESHOLD_STD
 ) -> ResultComparison:
-    """Compare two results key by key (module docstring)."""
+    """Compare two results of one robot key by key (module docstring).
+
+    Raises:
+        InputFileError: Results of different robots, or with no key in common (:func:`check_same_robot`).
+    """
+    check_same_robot(a, b)
     keys = list(a.parameters) + [k for k in b.parameters if k not in a.parameters]
     return ResultComparison(a.path, b.path, tuple(_row(k, a, b, threshold) for k in keys), threshold)
 
@@ -153,7 +187,8 @@ def compare_files(
     """Read two ``result.json`` files and compare them.
 
     Raises:
-        InputFileError: Either file is unreadable or not a result (see :func:`read_result`).
+        InputFileError: Either file is unreadable or not a result (see :func:`read_result`), or
+            the two are results of different robots.
     """
     return compare_results(read_result(path_a), read_result(path_b), threshold)
 

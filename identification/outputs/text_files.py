@@ -14,6 +14,7 @@ import io
 import json
 import math
 import os
+import stat
 import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -26,10 +27,12 @@ import numpy as np
 from identification.errors import IdentificationError, InputFileError
 
 __all__ = [
+    "MAX_FILE_BYTES",
     "MAX_JSON_DEPTH",
     "MAX_JSON_DIGITS",
     "MAX_ROWS",
     "CsvRow",
+    "check_input_file",
     "csv_rows",
     "describe_json",
     "read_json",
@@ -41,6 +44,8 @@ __all__ = [
     "write_text_atomic",
 ]
 
+#: Largest file read, in bytes (256 MiB; a CSV of :data:`MAX_ROWS` rows takes about 150 MiB).
+MAX_FILE_BYTES = 256 * 2**20
 #: Most data rows accepted in a CSV file.
 MAX_ROWS = 2_000_000
 #: Deepest nesting of arrays and objects accepted in a JSON file (a result file needs 4).
@@ -54,22 +59,65 @@ os.umask(_UMASK)
 
 
 def read_text(path: str | PathLike[str]) -> str:
-    """The UTF-8 text of a file (a leading byte-order mark dropped).
+    """The UTF-8 text of a regular file of at most :data:`MAX_FILE_BYTES` (a leading byte-order mark dropped).
+
+    A FIFO, a device or a folder is refused before a byte is read (a FIFO is opened without
+    waiting for a writer), and so is a larger file: reading never blocks nor fills the memory.
 
     Raises:
-        InputFileError: The file is missing, unreadable or not UTF-8.
+        InputFileError: The file is missing, unreadable, not a regular file, too large or not
+            UTF-8; the message names the file, never its content.
     """
     try:
-        with open(path, encoding="utf-8-sig", newline="") as file:
-            return file.read()
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
         raise InputFileError(path, "no such file") from None
-    except IsADirectoryError:
-        raise InputFileError(path, "is a folder, not a file") from None
     except OSError as err:
         raise InputFileError(path, f"cannot read: {err.strerror}") from err
+    try:
+        _check_regular(path, os.fstat(fd))
+    except BaseException:
+        os.close(fd)
+        raise
+    with os.fdopen(fd, "rb") as file:
+        try:
+            data = file.read(MAX_FILE_BYTES + 1)
+        except OSError as err:
+            raise InputFileError(path, f"cannot read: {err.strerror}") from err
+    if len(data) > MAX_FILE_BYTES:       # grown since it was opened
+        raise InputFileError(path, f"larger than {MAX_FILE_BYTES / 2**20:g} MiB, the most an input may hold")
+    try:
+        return data.decode("utf-8-sig")
     except UnicodeDecodeError as err:
         raise InputFileError(path, f"not UTF-8 text (byte {err.start})") from err
+
+
+def check_input_file(path: str | PathLike[str]) -> None:
+    """Check, without reading it, that a file :func:`read_text` would accept is there: for the
+    files another reader reads (a URDF, a sidecar, a TOML project).
+
+    Raises:
+        InputFileError: Missing, not a regular file, or larger than :data:`MAX_FILE_BYTES`.
+    """
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise InputFileError(path, "no such file") from None
+    except OSError as err:
+        raise InputFileError(path, f"cannot read: {err.strerror}") from err
+    _check_regular(path, info)
+
+
+def _check_regular(path: str | PathLike[str], info: os.stat_result) -> None:
+    if stat.S_ISDIR(info.st_mode):
+        raise InputFileError(path, "is a folder, not a file")
+    if not stat.S_ISREG(info.st_mode):
+        kind = ("a FIFO" if stat.S_ISFIFO(info.st_mode) else "a socket" if stat.S_ISSOCK(info.st_mode)
+                else "a device" if stat.S_ISCHR(info.st_mode) or stat.S_ISBLK(info.st_mode) else "a special file")
+        raise InputFileError(path, f"is {kind}, not a regular file; inputs are read from regular files only")
+    if info.st_size > MAX_FILE_BYTES:
+        raise InputFileError(path, f"is {info.st_size} bytes, larger than {MAX_FILE_BYTES / 2**20:g} MiB, the most "
+                             "an input may hold")
 
 
 def write_text_atomic(path: str | PathLike[str], text: str) -> None:
@@ -187,6 +235,9 @@ def csv_rows(path: str | PathLike[str], columns: Sequence[str]) -> Iterator[CsvR
 
 def _check_header(name: str, header: list[str], columns: Sequence[str], line: int) -> None:
     valid = ", ".join(columns)
+    if not set(header) & set(columns):
+        # not this kind of file at all (a secret given by mistake): its first line is not echoed
+        raise InputFileError(name, f"the first line is not a header of these columns: {valid}", line=line)
     seen: set[str] = set()
     for column in header:
         if column in seen:

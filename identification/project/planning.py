@@ -7,7 +7,9 @@ All three read a ``calibration.toml`` project and work on its :class:`Calibratio
 * the plan chooses, among reachable candidate readings (the project's own rows moved at random
   within the joint limits and solved through the loops; rows the chain cannot take are left
   out), the ones that maximise ``log det`` of the information, one at a time, by the matrix
-  determinant lemma on the rows a candidate adds (a rank-one update per residual row);
+  determinant lemma on the rows a candidate adds (a rank-one update per residual row). Keys
+  the project's data cannot separate (a base yaw and a first joint about the same axis) are
+  left out of the plan and named, as ``calibrate --drop-unobservable`` leaves them out of the fit;
 * the noise study simulates each file's readings at the given values with its stated noise,
   refits, and sets the spread of the estimates beside the bound.
 
@@ -26,8 +28,9 @@ import pinocchio as pin
 
 from delta_pin import unit_scale
 from delta_pin.closed_chain import RowError
-from identification.errors import IdentificationError, SetupError, SolverError
+from identification.errors import IdentificationError, InvalidValueError, SetupError, SolverError
 from identification.fit.least_squares import fit
+from identification.fit.observability import Combination
 from identification.fit.statistics import least_squares_covariance
 from identification.project.measurement_files import MeasurementData
 from identification.project.problem import CalibrationProblem
@@ -83,6 +86,8 @@ class PosePlan:
         candidates: Reachable candidates the plan chose from.
         log_det_plan: ``log det`` of the information with the plan (what it maximises).
         log_det_data: The same with the project's own first N rows.
+        dropped: The keys the project's data cannot separate, left out of the plan (held at
+            their values) with what absorbs each.
     """
 
     measurement: str
@@ -92,6 +97,7 @@ class PosePlan:
     candidates: int
     log_det_plan: float = math.nan
     log_det_data: float = math.nan
+    dropped: tuple[Combination, ...] = ()
 
     @property
     def worst_ratio(self) -> float:
@@ -133,15 +139,20 @@ def plan_poses(
 
     Args:
         project: The project; its other files stay as they are in the information.
-        count: Readings to choose (default: as many as the file has).
-        candidates: Candidate readings to draw.
+        count: Readings to choose, at least 1 (default: as many as the file has).
+        candidates: Candidate readings to draw, 0 or more (0: choose among the file's own rows).
         values_mm_deg: Parameter values to plan at (default: nominal).
         seed: Seed of the candidates.
         measurement: Index of the measurement file to plan.
 
     Raises:
+        InvalidValueError: ``count`` below 1 or ``candidates`` below 0.
         SetupError: A kind that cannot be planned, or no stated noise.
     """
+    if count is not None and int(count) < 1:
+        raise InvalidValueError("count", count, "at least 1 reading to choose")
+    if int(candidates) < 0:
+        raise InvalidValueError("candidates", candidates, "0 or more candidates to draw")
     problem = project.problem()
     _require_noise(problem, "planning")
     data = problem.data[measurement]
@@ -149,6 +160,7 @@ def plan_poses(
         raise SetupError(project.path, f"measurement {data.measurement.name!r} is a {data.measurement.kind}: only "
                          f"{', '.join(_VALUE_KINDS)} readings can be planned (events are found by a search)")
     count = len(data) if count is None else int(count)
+    problem, dropped = _separable(problem, values_mm_deg)
     rng = np.random.default_rng(seed)
     pool = np.vstack([data.actuated, _candidates(problem, data, candidates, rng)])
     x = _x(problem, values_mm_deg)
@@ -176,7 +188,7 @@ def plan_poses(
     chosen: list[int] = []
     available = np.ones(len(pool), dtype=bool)
     for _ in range(min(count, len(pool))):
-        inverse = np.linalg.inv(information)
+        inverse = _inverse(information, float(np.diag(regular).min()))
         # log det(A + B^T B) - log det A = log det(I + B A^-1 B^T) for each candidate's rows B
         gain = np.linalg.slogdet(np.eye(blocks.shape[1])[None] + blocks @ inverse @ blocks.transpose(0, 2, 1))[1]
         gain[~available] = -np.inf
@@ -196,7 +208,37 @@ def plan_poses(
     return PosePlan(
         data.measurement.name, pool[chosen].copy(), bound_of(chosen), bound_of(own), len(pool) - len(data),
         float(np.linalg.slogdet(information_of(chosen))[1]), float(np.linalg.slogdet(information_of(own))[1]),
+        dropped,
     )
+
+
+def _inverse(information: np.ndarray, floor: float) -> np.ndarray:
+    """The inverse of the information; where rounding took the faint start's directions to zero
+    or below (a precise sensor: rows of 1e10 beside a start of 1e-9), those directions put back
+    at the start's level."""
+    try:
+        return np.linalg.inv(information)
+    except np.linalg.LinAlgError:
+        values, vectors = np.linalg.eigh(information)
+        return (vectors / np.maximum(values, floor)) @ vectors.T
+
+
+def _separable(
+    problem: CalibrationProblem, values_mm_deg: Mapping[str, float] | None,
+) -> tuple[CalibrationProblem, tuple[Combination, ...]]:
+    """The problem on the keys its data can separate (the others held), and the keys left out.
+
+    The same choice as ``CalibrationProblem.solve(drop_unobservable=True)``: walking the keys in
+    the project's order, a key its data cannot tell from the keys before it is left out.
+    """
+    report = problem.observability(_x(problem, values_mm_deg))
+    if report.separable:
+        return problem, ()
+    values = dict(zip(problem.keys, _x(problem, values_mm_deg)))
+    held = {**problem.known, **{c.key: values[c.key] for c in report.dropped}}
+    kept = CalibrationProblem(problem.kinematics, problem.data, report.kept, held, problem.prior,
+                              problem.bounds, problem.source)
+    return kept, report.dropped
 
 
 def noise_study(

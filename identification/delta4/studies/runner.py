@@ -66,7 +66,7 @@ from identification.delta4.plane_stage import PLANE_KEYS, PlaneStage, group_plan
 from identification.delta4.setup import CampaignSetup
 from identification.delta4.simulator import simulate_edges, simulate_plane
 from identification.errors import IdentificationError
-from identification.outputs.atomic_output import OutputSet
+from identification.outputs.atomic_output import OutputSet, made_folder
 
 __all__ = [
     "DEFAULT_TRIALS",
@@ -787,11 +787,12 @@ def run_study(
     folder = Path(out_dir)
     if folder.exists() and not folder.is_dir():
         raise IdentificationError(f"{folder} is a file, not a folder")
-    with OutputSet() as outputs:
-        token = _OUTPUTS.set(outputs)
-        try:
-            path = STUDIES[name](setup, folder, int(trials), int(seed), executor, workers, progress)
-        finally:
-            _OUTPUTS.reset(token)
-        folder.mkdir(parents=True, exist_ok=True)
+    outputs = OutputSet()
+    token = _OUTPUTS.set(outputs)
+    try:
+        path = STUDIES[name](setup, folder, int(trials), int(seed), executor, workers, progress)
+    finally:
+        _OUTPUTS.reset(token)
+    with made_folder(folder):       # a study that cannot be written leaves no folder it made
+        outputs.commit()
     return path
