@@ -138,6 +138,43 @@ def test_plan_replaces_a_campaign_only_whole_and_only_with_force(demo, tmp_path,
     assert b"knots_mm" in after["setup.toml"]
 
 
+def test_simulate_in_place_needs_force_and_then_rewrites_the_campaign_from_what_it_read(demo, tmp_path, capsys):
+    campaign = tmp_path / "demo"
+    shutil.copytree(demo, campaign)
+    before = _snapshot(campaign)
+    argv = ["simulate", "--setup", str(campaign / "setup.toml"), "--truth", str(campaign / "truth.json"),
+            "--out", str(campaign), "--seed", "5"]
+    assert main(argv) == 2
+    assert "already holds a campaign" in _one_line(capsys.readouterr().err)
+    assert _snapshot(campaign) == before
+    assert main([*argv, "--force"]) == 0
+    after = _snapshot(campaign)
+    assert set(after) == {"setup.toml", "truth.json", "plane.csv", "edges.csv"}   # the old result.json went
+    assert json.loads(after["truth.json"]) == json.loads(before["truth.json"])
+    assert after["plane.csv"] != before["plane.csv"]
+
+
+def test_the_study_files_the_command_claims_are_the_ones_the_studies_write():
+    import re
+
+    from identification.delta4.commands import _STUDY_FILES
+
+    source = (ROOT / "identification/delta4/studies/runner.py").read_text()
+    written = set(re.findall(r'out_dir / "([^"]+)"', source))
+    assert written == {name for names in _STUDY_FILES.values() for name in names}
+
+
+@pytest.mark.parametrize("argv", [["calibrate", "{fifo}"], ["plan", "--project", "{fifo}"],
+                                  ["simulate", "--setup", "{fifo}", "--truth", "{fifo}", "--out", "{out}"],
+                                  ["compare", "{fifo}", "{fifo}"]])
+def test_a_fifo_given_as_a_project_a_setup_or_a_result_never_blocks(tmp_path, argv):
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    done = _run([a.format(fifo=fifo, out=tmp_path / "out") for a in argv], timeout=60.0)
+    assert done.returncode == 2, done.stderr
+    assert f"{fifo}: is a FIFO" in _one_line(done.stderr)
+
+
 def test_a_report_the_demo_would_write_as_its_own_setup_is_refused(tmp_path, capsys, no_work):
     assert main(["demo", "--out", str(tmp_path / "d"), "--report", str(tmp_path / "d" / "setup.toml")]) == 2
     assert "is the campaign's setup.toml, which --out writes" in _one_line(capsys.readouterr().err)

@@ -147,10 +147,12 @@ def run(args: argparse.Namespace) -> int:
     files, every output's options); fit; print the table and the statistics; render the
     outputs; write every file together.
     """
+    from identification.commands.command_files import project_inputs
     from identification.errors import SolverError
 
+    inputs = project_inputs(args.project)   # checked as every input is, before the project's reader opens them
     project = _read_and_check(args)
-    outputs = _claim_outputs(args, project)
+    outputs = _claim_outputs(args, inputs)
     solution = _fit(args, project)
     _print_solution(solution)
     if args.strict and solution.warnings:
@@ -164,10 +166,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _read_and_check(args: argparse.Namespace) -> CalibrationProject:
     """The project read and said in one line, every output's options checked: all before the fit."""
-    from identification.commands.command_files import project_inputs
     from identification.project.project_file import load_project
 
-    args.inputs = project_inputs(args.project)
     project = load_project(args.project)
     print(
         f"{project.path}: {project.robot.name} ({len(project.robot.actuated_joints)} actuated joints, "
@@ -179,7 +179,7 @@ def _read_and_check(args: argparse.Namespace) -> CalibrationProject:
     return project
 
 
-def _claim_outputs(args: argparse.Namespace, project: CalibrationProject) -> OutputSet:
+def _claim_outputs(args: argparse.Namespace, inputs: Sequence[tuple[str, str]]) -> OutputSet:
     """Every output checked against the project's files and the other outputs, before the fit."""
     from identification.commands.command_files import claim_outputs
 
@@ -189,7 +189,7 @@ def _claim_outputs(args: argparse.Namespace, project: CalibrationProject) -> Out
         for target in output.targets(args):
             flag = next((f for f in flags if getattr(args, f[2:].replace("-", "_"), None) == target), output.name)
             files.append((flag, target))
-    return claim_outputs(args.inputs, files)
+    return claim_outputs(inputs, files)
 
 
 def _fit(args: argparse.Namespace, project: CalibrationProject) -> CalibrationSolution:

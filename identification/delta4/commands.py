@@ -647,10 +647,11 @@ def _cmd_study(args) -> int:
         raise UsageError("--workers sets the local pool or --dask cluster; a --scheduler cluster has its own workers")
     setup = load_setup(args.setup) if args.setup else paper_setup()
     folder = Path(args.out)
-    if args.setup and folder.is_dir():
+    if folder.is_dir():     # a folder made by the study holds no input
         from identification.commands.command_files import claim_outputs
 
-        claim_outputs(_setup_inputs(args.setup, setup), [("--out", folder / name) for name in _STUDY_FILES[args.name]])
+        claim_outputs(_setup_inputs(args.setup, setup) if args.setup else [],
+                      [("--out", folder / name) for name in _STUDY_FILES[args.name]])
     state = {"bar": None}
 
     def progress(done: int, total: int) -> None:

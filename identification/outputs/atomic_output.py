@@ -524,7 +524,11 @@ class OutputSet:
                 folders.append((self._stage_folder(target, folder), target))
         except OSError as err:
             self._remove(staged, folders)
-            raise OutputError(current or "output", err.strerror or str(err)) from err
+            reason = err.strerror or str(err)
+            option = self._claimed_files.get(current) or self._claimed_folders.get(current) if current else None
+            if option is not None:
+                reason = f"cannot be written: {reason}"
+            raise OutputError(current or "output", reason, option) from err
         except BaseException:
             self._remove(staged, folders)
             raise
