@@ -31,6 +31,7 @@ class ContactMeasurement(Measurement):
     """
 
     kind = "contact"
+    records_events = True
     columns = ()
     units = ("mm",)
     #: ``<name>_bias_mm``: the trigger height, the tip's height above the plane when it fires

@@ -61,6 +61,7 @@ class EdgeMeasurement(Measurement):
     """
 
     kind = "edge"
+    records_events = True
     columns = ("target",)
     units = ("mm",)
     noise_on_joints = True

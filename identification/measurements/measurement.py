@@ -175,6 +175,10 @@ class Measurement(ABC):
     required_keys: ClassVar[tuple[str, ...]] = ()
     #: The keys the kind's table may hold, beyond :data:`COMMON_KEYS` and ``required_keys``.
     optional_keys: ClassVar[tuple[str, ...]] = ()
+    #: Whether a row records the readings at an event the robot searched for (a probe's contact,
+    #: an edge crossing) rather than values read at a commanded pose: such rows can be neither
+    #: planned at chosen poses nor simulated by adding noise to exact values.
+    records_events: ClassVar[bool] = False
 
     @property
     def bias_key(self) -> str | None:
@@ -272,6 +276,24 @@ class Measurement(ABC):
         """
         own = np.zeros(len(self.columns)) if observed is None else np.asarray(observed, dtype=float)
         return self.residual(kinematics, own, ()).value + self._reading_offset(own)
+
+    def exact_values(self, frames: FrameDerivativesBatch) -> np.ndarray:
+        """What an exact sensor reads at each solved row, in the kind's own columns, SI.
+
+        For kinds that read values (``records_events`` false): the residual of zero readings is
+        the modelled reading itself. Kinds whose columns are not a plain difference override it.
+        """
+        return self.residuals(frames, np.zeros((len(frames), len(self.columns)))).value
+
+    def with_noise(self, exact: np.ndarray, unit_noise: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+        """Readings of an instrument of std ``sigma`` (per residual component, SI) at ``exact``.
+
+        Args:
+            exact: (rows, columns) exact readings (:meth:`exact_values`).
+            unit_noise: Standard normal draws of the same shape.
+            sigma: Std of each residual component, broadcast on the rows.
+        """
+        return exact + unit_noise * sigma
 
     def _reading_offset(self, observed: np.ndarray) -> np.ndarray:
         """What turns a residual of ``observed`` into a reading: the observation itself."""

@@ -47,3 +47,16 @@ class PoseMeasurement(Measurement):
     def reading(self, kinematics, observed=None) -> np.ndarray:
         frame = kinematics.frame_derivatives(self.frame, ())
         return np.concatenate([frame.position, pin.rpy.matrixToRpy(frame.rotation)])
+
+    def exact_values(self, frames) -> np.ndarray:
+        """The position and the rpy angles of the frame at each row (the file's columns), SI."""
+        return np.array([[*p, *pin.rpy.matrixToRpy(r)] for p, r in zip(frames.position, frames.rotation)])
+
+    def with_noise(self, exact: np.ndarray, unit_noise: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+        """The angles as rpy of the noisy rotation ``R exp3(w)``: the residual is ``log3(R_m^T R)``."""
+        noise = unit_noise * sigma
+        observed = exact + noise
+        for k in range(len(observed)):
+            rotation = pin.rpy.rpyToMatrix(*exact[k, 3:6]) @ pin.exp3(noise[k, 3:6])
+            observed[k, 3:6] = pin.rpy.matrixToRpy(rotation)
+        return observed

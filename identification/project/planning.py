@@ -24,7 +24,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 
 from delta_pin import unit_scale
 from delta_pin.closed_chain import RowError
@@ -32,20 +31,18 @@ from identification.errors import IdentificationError, InvalidValueError, SetupE
 from identification.fit.least_squares import fit
 from identification.fit.observability import Combination
 from identification.fit.statistics import least_squares_covariance
+from identification.measurements import MEASUREMENT_TYPES
 from identification.project.measurement_files import MeasurementData
 from identification.project.problem import CalibrationProblem
 from identification.project.project_file import CalibrationProject
 
 __all__ = ["PosePlan", "bound", "noise_study", "plan_poses"]
 
-_VALUE_KINDS = ("point", "pose", "distance")
 
 
-def _readings(measurement, frames) -> np.ndarray:
-    """What an exact sensor reads at each solve (for a pose, the position and the rpy angles)."""
-    if measurement.kind == "pose":
-        return np.array([[*p, *pin.rpy.matrixToRpy(r)] for p, r in zip(frames.position, frames.rotation)])
-    return measurement.residuals(frames, np.zeros((len(frames), len(measurement.columns)))).value
+def _value_kinds() -> str:
+    """The kinds whose readings are values at a commanded pose, for a message."""
+    return ", ".join(kind for kind, cls in MEASUREMENT_TYPES.items() if not cls.records_events)
 
 
 def _x(problem: CalibrationProblem, values_mm_deg: Mapping[str, float] | None) -> np.ndarray:
@@ -156,9 +153,9 @@ def plan_poses(
     problem = project.problem()
     _require_noise(problem, "planning")
     data = problem.data[measurement]
-    if data.measurement.kind not in _VALUE_KINDS:
+    if data.measurement.records_events:
         raise SetupError(project.path, f"measurement {data.measurement.name!r} is a {data.measurement.kind}: only "
-                         f"{', '.join(_VALUE_KINDS)} readings can be planned (events are found by a search)")
+                         f"{_value_kinds()} readings can be planned (events are found by a search)")
     count = len(data) if count is None else int(count)
     problem, dropped = _separable(problem, values_mm_deg)
     rng = np.random.default_rng(seed)
@@ -167,7 +164,7 @@ def plan_poses(
     problem.kinematics.set_parameters(problem._robot_values(x))
     frames = problem.kinematics.frame_derivatives_many(data.measurement.frame, pool, problem.keys)
     # observed = the exact readings: the Jacobian at a residual of zero
-    residual = data.measurement.residuals(frames, _readings(data.measurement, frames))
+    residual = data.measurement.residuals(frames, data.measurement.exact_values(frames))
     sigma = data.measurement.sigma(None, problem.joint_units)
     blocks = residual.d_parameters / sigma[None, :, None]  # (P, rows, n)
     others = [i for i in range(len(problem.data)) if i != measurement]
@@ -258,15 +255,15 @@ def noise_study(
     problem = project.problem()
     _require_noise(problem, "the noise study")
     for data in problem.data:
-        if data.measurement.kind not in _VALUE_KINDS:
+        if data.measurement.records_events:
             raise SetupError(project.path, f"measurement {data.measurement.name!r} is a {data.measurement.kind}: "
-                             "the noise study simulates point, pose and distance readings only")
+                             f"the noise study simulates {_value_kinds()} readings only")
     x = _x(problem, values_mm_deg)
     problem.kinematics.set_parameters(problem._robot_values(x))
     exact = []
     for data in problem.data:
         frames = problem.kinematics.frame_derivatives_many(data.measurement.frame, data.actuated, ())
-        exact.append(_readings(data.measurement, frames))
+        exact.append(data.measurement.exact_values(frames))
     limits = bound(problem, values_mm_deg)
     rng = np.random.default_rng(seed)
     estimates = []
@@ -274,12 +271,7 @@ def noise_study(
         noisy = []
         for data, values in zip(problem.data, exact):
             sigma = data.measurement.sigma(None, problem.joint_units)
-            observed = values + rng.normal(0.0, 1.0, values.shape) * sigma
-            if data.measurement.kind == "pose":
-                # the angles as rpy of the noisy rotation: the model's residual is log3(R_m^T R)
-                for k in range(len(observed)):
-                    rotation = pin.rpy.rpyToMatrix(*values[k, 3:6]) @ pin.exp3(observed[k, 3:6] - values[k, 3:6])
-                    observed[k, 3:6] = pin.rpy.matrixToRpy(rotation)
+            observed = data.measurement.with_noise(values, rng.normal(0.0, 1.0, values.shape), sigma)
             noisy.append(MeasurementData(data.measurement, data.actuated, observed, data.source, data.lines))
         trial = CalibrationProblem(problem.kinematics, noisy, problem.keys, problem.known, problem.prior, problem.bounds, problem.source)
         result = fit(trial.evaluate, problem.keys, x, noise_known=True)
