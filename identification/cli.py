@@ -16,12 +16,13 @@ from collections.abc import Sequence
 from identification.commands import calibrate, compare
 from identification.delta4 import commands as delta4_commands
 from identification.delta4.commands import DEMO_NOISE, DEMO_TRUTH
+from identification.linear_delta import commands as linear_delta_commands
 from identification.linear_delta.calibrate_output import register_firmware_export
 
 __all__ = ["DEMO_NOISE", "DEMO_TRUTH", "main"]
 
 #: Each command module's ``register(sub)``, in the order ``--help`` lists them.
-_COMMANDS = (calibrate.register, delta4_commands.register, compare.register)
+_COMMANDS = (calibrate.register, delta4_commands.register, compare.register, linear_delta_commands.register)
 
 
 def _parser() -> argparse.ArgumentParser:
