@@ -2,7 +2,8 @@
 
 The commands live beside the code they drive: the core's in :mod:`identification.commands`
 (``calibrate``, ``compare``), the Delta 4 campaign's in :mod:`identification.delta4.commands`; the
-printer's firmware export is an output ``calibrate`` offers, registered here by its client.
+printer's firmware export is an output ``calibrate`` offers, registered here by its client, and its
+``import`` (a Klipper printer.cfg as a project) lives in :mod:`identification.linear_delta.commands`.
 Bad input ends with one line on stderr naming the file, row or key, and exit status 2; numerical
 failure with exit status 3; nothing half-written.
 """
