@@ -221,6 +221,9 @@ def _good() -> str:
     (lambda t: t.replace("[printer]", "[printerx]"), "[printer]: no [printer] section"),
     (lambda t: t.replace("#*# [stepper_b]", "#*# [stepper_x]").replace("[stepper_b]", "[stepper_y]"),
      "[stepper_b]: no [stepper_b] section"),
+    (lambda t: t.replace("[printer]", "[include printer_base.cfg]\n[printerx]"),
+     "no [printer] section; a delta printer.cfg has [printer], [stepper_a], [stepper_b], [stepper_c] and "
+     "[delta_calibrate]; its [include] files are not read"),
     (lambda t: t.replace("rotation_distance: 40\nmicrosteps: 16\nendstop_pin: ^PE5\nhoming_speed: 50\n"
                          "position_endstop", "microsteps: 16\nposition_endstop"), "[stepper_a] rotation_distance: missing"),
     (lambda t: "\n".join(line for line in t.splitlines() if "height" not in line), "[delta_calibrate] height0: no probe"),

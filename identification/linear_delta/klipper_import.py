@@ -199,8 +199,10 @@ class _Section:
 
     def __init__(self, path: str, config: configparser.RawConfigParser, name: str) -> None:
         if not config.has_section(name):
+            included = any(other.startswith("include ") for other in config.sections())
             raise KlipperConfigError(path, name, None, f"no [{name}] section; a delta printer.cfg has "
-                                     "[printer], [stepper_a], [stepper_b], [stepper_c] and [delta_calibrate]")
+                                     "[printer], [stepper_a], [stepper_b], [stepper_c] and [delta_calibrate]"
+                                     + ("; its [include] files are not read" if included else ""))
         self.path, self.name, self.options = path, name, config[name]
 
     def error(self, key: str, reason: str) -> KlipperConfigError:
