@@ -221,7 +221,7 @@ def _good() -> str:
     (lambda t: t.replace("[printer]", "[printerx]"), "[printer]: no [printer] section"),
     (lambda t: t.replace("#*# [stepper_b]", "#*# [stepper_x]").replace("[stepper_b]", "[stepper_y]"),
      "[stepper_b]: no [stepper_b] section"),
-    (lambda t: t.replace("[printer]", "[include printer_base.cfg]\n[printerx]"),
+    (lambda t: t.replace("[printer]", "[include printer_base.cfg]\n[printerx]", 1).replace("#*# [printer]", "#*# [printerx]"),
      "no [printer] section; a delta printer.cfg has [printer], [stepper_a], [stepper_b], [stepper_c] and "
      "[delta_calibrate]; its [include] files are not read"),
     (lambda t: t.replace("rotation_distance: 40\nmicrosteps: 16\nendstop_pin: ^PE5\nhoming_speed: 50\n"
