@@ -2,7 +2,8 @@
 
 The commands live beside the code they drive: the core's in :mod:`identification.commands`
 (``calibrate``, ``compare``), the Delta 4 campaign's in :mod:`identification.delta4.commands`; the
-printer's firmware export is an output ``calibrate`` offers, registered here by its client.
+printer's firmware export is an output ``calibrate`` offers, registered here by its client, and its
+``import`` (a Klipper printer.cfg as a project) lives in :mod:`identification.linear_delta.commands`.
 Bad input ends with one line on stderr naming the file, row or key, and exit status 2; numerical
 failure with exit status 3; nothing half-written.
 """
@@ -16,12 +17,13 @@ from collections.abc import Sequence
 from identification.commands import calibrate, compare
 from identification.delta4 import commands as delta4_commands
 from identification.delta4.commands import DEMO_NOISE, DEMO_TRUTH
+from identification.linear_delta import commands as linear_delta_commands
 from identification.linear_delta.calibrate_output import register_firmware_export
 
 __all__ = ["DEMO_NOISE", "DEMO_TRUTH", "main"]
 
 #: Each command module's ``register(sub)``, in the order ``--help`` lists them.
-_COMMANDS = (calibrate.register, delta4_commands.register, compare.register)
+_COMMANDS = (calibrate.register, delta4_commands.register, compare.register, linear_delta_commands.register)
 
 
 def _parser() -> argparse.ArgumentParser:
