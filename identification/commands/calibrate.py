@@ -76,6 +76,9 @@ def register(sub, outputs: Sequence[SolutionOutput] | None = None) -> None:
     p.add_argument("--bootstrap", type=count(0), default=0, metavar="N",
                    help="95 %% intervals from N refits on poses drawn with replacement, beside the linearised std "
                    "(default %(default)s: none)")
+    p.add_argument("--threads", type=count(1), metavar="N",
+                   help="BLAS threads of the fit's linear algebra (default: [fit] threads of the project, else 1; "
+                   "the fit's matrices are small, more threads only pay on a large campaign)")
     for output in outputs:
         for option in output.options:
             option.add_to(p)
@@ -222,33 +225,39 @@ def _claim_outputs(args: argparse.Namespace, inputs: Sequence[tuple[str, str]]) 
 
 
 def _fit(args: argparse.Namespace, project: CalibrationProject) -> CalibrationSolution:
-    """The solution: the fit with its options, the hold-out and the bootstrap when asked for."""
+    """The solution: the fit with its options, the hold-out and the bootstrap when asked for, all on
+    ``--threads`` BLAS threads (else the project's ``[fit] threads``)."""
+    from identification.fit.least_squares import blas_threads
     from identification.project.resampling import bootstrap, cross_validate, solve_with_validation
+
+    if getattr(args, "threads", None) is not None:
+        project = replace(project, threads=args.threads)
 
     def progress(state) -> None:
         if not args.quiet:
             print(f"\revaluation {state.evaluation}: cost {state.cost:.6g}", end="", file=sys.stderr)
 
-    try:
-        if args.validate is not None:
-            solution = solve_with_validation(
-                project, args.validate, seed=args.seed, drop_unobservable=args.drop_unobservable,
-                loss=args.loss, callback=progress, restarts=args.restarts, strict_noise=args.strict,
-            )
-        else:
-            solution = project.problem().solve(
-                drop_unobservable=args.drop_unobservable, loss=args.loss, callback=progress,
-                restarts=args.restarts, seed=args.seed, strict_noise=args.strict,
-            )
-        if getattr(args, "folds", None) is not None:
-            solution = replace(solution, cross_validation=cross_validate(
-                project, args.folds, seed=args.seed, drop_unobservable=args.drop_unobservable, loss=args.loss,
-            ))
-        if args.bootstrap > 0:
-            solution = replace(solution, bootstrap=bootstrap(solution, args.bootstrap, args.seed))
-    finally:
-        if not args.quiet:
-            print(file=sys.stderr)
+    with blas_threads(project.threads):
+        try:
+            if args.validate is not None:
+                solution = solve_with_validation(
+                    project, args.validate, seed=args.seed, drop_unobservable=args.drop_unobservable,
+                    loss=args.loss, callback=progress, restarts=args.restarts, strict_noise=args.strict,
+                )
+            else:
+                solution = project.problem().solve(
+                    drop_unobservable=args.drop_unobservable, loss=args.loss, callback=progress,
+                    restarts=args.restarts, seed=args.seed, strict_noise=args.strict,
+                )
+            if getattr(args, "folds", None) is not None:
+                solution = replace(solution, cross_validation=cross_validate(
+                    project, args.folds, seed=args.seed, drop_unobservable=args.drop_unobservable, loss=args.loss,
+                ))
+            if args.bootstrap > 0:
+                solution = replace(solution, bootstrap=bootstrap(solution, args.bootstrap, args.seed))
+        finally:
+            if not args.quiet:
+                print(file=sys.stderr)
     return solution
 
 

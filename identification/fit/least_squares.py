@@ -12,9 +12,11 @@ at all.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -26,7 +28,7 @@ from identification.errors import SolverError, UnobservableError
 from identification.fit.observability import analyse_observability
 from identification.fit.statistics import ChiSquareTest, chi_square_test, least_squares_covariance
 
-__all__ = ["CRITERIA", "LOSSES", "FitProblem", "FitResult", "fit", "fit_problem"]
+__all__ = ["CRITERIA", "LOSSES", "FitProblem", "FitResult", "blas_threads", "fit", "fit_problem"]
 
 #: Robust losses the solver offers (scipy's names); "linear" is plain least squares.
 LOSSES = ("linear", "soft_l1", "huber")
@@ -162,6 +164,32 @@ def _combination(vector: np.ndarray, keys: Sequence[str]) -> str:
     return " ".join(terms)
 
 
+@functools.cache
+def _threadpools():
+    # inspecting the loaded BLAS libraries takes a while: once, after numpy's and scipy's are loaded
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+@contextlib.contextmanager
+def blas_threads(threads: int | None) -> Iterator[None]:
+    """Run the block with the BLAS and LAPACK (numpy's and scipy's) on ``threads`` threads.
+
+    A fit's matrices are small (hundreds to a few thousand rows, tens of columns): there a
+    multithreaded BLAS only adds overhead, large on a busy machine, so the fit runs on one thread
+    unless told otherwise.
+
+    Args:
+        threads: Threads, at least 1; None leaves the BLAS as the caller set it.
+    """
+    if threads is None:
+        yield
+        return
+    with _threadpools().limit(limits=threads, user_api="blas"):
+        yield
+
+
 def fit(
     evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
     keys: Sequence[str],
@@ -173,6 +201,7 @@ def fit(
     noise_known: bool = False,
     bounds: tuple[Sequence[float], Sequence[float]] | None = None,
     loss: str = "linear",
+    threads: int | None = 1,
 ) -> FitResult:
     """Identify named parameters by least squares.
 
@@ -192,6 +221,8 @@ def fit(
         bounds: ``(lower, upper)`` in SI per key (``-inf``/``inf`` for none); the estimate stays
             inside, and a key that ends on a bound is reported.
         loss: "linear", or a robust loss ("soft_l1", "huber") on residuals in noise units.
+        threads: BLAS threads of the fit's linear algebra (:func:`blas_threads`; None: as the
+            caller set them).
 
     Returns:
         The estimates and statistics.
@@ -200,6 +231,11 @@ def fit(
         UnobservableError: A rank-deficient Jacobian, naming every inseparable combination.
         SolverError: Fewer residuals than parameters, or no convergence.
     """
+    with blas_threads(threads):
+        return _fit(evaluate, keys, x0, alias_jacobian, alias_keys, max_evaluations, noise_known, bounds, loss)
+
+
+def _fit(evaluate, keys, x0, alias_jacobian, alias_keys, max_evaluations, noise_known, bounds, loss) -> FitResult:
     keys = tuple(keys)
     n = len(keys)
     scales = np.array([unit_scale(k) for k in keys])

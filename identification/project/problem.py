@@ -31,7 +31,7 @@ from scipy.special import chdtr, chdtrc, chdtri
 from delta_pin import ClosedChainKinematics, unit_scale
 from delta_pin.closed_chain import RowError
 from identification.errors import SolverError, UnobservableError
-from identification.fit.least_squares import CRITERIA, FitResult, fit
+from identification.fit.least_squares import CRITERIA, FitResult, blas_threads, fit
 from identification.fit.observability import Combination, ObservabilityReport, analyse_observability
 from identification.fit.variance_components import block_variances
 from identification.project.measurement_files import MeasurementData, joint_units
@@ -93,6 +93,9 @@ class CalibrationProblem:
         noise_scale: ``{(entry name, unit): factor}``: the noise in use over the stated one (or
             over 1 mm / 1 deg when none is stated); 1 for every noise not given.
         max_evaluations: The solver's budget (default :func:`default_max_evaluations`).
+        threads: BLAS threads of the whole solve: the observability analyses, every fit and the
+            variance components (default 1: the matrices are small, more threads only add overhead;
+            None: as the caller set them; :func:`~identification.fit.least_squares.blas_threads`).
     """
 
     def __init__(
@@ -106,6 +109,7 @@ class CalibrationProblem:
         source: str = "calibration.toml",
         noise_scale: Mapping[tuple[str, str], float] | None = None,
         max_evaluations: int | None = None,
+        threads: int | None = 1,
     ) -> None:
         self.kinematics = kinematics
         self.data = tuple(data)
@@ -119,6 +123,7 @@ class CalibrationProblem:
         #: the measurements' own keys (a probe's trigger height), not the robot's
         self.measurement_keys = {d.measurement.bias_key for d in self.data if d.measurement.bias_key}
         self.max_evaluations = max_evaluations
+        self.threads = threads
         #: every noise of every entry (:func:`~identification.project.noise.noise_components`)
         self.components = noise_components(self.data, self.joint_units)
         # the stated noise, or 1 mm / 1 deg, and for edges the joint noise carried through the
@@ -281,6 +286,10 @@ class CalibrationProblem:
                 pose the loops cannot close (names file and row), or with ``strict_noise`` a
                 stated noise the residuals reject.
         """
+        with blas_threads(self.threads):
+            return self._solve(drop_unobservable, loss, callback, restarts, seed, start, strict_noise)
+
+    def _solve(self, drop_unobservable, loss, callback, restarts, seed, start, strict_noise) -> CalibrationSolution:
         began = time.perf_counter()
         x_start = np.array([(start or {}).get(k, 0.0) * unit_scale(k) for k in self.keys])
         report = self.observability(x_start)
@@ -337,7 +346,7 @@ class CalibrationProblem:
         held = {**self.known, **{c.key: 0.0 for c in report.dropped}}
         return CalibrationProblem(
             self.kinematics, self.data, report.kept, held, self.prior, self.bounds, self.source,
-            noise_scale=self.noise_scale, max_evaluations=self.max_evaluations,
+            noise_scale=self.noise_scale, max_evaluations=self.max_evaluations, threads=self.threads,
         )
 
     def _full_x(self, problem: CalibrationProblem, result: FitResult) -> np.ndarray:
@@ -358,7 +367,7 @@ class CalibrationProblem:
         try:
             return fit(
                 evaluate or self.evaluate, self.keys, x0, noise_known=True, bounds=self._bounds(), loss=loss,
-                max_evaluations=self.budget,
+                max_evaluations=self.budget, threads=self.threads,
             )
         except UnobservableError as err:
             raise UnobservableError(f"{self.source}: {err}", err.report) from err

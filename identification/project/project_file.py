@@ -30,7 +30,7 @@ __all__ = ["CalibrationProject", "load_project"]
 _TOP_KEYS = {"robot", "parameters", "measurements", "fit"}
 _ROBOT_KEYS = {"model", "loops", "base_position_mm", "geometry"}
 _PARAMETER_KEYS = {"identify", "known", "prior", "bounds"}
-_FIT_KEYS = {"max_evaluations"}
+_FIT_KEYS = {"max_evaluations", "threads"}
 #: Largest magnitude accepted for a length in the project file, in mm.
 _LARGEST_MM = 1e6
 
@@ -51,6 +51,7 @@ class CalibrationProject:
         measurements: One :class:`MeasurementData` per measurement table, in file order.
         max_evaluations: ``[fit] max_evaluations``: the solver's budget, or None for the default
             (:func:`~identification.project.problem.default_max_evaluations`).
+        threads: ``[fit] threads``: BLAS threads of the fit's linear algebra (default 1).
     """
 
     path: str
@@ -62,6 +63,7 @@ class CalibrationProject:
     bounds: dict[str, tuple[float, float]]
     measurements: tuple[MeasurementData, ...]
     max_evaluations: int | None = None
+    threads: int = 1
 
     def kinematics(self) -> ClosedChainKinematics:
         """Kinematics with every identified and known parameter, at the known values."""
@@ -92,7 +94,7 @@ class CalibrationProject:
         )
         return CalibrationProblem(
             kinematics or self.kinematics(), data, tuple(keys or self.identify), self.known,
-            self.prior, self.bounds, self.path, max_evaluations=self.max_evaluations,
+            self.prior, self.bounds, self.path, max_evaluations=self.max_evaluations, threads=self.threads,
         )
 
 
@@ -125,23 +127,29 @@ def load_project(path: str | PathLike[str]) -> CalibrationProject:
         configured.append((measurement, data_path))
     own_keys = {m.bias_key for m, _ in configured if m.bias_key}
     identify, known, prior, bounds = _read_parameters(reader, document["parameters"], robot, own_keys)
-    max_evaluations = _read_fit(reader, document.get("fit", {}))
+    max_evaluations, threads = _read_fit(reader, document.get("fit", {}))
     measurements = [read_measurement_csv(folder / data_path, robot, m) for m, data_path in configured]
     return CalibrationProject(
         str(path), robot, tuple(base_position), identify, known, prior, bounds, tuple(measurements),
-        max_evaluations,
+        max_evaluations, threads,
     )
 
 
-def _read_fit(reader: TomlReader, table: Any) -> int | None:
-    """``[fit]``: ``max_evaluations``, a whole number of residual evaluations (at least 1)."""
+def _read_fit(reader: TomlReader, table: Any) -> tuple[int | None, int]:
+    """``[fit]``: ``max_evaluations``, a whole number of residual evaluations (at least 1, default
+    None: the default budget), and ``threads``, the BLAS threads of the fit (at least 1, default 1)."""
     reader.table(table, "fit", _FIT_KEYS)
-    if "max_evaluations" not in table:
-        return None
-    value = table["max_evaluations"]
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise reader.error(f"must be a whole number of evaluations, at least 1, got {value!r}", "fit.max_evaluations")
-    return value
+    max_evaluations = None
+    if "max_evaluations" in table:
+        max_evaluations = table["max_evaluations"]
+        if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, int) or max_evaluations < 1:
+            raise reader.error(
+                f"must be a whole number of evaluations, at least 1, got {max_evaluations!r}", "fit.max_evaluations"
+            )
+    threads = table.get("threads", 1)
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise reader.error(f"must be a whole number of threads, at least 1, got {threads!r}", "fit.threads")
+    return max_evaluations, threads
 
 
 def _read_robot(reader: TomlReader, table: Any, folder: Path) -> tuple[RobotModel, np.ndarray]:

@@ -156,7 +156,7 @@ def _problem(project, keys, rows, kinematics, noise_scale=None) -> CalibrationPr
     data = tuple(d for d in problem.data if len(d))
     return CalibrationProblem(
         kinematics, data, problem.keys, problem.known, problem.prior, problem.bounds, problem.source,
-        noise_scale=noise_scale, max_evaluations=problem.max_evaluations,
+        noise_scale=noise_scale, max_evaluations=problem.max_evaluations, threads=problem.threads,
     )
 
 
@@ -271,10 +271,13 @@ def bootstrap(solution: CalibrationSolution, resamples: int, seed: int = 0) -> d
         data = [d.subset(rows[i]) for i, d in enumerate(problem.data) if len(rows[i])]
         resampled = CalibrationProblem(
             problem.kinematics, data, problem.keys, problem.known, problem.prior, problem.bounds, problem.source,
-            noise_scale=problem.noise_scale, max_evaluations=problem.max_evaluations,
+            noise_scale=problem.noise_scale, max_evaluations=problem.max_evaluations, threads=problem.threads,
         )
         try:
-            result = fit(resampled.evaluate, problem.keys, start, noise_known=True, max_evaluations=problem.budget)
+            result = fit(
+                resampled.evaluate, problem.keys, start, noise_known=True, max_evaluations=problem.budget,
+                threads=problem.threads,
+            )
         except SolverError:
             failed += 1
             continue
