@@ -8,40 +8,28 @@ Lengths are in [m] and angles in [rad] throughout; parameter keys name their bou
 (``_mm``, ``_deg``) and :func:`to_si` / :func:`from_si` convert.
 """
 
-from typing import Any
-
 from . import _moved
-from .calibration_parameters import (
-    BASE_KEYS,
-    GROUPS,
-    CalibrationParameter,
-    ParameterSet,
-    base_parameters,
-    expand_keys,
-    from_si,
-    group_keys,
-    joint_offset,
-    offset_key,
-    placement_parameters,
-    robot_parameter,
-    robot_parameters,
-    to_si,
-    unit_direction,
-    unit_scale,
-)
-from .closed_chain import ClosedChainKinematics, FrameDerivatives, FrameDerivativesBatch, RowError
-from .errors import (
-    ConvergenceError,
-    DeltaPinError,
-    InvalidInputError,
-    ModelFileError,
-    UnknownNameError,
-    UnreachablePoseError,
-)
-from .inverse_kinematics import solve_inverse_kinematics, solve_pose_inverse_kinematics
-from .loop_closure import LoopClosure
-from .robot_model import BuiltinRobot, RobotModel, load_robot, load_robot_file
-from .sidecar_loops import Sidecar, read_sidecar
+
+#: Module -> the public names it gives this package, each imported when first used (a command's
+#: ``--help`` loads neither Pinocchio nor SciPy).
+_EXPORTS = {
+    "delta_pin.calibration_parameters": (
+        "BASE_KEYS", "GROUPS", "CalibrationParameter", "ParameterSet", "base_parameters", "expand_keys", "from_si",
+        "group_keys", "joint_offset", "offset_key", "placement_parameters", "robot_parameter", "robot_parameters",
+        "to_si", "unit_direction", "unit_scale",
+    ),
+    "delta_pin.closed_chain": ("ClosedChainKinematics", "FrameDerivatives", "FrameDerivativesBatch", "RowError"),
+    "delta_pin.errors": (
+        "ConvergenceError", "DeltaPinError", "InvalidInputError", "ModelFileError", "UnknownNameError",
+        "UnreachablePoseError",
+    ),
+    "delta_pin.inverse_kinematics": ("solve_inverse_kinematics", "solve_pose_inverse_kinematics"),
+    "delta_pin.loop_closure": ("LoopClosure",),
+    "delta_pin.robot_model": ("BuiltinRobot", "RobotModel", "load_robot", "load_robot_file"),
+    "delta_pin.sidecar_loops": ("Sidecar", "read_sidecar"),
+}
+
+_moved.export_lazily(__name__, _EXPORTS, fallback=_moved.moved_name)
 
 __all__ = [
     "BASE_KEYS",
@@ -81,7 +69,3 @@ __all__ = [
     "unit_scale",
 ]
 
-
-def __getattr__(name: str) -> Any:
-    # the built-in robots' names, imported from here before they moved to delta_pin.robots
-    return _moved.moved_name(__name__, name)

@@ -1,7 +1,9 @@
 """Old import paths kept for one release: each warns and hands over the new module or name.
 
 The built-in robots left the core for :mod:`delta_pin.robots`. Nothing in the core imports them:
-the tables below are strings, resolved only when old code asks for an old name.
+the tables below are strings, resolved only when old code asks for an old name. The packages'
+public names are resolved the same way (:func:`export_lazily`), so that importing a package (the
+command line's ``--help``) loads neither Pinocchio nor SciPy. This module imports nothing heavy.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ import importlib.abc
 import importlib.machinery
 import sys
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from types import ModuleType
 from typing import Any
 
@@ -69,6 +71,41 @@ def former_builtin(name: str) -> Any:
         DeprecationWarning, stacklevel=3,
     )
     return importlib.import_module("delta_pin.robots.registry").builtin_robot(name)
+
+
+def export_lazily(
+    package: str, modules: Mapping[str, Sequence[str]], fallback: Callable[[str, str], Any] | None = None
+) -> None:
+    """Give ``package`` its public names, each imported from its module when first asked for.
+
+    Args:
+        package: The package's dotted name (its ``__init__`` calls this with ``__name__``).
+        modules: Module -> the names the package exports from it.
+        fallback: ``(package, name) -> value`` for any other name (old names that warn).
+    """
+    where = {name: module for module, names in modules.items() for name in names}
+
+    class _LazyPackage(ModuleType):
+        def __getattr__(self, name: str) -> Any:
+            if name in where:
+                value = getattr(importlib.import_module(where[name]), name)
+                setattr(self, name, value)
+                return value
+            if fallback is not None:
+                return fallback(package, name)
+            raise AttributeError(f"module {package!r} has no attribute {name!r}")
+
+        def __setattr__(self, name: str, value: Any) -> None:
+            # importing a subpackage named like an exported name (identification.fit beside the
+            # function fit) must not hide the name, as the eager import used to overwrite it
+            if name in where and isinstance(value, ModuleType) and value.__name__ == f"{package}.{name}":
+                return
+            super().__setattr__(name, value)
+
+        def __dir__(self) -> list[str]:
+            return sorted({*super().__dir__(), *where})
+
+    sys.modules[package].__class__ = _LazyPackage
 
 
 class _AliasLoader(importlib.abc.Loader):

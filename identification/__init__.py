@@ -22,32 +22,28 @@ the studies. The printer firmware export, result comparison and run records sit 
 Only the names below are public; import the rest from their modules.
 """
 
+from delta_pin._moved import export_lazily
 from identification import _moved  # noqa: F401  (the old module paths, for one release)
-from identification.errors import (
-    IdentificationError,
-    InputFileError,
-    InvalidValueError,
-    SetupError,
-    SolverError,
-    UnobservableError,
-)
-from identification.fit.least_squares import LOSSES, FitProblem, FitResult, fit, fit_problem
-from identification.fit.observability import Combination, ObservabilityReport, analyse_observability
-from identification.measurements import (
-    MEASUREMENT_TYPES,
-    ContactMeasurement,
-    DistanceMeasurement,
-    EdgeMeasurement,
-    Measurement,
-    PointMeasurement,
-    PoseMeasurement,
-    Residual,
-    RimTarget,
-)
-from identification.project.measurement_files import MeasurementData, read_measurement_csv, render_measurement_csv
-from identification.project.problem import CalibrationProblem, CalibrationSolution, Validation
-from identification.project.project_file import CalibrationProject, load_project
-from identification.project.resampling import solve_with_validation
+
+#: Module -> the public names it gives this package, each imported when first used (a command's
+#: ``--help`` loads neither Pinocchio nor SciPy).
+_EXPORTS = {
+    "identification.errors": (
+        "IdentificationError", "InputFileError", "InvalidValueError", "SetupError", "SolverError", "UnobservableError",
+    ),
+    "identification.fit.least_squares": ("LOSSES", "FitProblem", "FitResult", "fit", "fit_problem"),
+    "identification.fit.observability": ("Combination", "ObservabilityReport", "analyse_observability"),
+    "identification.measurements": (
+        "MEASUREMENT_TYPES", "ContactMeasurement", "DistanceMeasurement", "EdgeMeasurement", "Measurement",
+        "PointMeasurement", "PoseMeasurement", "Residual", "RimTarget",
+    ),
+    "identification.project.measurement_files": ("MeasurementData", "read_measurement_csv", "render_measurement_csv"),
+    "identification.project.problem": ("CalibrationProblem", "CalibrationSolution", "Validation"),
+    "identification.project.project_file": ("CalibrationProject", "load_project"),
+    "identification.project.resampling": ("solve_with_validation",),
+}
+
+export_lazily(__name__, _EXPORTS)
 
 __all__ = [
     "CalibrationProblem",

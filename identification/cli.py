@@ -10,18 +10,22 @@ failure with exit status 3; nothing half-written.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 
-from identification.commands import calibrate, compare
-from identification.delta4 import commands as delta4_commands
 from identification.delta4.commands import DEMO_NOISE, DEMO_TRUTH
-from identification.linear_delta.calibrate_output import register_firmware_export
 
 __all__ = ["DEMO_NOISE", "DEMO_TRUTH", "main"]
 
-#: Each command module's ``register(sub)``, in the order ``--help`` lists them.
-_COMMANDS = (calibrate.register, delta4_commands.register, compare.register)
+#: Each command module and its ``register(sub)`` function, in the order ``--help`` lists them.
+#: The modules are imported to build the parser: their tops stay light (argparse, no SciPy, no
+#: Pinocchio), and each command's ``run`` imports the code it drives.
+_COMMANDS = (
+    ("identification.commands.calibrate", "register"),
+    ("identification.delta4.commands", "register"),
+    ("identification.commands.compare", "register"),
+)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -32,9 +36,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
+    from identification.linear_delta.calibrate_output import register_firmware_export
+
     register_firmware_export()  # the printer's --export: an output calibrate offers, not a part of it
-    for register in _COMMANDS:
-        register(sub)
+    for module, register in _COMMANDS:
+        getattr(importlib.import_module(module), register)(sub)
     return parser
 
 

@@ -38,7 +38,7 @@ def register(sub, outputs: Sequence[SolutionOutput] | None = None) -> None:
             None: every registered one (:func:`~identification.outputs.solution_outputs.register_output`).
     """
     from identification.commands.option_types import count, fraction, seed
-    from identification.fit.least_squares import LOSSES
+    from identification.fit import LOSSES
     from identification.outputs.solution_outputs import registered_outputs
 
     outputs = registered_outputs() if outputs is None else tuple(outputs)

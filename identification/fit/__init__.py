@@ -1,24 +1,22 @@
 """The least-squares fit, its statistics and the observability analysis: what every problem is solved by."""
 
-from identification.fit.least_squares import (
-    LOSSES,
-    FitProblem,
-    FitResult,
-    fit,
-    fit_problem,
-)
-from identification.fit.observability import (
-    Combination,
-    ObservabilityReport,
-    analyse_observability,
-)
-from identification.fit.statistics import (
-    MISFIT_SIGNIFICANCE,
-    ChiSquareTest,
-    block_diagonal,
-    chi_square_test,
-    least_squares_covariance,
-)
+from delta_pin._moved import export_lazily
+
+#: Robust losses the solver offers (scipy's names); "linear" is plain least squares. Here, not in
+#: :mod:`~identification.fit.least_squares`, so that the command line offers them without SciPy.
+LOSSES = ("linear", "soft_l1", "huber")
+
+#: Module -> the public names it gives this package, each imported when first used (a command's
+#: ``--help`` loads neither Pinocchio nor SciPy).
+_EXPORTS = {
+    "identification.fit.least_squares": ("FitProblem", "FitResult", "fit", "fit_problem"),
+    "identification.fit.observability": ("Combination", "ObservabilityReport", "analyse_observability"),
+    "identification.fit.statistics": (
+        "MISFIT_SIGNIFICANCE", "ChiSquareTest", "block_diagonal", "chi_square_test", "least_squares_covariance",
+    ),
+}
+
+export_lazily(__name__, _EXPORTS)
 
 __all__ = [
     "ChiSquareTest",

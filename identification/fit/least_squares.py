@@ -25,13 +25,11 @@ from scipy.optimize import least_squares
 
 from delta_pin.calibration_parameters import unit_scale
 from identification.errors import SolverError, UnobservableError
+from identification.fit import LOSSES
 from identification.fit.observability import analyse_observability
 from identification.fit.statistics import ChiSquareTest, chi_square_test, least_squares_covariance
 
 __all__ = ["CRITERIA", "LOSSES", "FitProblem", "FitResult", "blas_threads", "fit", "fit_problem"]
-
-#: Robust losses the solver offers (scipy's names); "linear" is plain least squares.
-LOSSES = ("linear", "soft_l1", "huber")
 
 #: Above this condition number of the unit-scaled Jacobian, the fit is rank deficient.
 RANK_DEFICIENT_CONDITION = 1e9

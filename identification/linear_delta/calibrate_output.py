@@ -13,11 +13,8 @@ import math
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
-from delta_pin.robots.linear_delta import linear_delta_geometry
 from identification.commands.option_types import finite
 from identification.errors import SetupError
-from identification.linear_delta.firmware_export import NominalDelta
-from identification.linear_delta.firmware_refit import refit_for_firmware
 from identification.outputs.solution_outputs import OutputOption, RenderedOutput, SolutionOutput, register_output
 
 if TYPE_CHECKING:
@@ -44,6 +41,11 @@ def _render(args: argparse.Namespace, solution: CalibrationSolution) -> Rendered
 
     The nominal printer is the project's own (its ``[robot] geometry``), read back from the model.
     """
+    # here, not at the top: the command line registers this output on every start, even for --help
+    from delta_pin.robots.linear_delta import linear_delta_geometry
+    from identification.linear_delta.firmware_export import NominalDelta
+    from identification.linear_delta.firmware_refit import refit_for_firmware
+
     geometry = linear_delta_geometry(solution.problem.kinematics.robot)
     nominal = NominalDelta.from_geometry(geometry, homed_height_mm=args.homed_height_mm)
     refit = refit_for_firmware(args.export, solution, nominal)
