@@ -25,7 +25,9 @@ from identification.project.problem import (
     Validation,
 )
 from identification.project.project_file import (
+    OWN_CANDIDATE,
     CalibrationProject,
+    ModelCandidate,
     load_project,
 )
 from identification.project.resampling import (
@@ -37,14 +39,24 @@ from identification.project.resampling import (
     held_out_rows,
     solve_with_validation,
 )
+from identification.project.selection import (
+    CandidateScore,
+    ModelSelection,
+    one_standard_error,
+    select_model,
+)
 
 __all__ = [
+    "OWN_CANDIDATE",
     "CalibrationProblem",
     "CalibrationProject",
     "CalibrationSolution",
+    "CandidateScore",
     "EvaluationState",
     "HeldOutPrediction",
     "MeasurementData",
+    "ModelCandidate",
+    "ModelSelection",
     "NOISE_TOLERANCE",
     "OUTLIER_PROBABILITY",
     "NoiseComponent",
@@ -62,9 +74,11 @@ __all__ = [
     "joint_units",
     "load_project",
     "noise_study",
+    "one_standard_error",
     "plan_poses",
     "pose_index",
     "read_measurement_csv",
     "render_measurement_csv",
+    "select_model",
     "solve_with_validation",
 ]

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from delta_pin import ClosedChainKinematics, DeltaPinError, RobotModel, robot_parameters, unit_scale
-from delta_pin.calibration_parameters import GROUPS, expand_keys
+from delta_pin.calibration_parameters import GROUPS, expand_keys, group_keys
 from delta_pin.robots import load_robot
 from identification.errors import SetupError
 from identification.measurements import MEASUREMENT_TYPES, Measurement
@@ -25,17 +25,34 @@ from identification.outputs.toml_files import TomlReader
 from identification.project.measurement_files import MeasurementData, read_measurement_csv
 from identification.project.problem import CalibrationProblem
 
-__all__ = ["CalibrationProject", "load_project"]
+__all__ = ["OWN_CANDIDATE", "CalibrationProject", "ModelCandidate", "load_project"]
 
 _TOP_KEYS = {"robot", "parameters", "measurements", "fit"}
 _ROBOT_KEYS = {"model", "loops", "base_position_mm", "geometry"}
-_PARAMETER_KEYS = {"identify", "known", "prior", "bounds"}
+_PARAMETER_KEYS = {"identify", "known", "prior", "bounds", "candidates"}
+#: The name model selection gives the project's own ``identify`` among the candidates.
+OWN_CANDIDATE = "identify"
 _FIT_KEYS = {"max_evaluations"}
 #: Largest magnitude accepted for a length in the project file, in mm.
 _LARGEST_MM = 1e6
 
 
 # ------------------------------------------------------------------ reading the project file
+@dataclass(frozen=True)
+class ModelCandidate:
+    """One parameter set model selection weighs (``[parameters] candidates``, or ``identify``).
+
+    Attributes:
+        name: The candidate's name (:data:`OWN_CANDIDATE` for the project's own ``identify``).
+        items: Its keys and groups as written.
+        keys: The keys, groups expanded, in order (the order decides which are dropped).
+    """
+
+    name: str
+    items: tuple[str, ...]
+    keys: tuple[str, ...]
+
+
 @dataclass(frozen=True)
 class CalibrationProject:
     """What ``calibration.toml`` states, read and checked.
@@ -51,6 +68,9 @@ class CalibrationProject:
         measurements: One :class:`MeasurementData` per measurement table, in file order.
         max_evaluations: ``[fit] max_evaluations``: the solver's budget, or None for the default
             (:func:`~identification.project.problem.default_max_evaluations`).
+        candidates: ``[parameters] candidates``, in file order (model selection weighs them
+            beside ``identify``).
+        identify_items: ``identify`` as written, groups unexpanded (empty: as ``identify``).
     """
 
     path: str
@@ -62,6 +82,12 @@ class CalibrationProject:
     bounds: dict[str, tuple[float, float]]
     measurements: tuple[MeasurementData, ...]
     max_evaluations: int | None = None
+    candidates: tuple[ModelCandidate, ...] = ()
+    identify_items: tuple[str, ...] = ()
+
+    def own_candidate(self) -> ModelCandidate:
+        """The project's own ``identify`` as a candidate named :data:`OWN_CANDIDATE`."""
+        return ModelCandidate(OWN_CANDIDATE, self.identify_items or self.identify, self.identify)
 
     def kinematics(self) -> ClosedChainKinematics:
         """Kinematics with every identified and known parameter, at the known values."""
@@ -124,12 +150,12 @@ def load_project(path: str | PathLike[str]) -> CalibrationProject:
         names.add(measurement.name)
         configured.append((measurement, data_path))
     own_keys = {m.bias_key for m, _ in configured if m.bias_key}
-    identify, known, prior, bounds = _read_parameters(reader, document["parameters"], robot, own_keys)
+    identify, known, prior, bounds, candidates = _read_parameters(reader, document["parameters"], robot, own_keys)
     max_evaluations = _read_fit(reader, document.get("fit", {}))
     measurements = [read_measurement_csv(folder / data_path, robot, m) for m, data_path in configured]
     return CalibrationProject(
         str(path), robot, tuple(base_position), identify, known, prior, bounds, tuple(measurements),
-        max_evaluations,
+        max_evaluations, candidates, tuple(document["parameters"]["identify"]),
     )
 
 
@@ -243,7 +269,41 @@ def _read_parameters(reader: TomlReader, table: Any, robot: RobotModel, own_keys
         if not pair[0] <= 0.0 <= pair[1]:
             raise reader.error("must contain 0, the nominal value the fit starts from", where)
         bounds[key] = (pair[0] * unit_scale(key), pair[1] * unit_scale(key))
-    return identify, known, prior, bounds
+    candidates = _read_candidates(reader, table.get("candidates", {}), robot, own_keys, known)
+    return identify, known, prior, bounds, candidates
+
+
+def _read_candidates(
+    reader: TomlReader, table: Any, robot: RobotModel, own_keys: set[str], known: Mapping[str, float],
+) -> tuple[ModelCandidate, ...]:
+    """``[parameters] candidates = { name = [keys and groups], ... }``, each expanded as ``identify`` is."""
+    names = set(table) if isinstance(table, dict) else set()
+    out = []
+    for name, items in reader.table(table, "parameters.candidates", names).items():
+        where = f"parameters.candidates.{name}"
+        if name == OWN_CANDIDATE:
+            raise reader.error(f"the name {OWN_CANDIDATE!r} is the project's own identify among the candidates; "
+                               "choose another", where)
+        if not isinstance(items, list) or not items or not all(isinstance(i, str) for i in items):
+            raise reader.error("must be a non-empty list of keys and groups", where)
+        for item in items:
+            if "_" not in item and item not in GROUPS and item not in dict(robot.groups):
+                # a group name this robot has none of: no key of any robot is a bare word
+                raise reader.error(
+                    f"{item!r} is not a parameter group of robot {robot.name} (groups: "
+                    f"{', '.join((*GROUPS, *dict(robot.groups)))}); list its keys instead", where)
+            if item in GROUPS and not group_keys(robot, item):
+                raise reader.error(f"group {item!r} has no keys on robot {robot.name}", where)
+        try:
+            keys = expand_keys(robot, items)
+            robot_parameters(robot, [k for k in keys if k not in own_keys])
+        except DeltaPinError as err:
+            raise SetupError(reader.path, f"{where}: {err}", key=where) from err
+        held = [k for k in keys if k in known]
+        if held:
+            raise reader.error(f"{held[0]} is in parameters.known: a key is either identified or known", where)
+        out.append(ModelCandidate(name, tuple(items), keys))
+    return tuple(out)
 
 
 def _read_measurement(reader: TomlReader, table: Any, index: int, robot: RobotModel) -> tuple[Measurement, str]:

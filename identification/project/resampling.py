@@ -12,7 +12,7 @@ given poses, predict the others.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -123,11 +123,13 @@ def fit_and_predict(
     restarts: int = 0,
     seed: int = 0,
     strict_noise: bool = False,
+    start: Mapping[str, float] | None = None,
 ) -> HeldOutPrediction:
     """Fit ``keys`` (default: the project's) on some poses and predict the held-out ones.
 
     The held-out residuals are weighed by the noise the fit used (stated, or estimated on the
-    fitted poses only), so the held-out figure is honest about noise too.
+    fitted poses only), so the held-out figure is honest about noise too. ``start`` is the fit's
+    start ``{key: value}`` in the keys' units (a warm start; default nominal).
     """
     poses = poses or pose_index(project.measurements)
     kinematics = project.kinematics()
@@ -135,7 +137,7 @@ def fit_and_predict(
     fitted = _problem(project, keys, fitted_rows, kinematics)
     solution = fitted.solve(
         drop_unobservable=drop_unobservable, loss=loss, callback=callback, restarts=restarts, seed=seed,
-        strict_noise=strict_noise,
+        strict_noise=strict_noise, start=start,
     )
     held = _problem(project, solution.problem.keys, held_rows, kinematics, solution.problem.noise_scale)
     held.known = dict(solution.problem.known)
