@@ -1,7 +1,7 @@
 """The ``delta-calib`` command line (docs/command_line.md): parses, dispatches, maps errors to exit codes.
 
 The commands live beside the code they drive: the core's in :mod:`identification.commands`
-(``calibrate``, ``compare``), the Delta 4 campaign's in :mod:`identification.delta4.commands`; the
+(``calibrate``, ``select``, ``compare``), the Delta 4 campaign's in :mod:`identification.delta4.commands`; the
 printer's firmware export is an output ``calibrate`` offers, registered here by its client.
 Bad input ends with one line on stderr naming the file, row or key, and exit status 2; numerical
 failure with exit status 3; nothing half-written.
@@ -13,7 +13,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from identification.commands import calibrate, compare
+from identification.commands import calibrate, compare, select
 from identification.delta4 import commands as delta4_commands
 from identification.delta4.commands import DEMO_NOISE, DEMO_TRUTH
 from identification.linear_delta.calibrate_output import register_firmware_export
@@ -21,7 +21,7 @@ from identification.linear_delta.calibrate_output import register_firmware_expor
 __all__ = ["DEMO_NOISE", "DEMO_TRUTH", "main"]
 
 #: Each command module's ``register(sub)``, in the order ``--help`` lists them.
-_COMMANDS = (calibrate.register, delta4_commands.register, compare.register)
+_COMMANDS = (calibrate.register, select.register, delta4_commands.register, compare.register)
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -65,6 +65,12 @@ def register(sub, outputs: Sequence[SolutionOutput] | None = None) -> None:
         help="K-fold cross-validation over poses beside the fit: every pose held out once and predicted "
         "by a fit on the others (K = number of poses is leave-one-out; default: none)",
     )
+    p.add_argument(
+        "--select", action="store_true",
+        help="first choose among identify and the [parameters] candidates by cross-validation over poses "
+        "(K from --folds, else 5 or leave-one-out below 20 poses), then calibrate the recommended one with "
+        "its unobservable keys dropped",
+    )
     p.add_argument("--seed", type=seed, default=0, help="seed of the held-out draw (default %(default)s)")
     p.add_argument("--loss", choices=LOSSES, default="linear", help="robust loss on residuals in noise units (default %(default)s)")
     p.add_argument("--strict", action="store_true",
@@ -182,12 +188,17 @@ def run(args: argparse.Namespace) -> int:
     inputs = project_inputs(args.project)   # checked as every input is, before the project's reader opens them
     project = _read_and_check(args)
     outputs = _claim_outputs(args, inputs)
+    selection = None
+    if getattr(args, "select", False):
+        project, selection = _select(args, project)
     solution = _fit(args, project)
     _print_solution(solution)
     if args.strict and solution.warnings:
         raise SolverError(f"--strict: {len(solution.warnings)} warning(s), first: {solution.warnings[0]}")
     result = _result_json(args, project, solution)
-    written = _write_all(args, project, solution, result, _render_outputs(args, solution), outputs)
+    if selection is not None:
+        result["selection"] = selection.to_dict()
+    written = _write_all(args, project, solution, result, _render_outputs(args, solution), outputs, selection)
     if written:
         print(f"wrote {', '.join(written)}")
     return 0 if not math.isnan(solution.fit.residual_rms) else 3
@@ -206,6 +217,18 @@ def _read_and_check(args: argparse.Namespace) -> CalibrationProject:
     for output in args.outputs:
         output.check(args, project)
     return project
+
+
+def _select(args: argparse.Namespace, project: CalibrationProject):
+    """``--select``: the selection's table printed; the project with the recommended candidate's
+    keys as ``identify`` (fitted with the unobservable keys dropped, as the selection fitted it)."""
+    from identification.commands.select import run_selection
+
+    selection = run_selection(project, args.folds, seed=args.seed, loss=args.loss, quiet=args.quiet)
+    chosen = next(c for c in (project.own_candidate(), *project.candidates) if c.name == selection.recommended)
+    args.drop_unobservable = True
+    print(f"calibrating {chosen.name}: {', '.join(chosen.items)}")
+    return replace(project, identify=chosen.keys, identify_items=chosen.items), selection
 
 
 def _claim_outputs(args: argparse.Namespace, inputs: Sequence[tuple[str, str]]) -> OutputSet:
@@ -296,7 +319,7 @@ def _render_outputs(args: argparse.Namespace, solution: CalibrationSolution) -> 
 
 def _write_all(
     args: argparse.Namespace, project: CalibrationProject, solution: CalibrationSolution, result: dict,
-    rendered: Sequence[RenderedOutput], outputs: OutputSet,
+    rendered: Sequence[RenderedOutput], outputs: OutputSet, selection=None,
 ) -> list[str]:
     """Write ``--json``, ``--urdf``, the outputs' files and ``--report``, all or none; their names."""
     from delta_pin.calibrated_urdf import calibrated_urdf
@@ -314,7 +337,7 @@ def _write_all(
         if args.report:
             from identification.report.report_page import project_report
 
-            out.add_text(args.report, project_report(solution, project))
+            out.add_text(args.report, project_report(solution, project, selection))
     return [name for name in (args.json, args.urdf, args.report) if name] + [
         target for output in rendered for target in output.files
     ]

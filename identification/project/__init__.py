@@ -47,7 +47,6 @@ from identification.project.selection import (
 )
 
 __all__ = [
-    "OWN_CANDIDATE",
     "CalibrationProblem",
     "CalibrationProject",
     "CalibrationSolution",
@@ -59,6 +58,7 @@ __all__ = [
     "ModelSelection",
     "NOISE_TOLERANCE",
     "OUTLIER_PROBABILITY",
+    "OWN_CANDIDATE",
     "NoiseComponent",
     "NoiseEstimate",
     "PoseIndex",

@@ -60,7 +60,9 @@ class CandidateScore:
         cv_rms_noise: Held-out rms in units of the common noise (1: predicts as well as the noise allows).
         cv_se_noise: Its standard error over the folds.
         fold_rms_noise: Held-out rms of each fold, in units of the common noise.
-        solution: The full-data solution (:class:`~identification.project.problem.CalibrationSolution`).
+        solution: The full-data solution (:class:`~identification.project.problem.CalibrationSolution`),
+            or None when that fit failed.
+        failed: Why the full-data fit failed ("" when it did not): such a candidate is never recommended.
     """
 
     name: str
@@ -73,6 +75,7 @@ class CandidateScore:
     cv_se_noise: float
     fold_rms_noise: tuple[float, ...]
     solution: object
+    failed: str = ""
 
     @property
     def n_parameters(self) -> int:
@@ -84,7 +87,7 @@ class CandidateScore:
             "name": self.name, "identify": list(self.items), "n_parameters": self.n_parameters,
             "fit_rms_mm": _finite(self.fit_rms_mm), "cv_rms_mm": _finite(self.cv_rms_mm),
             "cv_se_mm": _finite(self.cv_se_mm), "cv_rms_noise_units": _finite(self.cv_rms_noise),
-            "cv_se_noise_units": _finite(self.cv_se_noise),
+            "cv_se_noise_units": _finite(self.cv_se_noise), **({"failed": self.failed} if self.failed else {}),
         }
 
 
@@ -149,8 +152,12 @@ def select_model(
 
     Raises:
         SetupError: No candidates, or K outside 2 to the number of poses.
-        SolverError: A full-data fit that fails (a fold fit that fails scores its fold as lost).
+        SolverError: The project's own ``identify`` cannot be fitted (it gives the common noise).
+    A candidate whose full-data fit fails (no convergence within the budget) is listed with the
+    reason and never recommended; a fold fit that fails loses its candidate's held-out figures.
     """
+    from identification.errors import SolverError
+
     if not project.candidates:
         raise SetupError(project.path, "parameters.candidates: none declared; model selection weighs "
                          "candidates = { name = [keys and groups], ... } beside identify", key="parameters.candidates")
@@ -177,7 +184,19 @@ def select_model(
             scores.append(replace(by_keys[candidate.keys], name=candidate.name, items=candidate.items))
             continue
         variant = replace(project, identify=candidate.keys)
-        solution = variant.problem().solve(drop_unobservable=True, loss=loss)
+        try:
+            solution = variant.problem().solve(drop_unobservable=True, loss=loss)
+        except SolverError as err:
+            if common is None:
+                raise  # the project's own identify: its noise is every candidate's yardstick
+            for _ in range(k + 1):
+                step(candidate.name)
+            nan = math.nan
+            score = CandidateScore(candidate.name, candidate.items, candidate.keys, nan, nan, nan, nan, nan, (), None,
+                                   str(err))
+            by_keys[candidate.keys] = score
+            scores.append(score)
+            continue
         step(candidate.name)
         if common is None:
             common = dict(solution.problem.noise_scale)

@@ -159,6 +159,7 @@ class ReportData:
     facts: Mapping[str, str] = field(default_factory=dict)
     noise: tuple[NoiseRow, ...] = ()
     held_out: tuple[str, ...] = ()
+    selection: Mapping | None = None
 
     @classmethod
     def from_dict(cls, data: Mapping) -> ReportData:
@@ -273,6 +274,7 @@ td, th { padding: 3px 9px; border: 1px solid #ddd; text-align: right; font-varia
 th { background: #f3f3f3; } td.key, th.key { text-align: left; font-family: monospace; }
 table.heat td { width: 3.2em; font-size: 12px; }
 .ok { color: #1a7f37; } .fail { color: #b42318; font-weight: bold; }
+tr.recommended td { font-weight: bold; background: #eef6ee; }
 .warn { background: #fff4e5; border-left: 4px solid #f59e0b; padding: 4px 8px; margin: 4px 0; }
 img { max-width: 100%; } iframe { width: 100%; height: 600px; border: 1px solid #ccc; }
 dl { display: grid; grid-template-columns: max-content auto; gap: 2px 14px; } dt { font-weight: bold; }
@@ -370,6 +372,25 @@ def _section_held_out(data: ReportData) -> str:
             "fit and predicted.</p><ul>" + "".join(f"<li>{html.escape(t)}</li>" for t in data.held_out) + "</ul>")
 
 
+def _section_selection(data: ReportData) -> str:
+    """Model selection (``result.json``'s ``selection``): one row per candidate, the recommended one marked."""
+    if not data.selection:
+        return ""
+    chosen = data.selection["recommended"]
+    rows = "".join(
+        f"<tr class='{'recommended' if c['name'] == chosen else ''}'><td class='key'>{html.escape(c['name'])}"
+        f"{' (recommended)' if c['name'] == chosen else ''}</td><td>{c['n_parameters']}</td>"
+        f"<td>{_number(c['fit_rms_mm'])}</td><td>{_number(c['cv_rms_mm'])} &plusmn; {_number(c['cv_se_mm'], 2)}</td>"
+        f"<td style='text-align:left'>{html.escape(', '.join(c['identify']))}</td></tr>"
+        for c in data.selection["candidates"]
+    )
+    return (f"<h2 id='selection'>Model selection</h2><p>{data.selection['folds']}-fold cross-validation over poses: "
+            "each candidate fitted on all poses but one fold and scored on that fold. Recommended: "
+            f"<b>{html.escape(chosen)}</b>, the fewest parameters whose held-out rms is within one standard error "
+            "of the best.</p><table id='selection-table'><tr><th class='key'>candidate</th><th>parameters</th>"
+            "<th>fit rms mm</th><th>held-out rms mm</th><th>keys and groups</th></tr>" + rows + "</table>")
+
+
 def _figure_section(anchor: str, title: str, text: str, png: str) -> str:
     return (f"<h2 id='{anchor}'>{html.escape(title)}</h2><p>{text}</p>"
             f"<img alt='{html.escape(title)}' src='data:image/png;base64,{png}'>")
@@ -406,6 +427,7 @@ def render_report(data: ReportData | Mapping) -> str:
     parts.append(_section_misfit(data))
     parts.append(_section_noise(data))
     parts.append(_section_held_out(data))
+    parts.append(_section_selection(data))
     parts.append("<h2 id='unobservable'>What the data cannot separate</h2>")
     parts.append("<ul>" + "".join(f"<li>{html.escape(t)}</li>" for t in data.unobservable) + "</ul>"
                  if data.unobservable else "<p>Nothing: every identified parameter is observable.</p>")
@@ -436,12 +458,13 @@ def write_report(data: ReportData | Mapping, path: str | PathLike[str]) -> Path:
     return Path(path).resolve()
 
 
-def project_report_data(solution, project=None, *, title: str | None = None) -> ReportData:
+def project_report_data(solution, project=None, *, title: str | None = None, selection=None) -> ReportData:
     """Fill :class:`ReportData` from a :class:`~identification.project.problem.CalibrationSolution`.
 
     Residuals are shown per measurement file and per unit (mm, deg); with every file's noise
     stated the chi-square misfit is the fit's, and the std are then the Cramer-Rao bound at the
     estimate (the covariance comes from the stated noise), so the bound column repeats them.
+    ``selection`` (a :class:`~identification.project.selection.ModelSelection`) adds its table.
     """
     from delta_pin import unit_scale
 
@@ -499,9 +522,10 @@ def project_report_data(solution, project=None, *, title: str | None = None) -> 
         misfit=misfit, unobservable=unobservable,
         warnings=tuple(w for w in solution.warnings if w not in unobservable), facts=facts,
         noise=tuple(noise), held_out=tuple(held_out),
+        selection=None if selection is None else selection.to_dict(),
     )
 
 
-def project_report(solution, project=None) -> str:
+def project_report(solution, project=None, selection=None) -> str:
     """The report page of a ``calibration.toml`` project's solution (``delta-calib calibrate --report``)."""
-    return render_report(project_report_data(solution, project))
+    return render_report(project_report_data(solution, project, selection=selection))
