@@ -119,3 +119,120 @@ def test_a_candidate_equal_to_identify_is_fitted_once_and_scored_alike(ur5):
     own, same, _ = selection.candidates
     assert own.cv_rms_mm == same.cv_rms_mm and same.name == "same"
     assert calls[-1][1:] == (26, 26)  # two distinct key sets, 1 + 12 fits each
+
+
+# ---- the project file and the command line --------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def tracker(tmp_path_factory, ur5_urdf):
+    """The UR5 tracker example's data (50 poses, offsets and two placement errors true, 0.01 mm)."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    folder = tmp_path_factory.mktemp("selection") / "ur5"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "examples" / "ur5", folder)
+    subprocess.run([sys.executable, str(folder / "generate_data.py"), "--out", str(folder)], check=True,
+                   capture_output=True)
+    return folder
+
+
+def _write(folder, candidates: str, name: str = "select.toml"):
+    text = (folder / "tracker.toml").read_text()
+    text = text.replace('wrist_1_joint_py_mm"]', 'wrist_1_joint_py_mm"]\n' + candidates)
+    path = folder / name
+    path.write_text(text)
+    return path
+
+
+def test_select_prints_the_table_and_writes_the_selection(tracker, capsys):
+    import json
+
+    from identification.cli import main
+
+    project = _write(tracker, 'candidates = { offsets = ["base", "offsets"] }')
+    out = tracker / "selection.json"
+    assert main(["select", str(project), "--quiet", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "* identify" in printed and "  offsets" in printed and "recommended: identify" in printed
+    selection = json.loads(out.read_text())["selection"]
+    assert selection["folds"] == 5 and selection["recommended"] == "identify"
+    own, offsets = selection["candidates"]
+    # the two placement errors are true (0.13 mm and more): offsets alone predict far worse than the noise
+    assert offsets["cv_rms_mm"] > 10 * own["cv_rms_mm"] and own["cv_rms_mm"] < 0.02
+    assert (own["n_parameters"], offsets["n_parameters"]) == (13, 11)  # the pan offset dropped, as calibrate does
+
+
+def test_calibrate_select_calibrates_the_recommended_candidate_and_reports_the_table(tracker, capsys):
+    import json
+
+    from identification.cli import main
+
+    project = _write(tracker, 'candidates = { offsets = ["base", "offsets"] }')
+    result, report = tracker / "result.json", tracker / "report.html"
+    assert main(["calibrate", str(project), "--select", "--quiet", "--json", str(result), "--report", str(report)]) == 0
+    data = json.loads(result.read_text())
+    assert data["selection"]["recommended"] == "identify"
+    assert "elbow_joint_pz_mm" in data["identified"] and "shoulder_pan_joint_off_deg" not in data["identified"]
+    page = report.read_text()
+    assert "id='selection-table'" in page and "identify (recommended)" in page
+    assert "calibrating identify" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("candidates, message", [
+    ('candidates = { wide = ["base", "no_such_joint_off_deg"] }', "parameters.candidates.wide: .*no_such_joint"),
+    ('candidates = { none = [] }', "parameters.candidates.none: must be a non-empty list of keys and groups"),
+    ('candidates = { framed = ["base", "frames"] }',
+     "parameters.candidates.framed: 'frames' is not a parameter group of robot .*groups: base, offsets, geometry"),
+    ('candidates = { identify = ["base"] }', "the name 'identify' is the project's own identify"),
+    ('candidates = ["base"]', "parameters.candidates: must be a table"),
+])
+def test_bad_candidates_are_refused_naming_the_candidate(tracker, capsys, candidates, message):
+    import re
+
+    from identification.cli import main
+
+    project = _write(tracker, candidates, "bad.toml")
+    assert main(["select", str(project), "--quiet"]) == 2
+    assert re.search(message, capsys.readouterr().err)
+
+
+def test_unknown_key_lists_the_valid_keys(tracker):
+    from identification.project.project_file import load_project
+
+    project = _write(tracker, 'candidates = { wide = ["base", "no_such_joint_off_deg"] }', "bad.toml")
+    with pytest.raises(SetupError, match="parameters.candidates.wide") as caught:
+        load_project(project)
+    assert "unknown parameter key 'no_such_joint_off_deg'" in str(caught.value)
+    assert str(caught.value).endswith("base, offsets, geometry")  # the valid keys and groups
+
+
+@pytest.mark.parametrize("folds, status, message", [
+    ("1", 2, "argument --folds: 1 is out of range"),
+    ("51", 2, "--folds 51: must be between 2 and the number of poses \\(50\\)"),
+])
+def test_folds_out_of_range_exit_2(tracker, capsys, folds, status, message):
+    import re
+
+    from identification.cli import main
+
+    project = _write(tracker, 'candidates = { offsets = ["base", "offsets"] }')
+    if folds == "1":
+        with pytest.raises(SystemExit) as caught:
+            main(["select", str(project), "--folds", folds, "--quiet"])
+        assert caught.value.code == status
+    else:
+        assert main(["select", str(project), "--folds", folds, "--quiet"]) == status
+    assert re.search(message, capsys.readouterr().err)
+
+
+def test_select_never_writes_over_an_input(tracker, capsys):
+    from identification.cli import main
+
+    project = _write(tracker, 'candidates = { offsets = ["base", "offsets"] }')
+    before = (tracker / "tracker.csv").read_bytes()
+    assert main(["select", str(project), "--quiet", "--json", str(tracker / "tracker.csv")]) == 2
+    assert "--json" in capsys.readouterr().err
+    assert (tracker / "tracker.csv").read_bytes() == before
