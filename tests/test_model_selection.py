@@ -236,3 +236,14 @@ def test_select_never_writes_over_an_input(tracker, capsys):
     assert main(["select", str(project), "--quiet", "--json", str(tracker / "tracker.csv")]) == 2
     assert "--json" in capsys.readouterr().err
     assert (tracker / "tracker.csv").read_bytes() == before
+
+
+def test_resolve_of_a_selected_calibration_selects_again_and_finds_it_unchanged(tracker, capsys):
+    from identification.cli import main
+
+    project = _write(tracker, 'candidates = { offsets = ["base", "offsets"] }')
+    result = tracker / "selected.json"
+    assert main(["calibrate", str(project), "--select", "--quiet", "--json", str(result)]) == 0
+    capsys.readouterr()
+    assert main(["resolve", str(result), "--quiet"]) == 0
+    assert "unchanged: all" in capsys.readouterr().out

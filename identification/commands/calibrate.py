@@ -407,6 +407,8 @@ def run_resolve(args: argparse.Namespace) -> int:
 
     project_inputs(again.project)  # the project's files checked as every input is, before they are read
     project = load_project(again.project)
+    if again.select:
+        project, _ = _select(again, project)  # the same folds (seed) choose the same candidate again
     solution = project.problem().solve(
         drop_unobservable=again.drop_unobservable, loss=again.loss, restarts=again.restarts, seed=again.seed,
     )

@@ -22,15 +22,19 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from identification.errors import SetupError
+from identification.errors import SetupError, SolverError
 from identification.project.measurement_files import MeasurementData, joint_units
 from identification.project.noise import noise_components
 from identification.project.poses import pose_index
 from identification.project.project_file import CalibrationProject, ModelCandidate
 from identification.project.resampling import fit_and_predict
+
+if TYPE_CHECKING:
+    from identification.project.problem import CalibrationSolution
 
 __all__ = ["LEAVE_ONE_OUT_BELOW", "CandidateScore", "ModelSelection", "default_folds", "one_standard_error",
            "select_model"]
@@ -74,7 +78,7 @@ class CandidateScore:
     cv_rms_noise: float
     cv_se_noise: float
     fold_rms_noise: tuple[float, ...]
-    solution: object
+    solution: CalibrationSolution | None
     failed: str = ""
 
     @property
@@ -143,6 +147,9 @@ def select_model(
 ) -> ModelSelection:
     """Fit the project's ``identify`` and every candidate, cross-validate each over poses, recommend one.
 
+    A candidate whose full-data fit fails (no convergence within the budget) is listed with the
+    reason and never recommended; a fold fit that fails loses its candidate's held-out figures.
+
     Args:
         project: The project; its ``candidates`` are weighed beside its ``identify``.
         folds: K (2 to the number of poses); None: :func:`default_folds`.
@@ -153,11 +160,7 @@ def select_model(
     Raises:
         SetupError: No candidates, or K outside 2 to the number of poses.
         SolverError: The project's own ``identify`` cannot be fitted (it gives the common noise).
-    A candidate whose full-data fit fails (no convergence within the budget) is listed with the
-    reason and never recommended; a fold fit that fails loses its candidate's held-out figures.
     """
-    from identification.errors import SolverError
-
     if not project.candidates:
         raise SetupError(project.path, "parameters.candidates: none declared; model selection weighs "
                          "candidates = { name = [keys and groups], ... } beside identify", key="parameters.candidates")
@@ -210,8 +213,6 @@ def select_model(
 
 def _score(project, candidate: ModelCandidate, solution, held_out, poses, common, units, loss, seed, step):
     """A candidate's full-data fit and its K fold predictions, in common noise units and in mm."""
-    from identification.errors import SolverError
-
     kept = tuple(solution.fit.keys)
     start = dict(solution.fit.estimates)
     fit_mm = _squares_mm(solution.problem.data, solution.after)
