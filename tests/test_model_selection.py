@@ -80,7 +80,8 @@ def test_offsets_only_truth_recommends_offsets_over_the_full_model(ur5):
         full, offsets = selection.candidates
         assert (full.name, offsets.name) == ("identify", "offsets")
         assert full.fit_rms_mm < offsets.fit_rms_mm  # the richer model always fits better
-        chosen.append(selection.recommended)
+        # a win by forfeit (a fold of the full model that did not converge) does not count
+        chosen.append(selection.recommended if math.isfinite(full.cv_rms_mm) else "forfeit")
     assert chosen.count("offsets") >= 9, chosen
 
 

@@ -90,10 +90,12 @@ def selection_table(selection: ModelSelection) -> str:
         mark = "*" if c.name == selection.recommended else " "
         held = f"{mm(c.cv_rms_mm)} +- {mm(c.cv_se_mm, 2)}"
         noise = f"{mm(c.cv_rms_noise)} +- {mm(c.cv_se_noise, 2)}"
-        if c.failed:
+        if c.solution is None:
             lines.append(f"{mark} {c.name:<20}{'-':>11}  fit failed: {c.failed}")
             continue
         lines.append(f"{mark} {c.name:<20}{c.n_parameters:>11}{mm(c.fit_rms_mm):>12}{held:>22}{noise:>22}")
+        if c.failed:
+            lines.append(f"    {c.name}: no held-out figures, {c.failed}")
     lines.append(
         f"recommended: {selection.recommended} (the fewest parameters whose held-out rms is within one standard "
         "error of the best; held-out / noise in units of the identify fit's noise in use)"

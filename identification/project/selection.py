@@ -66,7 +66,8 @@ class CandidateScore:
         fold_rms_noise: Held-out rms of each fold, in units of the common noise.
         solution: The full-data solution (:class:`~identification.project.problem.CalibrationSolution`),
             or None when that fit failed.
-        failed: Why the full-data fit failed ("" when it did not): such a candidate is never recommended.
+        failed: Why the full-data fit or a fold's fit failed ("" when none did): such a candidate has no
+            held-out figures and is never recommended.
     """
 
     name: str
@@ -217,6 +218,7 @@ def _score(project, candidate: ModelCandidate, solution, held_out, poses, common
     start = dict(solution.fit.estimates)
     fit_mm = _squares_mm(solution.problem.data, solution.after)
     fold_rms, fold_mm = [], []
+    failed = ""
     cost = count = square_mm = count_mm = 0.0
     everything = np.arange(len(poses))
     for held in held_out:
@@ -225,7 +227,8 @@ def _score(project, candidate: ModelCandidate, solution, held_out, poses, common
                 project, np.setdiff1d(everything, held), held, keys=kept, poses=poses, drop_unobservable=True,
                 loss=loss, seed=seed, start=start,
             )
-        except SolverError:
+        except SolverError as err:
+            failed = failed or f"fold {len(fold_rms) + 1} of {len(held_out)}: {err}"
             fold_rms.append(math.nan)
             fold_mm.append(math.nan)
             step(candidate.name)
@@ -245,7 +248,7 @@ def _score(project, candidate: ModelCandidate, solution, held_out, poses, common
         math.sqrt(fit_mm[0] / fit_mm[1]) if fit_mm[1] else math.nan,
         math.nan if lost or not count_mm else math.sqrt(square_mm / count_mm), _se(fold_mm),
         math.nan if lost or not count else math.sqrt(cost / count), _se(fold_rms),
-        tuple(fold_rms), solution,
+        tuple(fold_rms), solution, failed,
     )
 
 
