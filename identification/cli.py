@@ -1,7 +1,7 @@
 """The ``delta-calib`` command line (docs/command_line.md): parses, dispatches, maps errors to exit codes.
 
 The commands live beside the code they drive: the core's in :mod:`identification.commands`
-(``calibrate``, ``compare``), the Delta 4 campaign's in :mod:`identification.delta4.commands`; the
+(``calibrate``, ``select``, ``compare``), the Delta 4 campaign's in :mod:`identification.delta4.commands`; the
 printer's firmware export is an output ``calibrate`` offers, registered here by its client, and its
 ``import`` (a Klipper printer.cfg as a project) lives in :mod:`identification.linear_delta.commands`.
 Bad input ends with one line on stderr naming the file, row or key, and exit status 2; numerical
@@ -25,6 +25,7 @@ __all__ = ["DEMO_NOISE", "DEMO_TRUTH", "main"]
 _COMMANDS = (
     ("identification.commands.calibrate", "register"),
     ("identification.delta4.commands", "register"),
+    ("identification.commands.select", "register"),
     ("identification.commands.compare", "register"),
     ("identification.linear_delta.commands", "register"),
 )

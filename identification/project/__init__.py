@@ -16,11 +16,12 @@ _EXPORTS = {
         "NOISE_TOLERANCE", "OUTLIER_PROBABILITY", "CalibrationProblem", "CalibrationSolution", "EvaluationState",
         "Validation",
     ),
-    "identification.project.project_file": ("CalibrationProject", "load_project"),
+    "identification.project.project_file": ("OWN_CANDIDATE", "CalibrationProject", "ModelCandidate", "load_project"),
     "identification.project.resampling": (
         "HeldOutPrediction", "bootstrap", "cross_validate", "fit_and_predict", "held_out_poses", "held_out_rows",
         "solve_with_validation",
     ),
+    "identification.project.selection": ("CandidateScore", "ModelSelection", "one_standard_error", "select_model"),
 }
 
 export_lazily(__name__, _EXPORTS)
@@ -29,11 +30,15 @@ __all__ = [
     "CalibrationProblem",
     "CalibrationProject",
     "CalibrationSolution",
+    "CandidateScore",
     "EvaluationState",
     "HeldOutPrediction",
     "MeasurementData",
+    "ModelCandidate",
+    "ModelSelection",
     "NOISE_TOLERANCE",
     "OUTLIER_PROBABILITY",
+    "OWN_CANDIDATE",
     "NoiseComponent",
     "NoiseEstimate",
     "PoseIndex",
@@ -49,9 +54,11 @@ __all__ = [
     "joint_units",
     "load_project",
     "noise_study",
+    "one_standard_error",
     "plan_poses",
     "pose_index",
     "read_measurement_csv",
     "render_measurement_csv",
+    "select_model",
     "solve_with_validation",
 ]
