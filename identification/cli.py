@@ -31,8 +31,15 @@ _COMMANDS = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, whose errors are one line naming the command and the option (no usage block)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="delta-calib",
         description="Calibrate any robot on Pinocchio from a calibration.toml project (calibrate), or a Delta 4 "
         "with a laser displacement sensor by Maurine & Dombre's two-stage procedure (demo, simulate, identify...).",

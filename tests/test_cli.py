@@ -219,3 +219,18 @@ def test_demo_identifies_within_four_std(tmp_path, capsys):
         assert float(identified) - float(true) == pytest.approx(float(error), abs=2e-4)
         assert abs(float(error)) < 4.0 * float(std), key
     assert (tmp_path / "result.json").exists()
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["calibrate", "project.toml", "--seed", "-1"], "--seed"),
+    (["calibrate", "project.toml", "--bootstrap", "x"], "--bootstrap"),
+    (["demo", "--seed", "nan"], "--seed"),
+    (["nosuch"], "command"),
+])
+def test_a_bad_option_is_one_line_naming_it(argv, option, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1, err
+    assert option in err and err.startswith("delta-calib")
