@@ -187,6 +187,16 @@ def test_the_record_and_resolve(printer, capsys):
     assert "probe.csv: changed" in printed and "parameter(s) changed" in printed
 
 
+def test_resolve_replays_the_hold_out_of_a_validated_run(printer, capsys):
+    validated = _estimates(printer, "--validate", "0.25", "--seed", "3")
+    plain = _estimates(printer)
+    # the hold-out fits fewer poses: its estimates differ from the fit on all of them
+    assert any(abs(validated["parameters"][k] - plain["parameters"][k]) > 1e-6 for k in plain["identified"])
+    _estimates(printer, "--validate", "0.25", "--seed", "3")
+    assert main(["resolve", str(printer / "r.json"), "--quiet"]) == 0
+    assert "unchanged" in capsys.readouterr().out
+
+
 def test_calibrate_exports_the_firmware_factors(printer):
     out = printer / "rrf.g"
     assert main(["calibrate", str(printer / "calibration.toml"), "--quiet", "--export", "rrf",

@@ -418,9 +418,22 @@ def run_resolve(args: argparse.Namespace) -> int:
     project = load_project(again.project)
     if again.select:
         project, _ = _select(again, project)  # the same folds (seed) choose the same candidate again
-    solution = project.problem().solve(
-        drop_unobservable=again.drop_unobservable, loss=again.loss, restarts=again.restarts, seed=again.seed,
-    )
+    from identification.fit.least_squares import blas_threads
+
+    with blas_threads(again.threads if again.threads is not None else project.threads):
+        if again.validate is not None:
+            # the same poses held out (the seed draws them) as in the run recorded
+            from identification.project.resampling import solve_with_validation
+
+            solution = solve_with_validation(
+                project, again.validate, seed=again.seed, drop_unobservable=again.drop_unobservable,
+                loss=again.loss, restarts=again.restarts, strict_noise=again.strict,
+            )
+        else:
+            solution = project.problem().solve(
+                drop_unobservable=again.drop_unobservable, loss=again.loss, restarts=again.restarts,
+                seed=again.seed, strict_noise=again.strict,
+            )
     changed = []
     for key, value in solution.parameters.items():
         before = recorded["parameters"].get(key)
