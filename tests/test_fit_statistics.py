@@ -215,3 +215,23 @@ def test_the_delta_page_gives_result_jsons_verdict_between_the_old_thresholds(de
         assert float(rows[name][1]) == pytest.approx(values["chi_square"], rel=1e-3)
         assert int(rows[name][2]) == values["dof"]
         assert (rows[name][4] == "FAILS") == any(label in c for c in result["checks"]), name
+
+
+@pytest.mark.parametrize("tail", ["above", "below"])
+@pytest.mark.parametrize("probability, rejected", [(0.004, True), (0.006, False)])
+def test_a_stated_noise_is_rejected_at_one_percent_on_either_tail(tail, probability, rejected):
+    """The stated-noise test is two-sided at 1 % in all: 0.5 % on each tail, both tails counted."""
+    from identification.fit.variance_components import block_variances
+
+    rows = 40
+    # one extra row carries the only parameter: the tested block spends none of it (dof = rows exactly)
+    jacobian = np.zeros((rows + 1, 1))
+    jacobian[rows, 0] = 1.0
+    quantile = 1.0 - probability if tail == "above" else probability
+    statistic = chi2.ppf(quantile, rows)
+    residuals = np.append(np.full(rows, math.sqrt(statistic / rows)), 0.0)
+    (block,) = block_variances(residuals, jacobian, [np.arange(rows)])
+    assert block.dof == pytest.approx(rows)
+    assert (block.p_above if tail == "above" else block.p_below) == pytest.approx(probability, rel=1e-6)
+    assert block.factor == pytest.approx(math.sqrt(statistic / rows))
+    assert block.rejected is rejected
