@@ -31,41 +31,5 @@ _EXPORTS = {
 
 _moved.export_lazily(__name__, _EXPORTS, fallback=_moved.moved_name)
 
-__all__ = [
-    "BASE_KEYS",
-    "BuiltinRobot",
-    "CalibrationParameter",
-    "ClosedChainKinematics",
-    "ConvergenceError",
-    "DeltaPinError",
-    "FrameDerivatives",
-    "FrameDerivativesBatch",
-    "GROUPS",
-    "InvalidInputError",
-    "LoopClosure",
-    "ModelFileError",
-    "ParameterSet",
-    "RobotModel",
-    "RowError",
-    "Sidecar",
-    "UnknownNameError",
-    "UnreachablePoseError",
-    "base_parameters",
-    "expand_keys",
-    "from_si",
-    "group_keys",
-    "joint_offset",
-    "load_robot",
-    "load_robot_file",
-    "offset_key",
-    "placement_parameters",
-    "read_sidecar",
-    "robot_parameter",
-    "robot_parameters",
-    "solve_inverse_kinematics",
-    "solve_pose_inverse_kinematics",
-    "to_si",
-    "unit_direction",
-    "unit_scale",
-]
+__all__ = sorted({name for names in _EXPORTS.values() for name in names})
 

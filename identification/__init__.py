@@ -45,37 +45,4 @@ _EXPORTS = {
 
 export_lazily(__name__, _EXPORTS)
 
-__all__ = [
-    "CalibrationProblem",
-    "CalibrationProject",
-    "CalibrationSolution",
-    "Combination",
-    "ContactMeasurement",
-    "DistanceMeasurement",
-    "EdgeMeasurement",
-    "FitProblem",
-    "FitResult",
-    "IdentificationError",
-    "InputFileError",
-    "InvalidValueError",
-    "LOSSES",
-    "MEASUREMENT_TYPES",
-    "Measurement",
-    "MeasurementData",
-    "ObservabilityReport",
-    "PointMeasurement",
-    "PoseMeasurement",
-    "Residual",
-    "RimTarget",
-    "SetupError",
-    "SolverError",
-    "UnobservableError",
-    "Validation",
-    "analyse_observability",
-    "fit",
-    "fit_problem",
-    "load_project",
-    "read_measurement_csv",
-    "render_measurement_csv",
-    "solve_with_validation",
-]
+__all__ = sorted({name for names in _EXPORTS.values() for name in names})

@@ -18,18 +18,4 @@ _EXPORTS = {
 
 export_lazily(__name__, _EXPORTS)
 
-__all__ = [
-    "ChiSquareTest",
-    "Combination",
-    "FitProblem",
-    "FitResult",
-    "LOSSES",
-    "MISFIT_SIGNIFICANCE",
-    "ObservabilityReport",
-    "analyse_observability",
-    "block_diagonal",
-    "chi_square_test",
-    "fit",
-    "fit_problem",
-    "least_squares_covariance",
-]
+__all__ = sorted({name for names in _EXPORTS.values() for name in names} | {"LOSSES"})

@@ -13,14 +13,4 @@ _EXPORTS = {
 
 export_lazily(__name__, _EXPORTS)
 
-__all__ = [
-    "MisfitTest",
-    "ParameterRow",
-    "PositioningMap",
-    "ReportData",
-    "ResidualSet",
-    "project_report",
-    "project_report_data",
-    "render_report",
-    "write_report",
-]
+__all__ = sorted({name for names in _EXPORTS.values() for name in names})
