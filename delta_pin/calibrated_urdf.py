@@ -30,11 +30,38 @@ def _compose_origin(element: etree._Element, placement: pin.SE3) -> None:
     _set_origin(element, placement * local)
 
 
+def _add_declared_frames(root: etree._Element, kinematics: ClosedChainKinematics, world: str) -> None:
+    """Each declared frame as a link on a fixed joint ``<name>_mount`` from its parent's link, at its
+    current placement (a frame fixed to the world hangs from the link ``world``)."""
+    model = kinematics.model
+    joints = {j.get("name"): j for j in root.findall("joint")}
+    links = {link.get("name") for link in root.findall("link")}
+    for frame in kinematics.robot.declared_frames:
+        placement = model.frames[model.getFrameId(frame.name)].placement
+        if frame.parent == "world":
+            parent = world
+        else:
+            parent = frame.parent
+            if parent not in links and parent in joints:
+                parent = joints[parent].find("child").get("link")  # a joint's frame is its child link's
+            declared = {f.name for f in kinematics.robot.declared_frames}
+            kind = pin.FrameType.OP_FRAME if parent in declared else pin.FrameType.BODY
+            placement = model.frames[model.getFrameId(parent, kind)].placement.inverse() * placement
+        root.append(etree.Comment(f" declared frame {frame.name} (placement as calibrated) "))
+        etree.SubElement(root, "link", name=frame.name)
+        mount = etree.SubElement(root, "joint", name=f"{frame.name}_mount", type="fixed")
+        etree.SubElement(mount, "parent", link=parent)
+        etree.SubElement(mount, "child", link=frame.name)
+        _set_origin(mount, placement)
+        links.add(frame.name)
+
+
 def calibrated_urdf(kinematics: ClosedChainKinematics) -> str:
     """The robot's URDF under the kinematics' current parameters.
 
     Joint-placement parameters rewrite the joint's ``<origin>``; frame-placement parameters
-    rewrite the origin of the fixed joint that carries the frame's link. The base placement
+    rewrite the origin of the fixed joint that carries the frame's link; a declared frame becomes a
+    link on a fixed joint from its parent's link, at its calibrated placement. The base placement
     becomes a fixed joint from a new ``world`` link; when the root link is already called
     ``world`` (as in many robot descriptions), the placement is composed into the origins of the
     joints leaving it instead, so the file keeps one ``world`` link. Everything else (loop
@@ -55,8 +82,9 @@ def calibrated_urdf(kinematics: ClosedChainKinematics) -> str:
         parent = joint.find("parent").get("link")
         return model.frames[model.getFrameId(parent, pin.FrameType.BODY)].placement
 
+    declared = {frame.name for frame in robot.declared_frames}
     touched = {target for p in kinematics.parameters if p.key in kinematics.values for target in p.targets}
-    for kind, name in sorted(touched):
+    for kind, name in sorted(touched - {("frame", name) for name in declared}):
         if kind == "joint":
             element = joints[name]
             placement = model.jointPlacements[model.getJointId(name)]
@@ -69,9 +97,9 @@ def calibrated_urdf(kinematics: ClosedChainKinematics) -> str:
                 )
             placement = model.frames[model.getFrameId(name)].placement
             _set_origin(element, parent_link_placement(element).inverse() * placement)
+    children = {j.find("child").get("link") for j in root.findall("joint") if j.find("child") is not None}
+    roots = [link.get("name") for link in root.findall("link") if link.get("name") not in children]
     if robot.free_flyer:
-        children = {j.find("child").get("link") for j in root.findall("joint") if j.find("child") is not None}
-        roots = [link.get("name") for link in root.findall("link") if link.get("name") not in children]
         base = kinematics.base_placement()
         comment = etree.Comment(
             " Calibrated by delta-calib: identified base placement, offsets and placement errors "
@@ -94,4 +122,5 @@ def calibrated_urdf(kinematics: ClosedChainKinematics) -> str:
             first_link.addprevious(world)
             first_link.addprevious(mount)
             world.addprevious(comment)
+    _add_declared_frames(root, kinematics, "world" if robot.free_flyer else roots[0])
     return etree.tostring(root, pretty_print=True, xml_declaration=True, encoding="utf-8").decode()

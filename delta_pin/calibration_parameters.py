@@ -51,7 +51,7 @@ BASE_KEYS = ("d_x_mm", "d_y_mm", "d_z_mm", "delta_x_deg", "delta_y_deg", "delta_
 #: Suffixes of the six placement-error keys of a joint or frame ``<name>_px_mm`` ...
 PLACEMENT_SUFFIXES = ("px_mm", "py_mm", "pz_mm", "rx_deg", "ry_deg", "rz_deg")
 #: Parameter groups usable wherever keys are listed.
-GROUPS = ("base", "offsets", "geometry")
+GROUPS = ("base", "offsets", "geometry", "frames")
 
 TARGET_KINDS = ("base", "frame", "joint")
 
@@ -261,7 +261,8 @@ def _movable_joints(robot: RobotModel) -> tuple[str, ...]:
 
 
 def group_keys(robot: RobotModel, group: str) -> tuple[str, ...]:
-    """The keys of a group: ``base``, ``offsets`` (actuated joints) or ``geometry``.
+    """The keys of a group: ``base``, ``offsets`` (actuated joints), ``geometry`` (every movable
+    joint's placement) or ``frames`` (every declared frame's placement).
 
     A built-in robot may name its own members of a group (the Delta 4's offsets keep their
     first-part names).
@@ -277,6 +278,8 @@ def group_keys(robot: RobotModel, group: str) -> tuple[str, ...]:
         return tuple(
             f"{joint}_{suffix}" for joint in _movable_joints(robot) for suffix in PLACEMENT_SUFFIXES
         )
+    if group == "frames":
+        return tuple(f"{frame.name}_{suffix}" for frame in robot.declared_frames for suffix in PLACEMENT_SUFFIXES)
     raise UnknownNameError("parameter group", group, (*GROUPS, *overrides), robot.source)
 
 

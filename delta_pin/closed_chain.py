@@ -104,6 +104,34 @@ class FrameDerivativesBatch:
     def __len__(self) -> int:
         return int(self.position.shape[0])
 
+    def seen_from(self, observer: FrameDerivativesBatch) -> FrameDerivativesBatch:
+        """This frame's placement in an observer's frame at the same solves, and its derivatives.
+
+        With ``(o, R_o)`` the observer's world pose, ``p' = R_o^T (p - o)`` and ``R' = R_o^T R``; a
+        world motion ``(dp, dw)`` of the frame and ``(do, dw_o)`` of the observer move them by
+        ``dp' = R_o^T (dp - do - dw_o x (p - o))`` and, as an angular displacement in the
+        observer's frame, ``dw' = R_o^T (dw - dw_o)``.
+
+        Args:
+            observer: The observer frame's batch, at the same rows and keys.
+        """
+        if observer.keys != self.keys or len(observer) != len(self):
+            raise InvalidInputError("an observer's frames must be solved at the same rows and keys")
+        back = observer.rotation.transpose(0, 2, 1)
+        arm = self.position - observer.position
+
+        def moved(dp, dw, dpo, dwo):
+            swept = np.cross(dwo.transpose(0, 2, 1), arm[:, None, :]).transpose(0, 2, 1)
+            return back @ (dp - dpo - swept), back @ (dw - dwo)
+
+        dp_par, dw_par = moved(self.d_position_d_parameters, self.d_rotation_d_parameters,
+                               observer.d_position_d_parameters, observer.d_rotation_d_parameters)
+        dp_act, dw_act = moved(self.d_position_d_actuated, self.d_rotation_d_actuated,
+                               observer.d_position_d_actuated, observer.d_rotation_d_actuated)
+        return FrameDerivativesBatch(
+            (back @ arm[:, :, None])[..., 0], back @ self.rotation, dp_par, dw_par, dp_act, dw_act, self.keys,
+        )
+
     def __getitem__(self, index: int) -> FrameDerivatives:
         return FrameDerivatives(
             self.position[index].copy(), self.rotation[index].copy(),
@@ -178,6 +206,18 @@ class ClosedChainKinematics:
                     robot.frame_id(name)
         self._nominal_joint = {j: pin.SE3(model.jointPlacements[j]) for j in range(model.njoints)}
         self._nominal_frame = {f: pin.SE3(model.frames[f].placement) for f in range(model.nframes)}
+        # declared frames follow their parent frame: (frame, parent frame or None for the world,
+        # nominal placement in the parent), each after its parent
+        self._declared = tuple(
+            (model.getFrameId(d.name), None if d.parent == "world" else model.getFrameId(d.parent), d.placement)
+            for d in robot.declared_frames
+        )
+        self._declared_parent = {f: parent for f, parent, _ in self._declared}
+        followers: dict[int, set[int]] = {}
+        for f, parent, _ in reversed(self._declared):
+            if parent is not None:
+                followers.setdefault(parent, set()).update({f, *followers.get(f, ())})
+        self._followers = {f: frozenset(v) for f, v in followers.items()}
         self._base_nominal = np.asarray(base_position, dtype=float).reshape(3).copy()
         self._values: dict[str, float] = {}
         self._errors: dict[tuple[str, str], np.ndarray] = {}
@@ -290,8 +330,13 @@ class ClosedChainKinematics:
                 model.jointPlacements[jid] = _perturbed(self._nominal_joint[jid], e)
             elif kind == "frame":
                 fid = model.getFrameId(name)
-                model.frames[fid].placement = _perturbed(self._nominal_frame[fid], e)
-                anchors_moved |= fid in self._anchor_frames
+                if fid not in self._declared_parent:
+                    model.frames[fid].placement = _perturbed(self._nominal_frame[fid], e)
+                    anchors_moved |= fid in self._anchor_frames
+        for fid, parent, nominal in self._declared:
+            e = errors.get(("frame", model.frames[fid].name), np.zeros(9))
+            above = pin.SE3.Identity() if parent is None else model.frames[parent].placement
+            model.frames[fid].placement = above * _perturbed(nominal, e)
         self._values = checked
         self._errors = errors
         self._fresh = False
@@ -721,10 +766,12 @@ class ClosedChainKinematics:
             for e, t in enumerate(effect_target):
                 kind, _, a, _ = targets[t]
                 if kind == "base":
-                    # the base moves both ends of every loop alike: r = p1 - p2 is unchanged
-                    moved[0, e] = 1.0
+                    # the base moves both ends of every loop alike: r = p1 - p2 is unchanged;
+                    # a frame fixed to the world it does not move
+                    moved[0, e] = float(model.frames[fids[0]].parentJoint != 0)
                 elif kind == "frame":
-                    moved[[k for k, f in enumerate(fids) if f == a], e] = 1.0
+                    carried = self._followers.get(a, frozenset()) | {a}
+                    moved[[k for k, f in enumerate(fids) if f in carried], e] = 1.0
                 else:
                     subtree = set(model.subtrees[a])
                     moved[[k for k, f in enumerate(fids) if model.frames[f].parentJoint in subtree], e] = 1.0
@@ -758,6 +805,9 @@ class ClosedChainKinematics:
             translation = np.empty((count, 3))
             local = np.empty((count, 3, 3))
             world = np.empty((count, 3, 3))
+            # the axes a placement's errors are in, in its parent joint's frame: the joint's
+            # own, or a declared frame's parent frame
+            axes = np.broadcast_to(_EYE3, (count, 3, 3)).copy()
             for t, (kind, name, a, _) in enumerate(targets):
                 if kind == "base":
                     placement = self.base_placement()
@@ -773,7 +823,10 @@ class ClosedChainKinematics:
                     world[t] = np.eye(3)
                 else:
                     local[t], world[t] = self._rpy_jacobians(kind, name, e)
-            entry = cache[targets] = (rotation, translation, local, world)
+                parent = self._declared_parent.get(a) if kind == "frame" else None
+                if parent is not None:
+                    axes[t] = model.frames[parent].placement.rotation
+            entry = cache[targets] = (rotation, translation, local, axes @ world, axes)
         return entry
 
     def _pair_constants(self, fids, keys, affected) -> tuple[np.ndarray, np.ndarray]:
@@ -787,11 +840,11 @@ class ClosedChainKinematics:
         entry = cache.get((fids, keys))
         if entry is None:
             targets, target_of, coefficients, (_, pair_effect, _) = affected
-            relative_rotation, relative_translation, local_jacobian, world_jacobian = self._target_constants(targets)
+            relative_rotation, relative_translation, local_jacobian, world_jacobian, axes = self._target_constants(targets)
             c = coefficients
             turn = ((relative_rotation @ local_jacobian)[target_of] @ c[:, 3:6, None]
                     + world_jacobian[target_of] @ c[:, 6:9, None])[..., 0]
-            shift = c[:, :3] - np.cross(turn, relative_translation[target_of])
+            shift = (axes[target_of] @ c[:, :3, None])[..., 0] - np.cross(turn, relative_translation[target_of])
             per_effect = np.stack([shift, turn], axis=2)
             entry = cache[(fids, keys)] = (target_of[pair_effect], per_effect[pair_effect])
         return entry

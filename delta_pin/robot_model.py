@@ -38,6 +38,8 @@ class RobotModel:
         groups: ``(group, keys)`` pairs that replace or add parameter groups.
         home: ``(joint, value)`` pairs, SI, near which the loops close (built-in robots whose
             zero configuration is not assembled); the kinematics' assembly starts there.
+        declared_frames: Frames added to the URDF's, each after its parent
+            (:func:`~delta_pin.declared_frames.with_declared_frames`).
     """
 
     name: str
@@ -51,6 +53,7 @@ class RobotModel:
     named_parameters: tuple[Any, ...] = ()
     groups: tuple[tuple[str, tuple[str, ...]], ...] = ()
     home: tuple[tuple[str, float], ...] = ()
+    declared_frames: tuple[Any, ...] = ()
 
     def frame_id(self, name: str) -> int:
         """Index of a frame by name; raises :class:`UnknownNameError` listing the valid ones."""

@@ -186,7 +186,7 @@ def test_calibrate_select_calibrates_the_recommended_candidate_and_reports_the_t
     ('candidates = { wide = ["base", "no_such_joint_off_deg"] }', "parameters.candidates.wide: .*no_such_joint"),
     ('candidates = { none = [] }', "parameters.candidates.none: must be a non-empty list of keys and groups"),
     ('candidates = { framed = ["base", "frames"] }',
-     "parameters.candidates.framed: 'frames' is not a parameter group of robot .*groups: base, offsets, geometry"),
+     "parameters.candidates.framed: group 'frames' has no keys on robot"),
     ('candidates = { identify = ["base"] }', "the name 'identify' is the project's own identify"),
     ('candidates = ["base"]', "parameters.candidates: must be a table"),
 ])
@@ -207,7 +207,7 @@ def test_unknown_key_lists_the_valid_keys(tracker):
     with pytest.raises(SetupError, match="parameters.candidates.wide") as caught:
         load_project(project)
     assert "unknown parameter key 'no_such_joint_off_deg'" in str(caught.value)
-    assert str(caught.value).endswith("base, offsets, geometry")  # the valid keys and groups
+    assert str(caught.value).endswith("base, offsets, geometry, frames")  # the valid keys and groups
 
 
 @pytest.mark.parametrize("folds, status, message", [

@@ -44,7 +44,9 @@ DEFAULT_SCALE = {"mm": 1e-3, "deg": math.pi / 180.0}
 #: The value of ``noise_mm`` / ``noise_deg`` that asks the fit to estimate the noise (as when absent).
 NOISE_ESTIMATE = "estimate"
 #: Keys every ``[[measurements]]`` table of ``calibration.toml`` may hold, whatever its kind.
-COMMON_KEYS = ("name", "type", "frame", "data", "noise_mm", "noise_deg")
+COMMON_KEYS = ("name", "type", "frame", "observer", "data", "noise_mm", "noise_deg")
+#: The observer of an instrument that reports in the world (the default).
+WORLD = "world"
 
 
 class TableReader(Protocol):
@@ -160,6 +162,9 @@ class Measurement(ABC):
             estimates it: ``noise_mm = "estimate"`` or no key in the table).
         noise_deg: Stated standard deviation of one angle reading (or of a revolute joint
             reading, for kinds whose noise is on the joints), in deg, or None (estimated).
+        observer: The frame the instrument reports in: ``"world"`` (default), a declared frame
+            fixed to the world (a tracker of unknown placement), or a frame on the robot (a camera
+            on its head or its gripper); the kind's residual then compares readings in that frame.
     """
 
     kind: ClassVar[str]
@@ -192,11 +197,38 @@ class Measurement(ABC):
         *,
         noise_mm: float | None = None,
         noise_deg: float | None = None,
+        observer: str = WORLD,
     ) -> None:
         self.name = name
         self.frame = frame
         self.noise_mm = noise_mm
         self.noise_deg = noise_deg
+        self.observer = observer
+
+    def frames_at(
+        self, kinematics: ClosedChainKinematics, readings: np.ndarray, keys: Sequence[str] | None = None
+    ) -> FrameDerivativesBatch:
+        """The measured frame solved at every row of readings, as the observer sees it.
+
+        Args:
+            kinematics: The robot under the current parameters.
+            readings: (P, n_act) actuated readings, SI.
+            keys: Parameter keys of the derivatives' columns (default: all).
+
+        Raises:
+            RowError: A row the loops cannot be closed at.
+        """
+        frames = kinematics.frame_derivatives_many(self.frame, readings, keys)
+        if self.observer == WORLD:
+            return frames
+        return frames.seen_from(kinematics.frame_derivatives_many(self.observer, readings, frames.keys))
+
+    def frame_at_last_solve(self, kinematics: ClosedChainKinematics, keys: Sequence[str]) -> FrameDerivativesBatch:
+        """The measured frame at the kinematics' last solve, as the observer sees it (a batch of one)."""
+        frames = one(kinematics.frame_derivatives(self.frame, keys))
+        if self.observer == WORLD:
+            return frames
+        return frames.seen_from(one(kinematics.frame_derivatives(self.observer, frames.keys)))
 
     # ---------------------------------------------------------------- the model
     @property
@@ -264,7 +296,7 @@ class Measurement(ABC):
             observed: The kind's own values of the row, SI.
             keys: Parameter keys of the Jacobian's columns.
         """
-        frames = one(kinematics.frame_derivatives(self.frame, keys))
+        frames = self.frame_at_last_solve(kinematics, keys)
         return self.residuals(frames, np.asarray(observed, dtype=float).reshape(1, -1))[0]
 
     def reading(self, kinematics: ClosedChainKinematics, observed: np.ndarray | None = None) -> np.ndarray:
@@ -332,6 +364,15 @@ class Measurement(ABC):
             raise reader.error(
                 f"frame {frame!r} is not in {robot.name}; valid: {', '.join(robot.frame_names)}", f"{where}.frame"
             )
+        observer = reader.string(table.get("observer", WORLD), f"{where}.observer")
+        if observer != WORLD and not robot.model.existFrame(observer):
+            raise reader.error(
+                f"frame {observer!r} is not in {robot.name}; valid: {WORLD}, {', '.join(robot.frame_names)}",
+                f"{where}.observer",
+            )
+        if observer == frame:
+            raise reader.error(f"is the measured frame {frame!r} itself; an instrument cannot see itself",
+                               f"{where}.observer")
         noise = {}
         for key in ("noise_mm", "noise_deg"):
             value = table.get(key, NOISE_ESTIMATE)
@@ -339,7 +380,7 @@ class Measurement(ABC):
                 raise reader.error(f"must be a positive number or {NOISE_ESTIMATE!r}, got {value!r}", f"{where}.{key}")
             if value != NOISE_ESTIMATE:
                 noise[key] = reader.number(value, f"{where}.{key}", positive=True)
-        return cls(name, frame, **cls.options_from_table(table, reader, where), **noise)
+        return cls(name, frame, **cls.options_from_table(table, reader, where), **noise, observer=observer)
 
     @classmethod
     def options_from_table(cls, table: Mapping[str, Any], reader: TableReader, where: str) -> dict[str, Any]:
@@ -354,6 +395,8 @@ class Measurement(ABC):
         """The ``[[measurements]]`` table that configures this measurement (mm, deg), without
         ``data`` (the file is the project's): :meth:`from_table` reads it back."""
         table: dict[str, Any] = {"name": self.name, "type": self.kind, "frame": self.frame}
+        if self.observer != WORLD:
+            table["observer"] = self.observer
         for key, value in (("noise_mm", self.noise_mm), ("noise_deg", self.noise_deg)):
             if value is not None:
                 table[key] = float(value)
@@ -393,4 +436,5 @@ class Measurement(ABC):
 
     def describe(self) -> str:
         """One line for listings."""
-        return f"{self.name} ({self.kind} of frame {self.frame})"
+        seen = f" seen from {self.observer}" if self.observer != WORLD else ""
+        return f"{self.name} ({self.kind} of frame {self.frame}{seen})"

@@ -45,8 +45,8 @@ class PoseMeasurement(Measurement):
         return Residual(value, dp, da, frames.position.copy(), frames.position.copy())
 
     def reading(self, kinematics, observed=None) -> np.ndarray:
-        frame = kinematics.frame_derivatives(self.frame, ())
-        return np.concatenate([frame.position, pin.rpy.matrixToRpy(frame.rotation)])
+        frame = self.frame_at_last_solve(kinematics, ())
+        return np.concatenate([frame.position[0], pin.rpy.matrixToRpy(frame.rotation[0])])
 
     def exact_values(self, frames) -> np.ndarray:
         """The position and the rpy angles of the frame at each row (the file's columns), SI."""

@@ -117,7 +117,7 @@ def _candidates(problem: CalibrationProblem, data: MeasurementData, count: int, 
     reachable = []
     for row in rows:
         try:
-            kinematics.frame_derivatives_many(data.measurement.frame, row[None], ())
+            data.measurement.frames_at(kinematics, row[None], ())
         except RowError:
             continue
         reachable.append(row)
@@ -162,7 +162,7 @@ def plan_poses(
     pool = np.vstack([data.actuated, _candidates(problem, data, candidates, rng)])
     x = _x(problem, values_mm_deg)
     problem.kinematics.set_parameters(problem._robot_values(x))
-    frames = problem.kinematics.frame_derivatives_many(data.measurement.frame, pool, problem.keys)
+    frames = data.measurement.frames_at(problem.kinematics, pool, problem.keys)
     # observed = the exact readings: the Jacobian at a residual of zero
     residual = data.measurement.residuals(frames, data.measurement.exact_values(frames))
     sigma = data.measurement.sigma(None, problem.joint_units)
@@ -262,7 +262,7 @@ def noise_study(
     problem.kinematics.set_parameters(problem._robot_values(x))
     exact = []
     for data in problem.data:
-        frames = problem.kinematics.frame_derivatives_many(data.measurement.frame, data.actuated, ())
+        frames = data.measurement.frames_at(problem.kinematics, data.actuated, ())
         exact.append(data.measurement.exact_values(frames))
     limits = bound(problem, values_mm_deg)
     rng = np.random.default_rng(seed)

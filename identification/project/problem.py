@@ -179,7 +179,7 @@ class CalibrationProblem:
     def _frames(self, data: MeasurementData, keys: Sequence[str]):
         """The measuring frame solved at every row of a file, with its derivatives."""
         try:
-            return self.kinematics.frame_derivatives_many(data.measurement.frame, data.actuated, keys)
+            return data.measurement.frames_at(self.kinematics, data.actuated, keys)
         except RowError as err:
             raise SolverError(f"{data.where(err.row)}: {err.cause}") from err
 

@@ -8,6 +8,7 @@ identify, known values, priors and bounds, and one table per measurement file) i
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from os import PathLike
@@ -27,7 +28,8 @@ from identification.project.problem import CalibrationProblem
 
 __all__ = ["OWN_CANDIDATE", "CalibrationProject", "ModelCandidate", "load_project"]
 
-_TOP_KEYS = {"robot", "parameters", "measurements", "fit"}
+_TOP_KEYS = {"robot", "frames", "parameters", "measurements", "fit"}
+_FRAME_KEYS = {"name", "parent", "position_mm", "rpy_deg"}
 _ROBOT_KEYS = {"model", "loops", "base_position_mm", "geometry"}
 _PARAMETER_KEYS = {"identify", "known", "prior", "bounds", "candidates"}
 #: The name model selection gives the project's own ``identify`` among the candidates.
@@ -140,6 +142,7 @@ def load_project(path: str | PathLike[str]) -> CalibrationProject:
             raise reader.error(f"missing [{required}]")
     folder = path.parent
     robot, base_position = _read_robot(reader, document["robot"], folder)
+    robot = _read_frames(reader, document.get("frames", []), robot)
     tables = document["measurements"]
     if not isinstance(tables, list) or not tables:
         raise reader.error("must hold at least one [[measurements]] table", "measurements")
@@ -212,6 +215,43 @@ def _read_robot(reader: TomlReader, table: Any, folder: Path) -> tuple[RobotMode
     except DeltaPinError as err:
         raise SetupError(reader.path, f"robot.model: {err}", key="robot.model") from err
     return robot, base
+
+
+def _read_frames(reader: TomlReader, tables: Any, robot: RobotModel) -> RobotModel:
+    """``[[frames]]``: frames the URDF lacks (a marker, a tracker, a camera), added to the robot."""
+    from delta_pin.declared_frames import WORLD, DeclaredFrame, with_declared_frames
+
+    if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
+        raise reader.error("must be [[frames]] tables", "frames")
+    names = [t.get("name") for t in tables]
+    frames = []
+    for index, table in enumerate(tables):
+        where = f"frames[{index}]"
+        reader.table(table, where, _FRAME_KEYS)
+        for key in ("name", "parent"):
+            if key not in table:
+                raise reader.error("missing key", f"{where}.{key}")
+        name = reader.string(table["name"], f"{where}.name")
+        if name == WORLD or robot.model.existFrame(name):
+            raise reader.error(f"{name!r} is already a frame of {robot.name}; choose another name", f"{where}.name")
+        if names.count(name) > 1:
+            raise reader.error(f"name {name!r} repeats", f"{where}.name")
+        parent = reader.string(table["parent"], f"{where}.parent")
+        if parent == name:
+            raise reader.error(f"frame {name!r} cannot be its own parent", f"{where}.parent")
+        if parent != WORLD and not robot.model.existFrame(parent) and parent not in names:
+            declared = [n for n in names if isinstance(n, str)]
+            raise reader.error(
+                f"{parent!r} is neither {WORLD!r}, a frame of {robot.name} nor a declared frame; valid: "
+                f"{', '.join((WORLD, *robot.frame_names, *declared))}", f"{where}.parent",
+            )
+        position = reader.vector(table.get("position_mm", [0.0, 0.0, 0.0]), f"{where}.position_mm", 3) * 1e-3
+        rpy = reader.vector(table.get("rpy_deg", [0.0, 0.0, 0.0]), f"{where}.rpy_deg", 3) * (math.pi / 180.0)
+        frames.append(DeclaredFrame(name, parent, tuple(map(float, position)), tuple(map(float, rpy))))
+    try:
+        return with_declared_frames(robot, frames)
+    except DeltaPinError as err:
+        raise reader.error(str(err), "frames") from err
 
 
 def _read_geometry(reader: TomlReader, table: Any, model: str, names: Sequence[str], builtin: Callable) -> Any:
