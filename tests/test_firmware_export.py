@@ -621,6 +621,7 @@ PRINTERS = {
     "tilted bed 0.3 deg": NEARLY_TRIMMED | {"delta_x_deg": 0.3 * math.cos(1.0), "delta_y_deg": 0.3 * math.sin(1.0)},
     "probe noise 0.01 mm": dict(NEARLY_TRIMMED),
     "rods 0.5 mm unequal": NEARLY_TRIMMED | {"rod_1_mm": 0.25, "rod_2_mm": -0.25},
+    "rods 1.5 mm unequal": NEARLY_TRIMMED | {"rod_1_mm": 0.75, "rod_2_mm": -0.75},
 }
 
 
@@ -698,3 +699,28 @@ def test_marlin_shift_is_judged_on_values_and_survives_few_decimals():
     m666 = [float(v) for v in _gcode(export.text, "M666").values()]
     assert all(v < -NOMINAL.marlin_min_backoff_mm for v in m666), m666
     assert not [w for w in export.warnings if "skips" in w]
+
+
+@pytest.mark.parametrize("printer, freed", [("probe noise 0.01 mm", False), ("rods 1.5 mm unequal", True)])
+def test_per_tower_arm_lengths_only_where_selection_over_the_probes_recommends_them(tmp_path, printer, freed):
+    """Klipper holds an arm length per tower but DELTA_CALIBRATE does not fit them: the export frees them
+    when cross-validation over the 37 probes says they predict better, and then beats Klipper's own
+    calibration on points neither fit saw; on equal rods it keeps Klipper's six."""
+    from identification.linear_delta.firmware_refit import PER_TOWER_RODS, refit_for_firmware
+
+    p = PRINTERS[printer]
+    solution, readings = calibrated_printer(tmp_path, p)
+    refit = refit_for_firmware("klipper", solution, NOMINAL)
+    assert refit.selection is not None and refit.selection.poses == 37
+    assert (refit.selection.recommended == PER_TOWER_RODS) is freed
+    assert ({"rod_1_mm", "rod_2_mm", "rod_3_mm"} <= set(refit.keys)) is freed
+    assert ("per-tower arm lengths freed" if freed else "per-tower arm lengths not freed") in refit.selection_line()
+    grid = held_out_grid()
+    ours = held_out_rms_mm("klipper", refit.export.text, p, grid)
+    own = held_out_rms_mm("klipper", firmware_own_calibration("klipper", readings), p, grid)
+    if freed:
+        assert ours < 0.7 * own, (ours, own)
+        arms = [float(line.split(":")[1]) for line in refit.export.text.splitlines() if line.startswith("arm_length")]
+        assert np.ptp(arms) > 1.0  # the rods' spread (1.5 mm) is exported, not averaged away
+    else:
+        assert ours <= 1.01 * own + 1e-4

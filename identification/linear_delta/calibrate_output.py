@@ -55,6 +55,8 @@ def _render(args: argparse.Namespace, solution: CalibrationSolution) -> Rendered
         f"{args.export}: refitted with its own calibration set ({', '.join(refit.keys)}): probe rms "
         f"{refit.fit_rms_mm:.4f} mm, the full calibration {refit.full_rms_mm:.4f} mm"
     )
+    if refit.selection_line():
+        lines.append(f"{args.export}: {refit.selection_line()}")
     lines += [f"warning: {args.export}: {text}" for text in export.warnings]
     return RenderedOutput({args.export_out: export.annotated_text()}, tuple(lines))
 

@@ -7,6 +7,11 @@ same probes. So the export refits the same data, with the same noise, freeing on
 firmware's own calibration set (:data:`FIRMWARE_CALIBRATION_KEYS`), exports that fit, and says
 in mm what the firmware will still get wrong over the probed area compared with the full
 calibration, and what would take it (a bed mesh).
+
+Per-tower arm lengths, which every one of the three firmwares can hold, are freed beside that set
+only where model selection over the probe points recommends them (cross-validation over the
+probes and the one-standard-error rule, :func:`~identification.project.selection.select_model`):
+on 7 to 40 points three more keys usually predict worse than the firmware's own set.
 """
 
 from __future__ import annotations
@@ -31,14 +36,20 @@ from identification.linear_delta.firmware_export import (
     export_firmware,
     printer_geometry,
 )
+from identification.project.poses import pose_index
 from identification.project.problem import CalibrationProblem
+from identification.project.project_file import CalibrationProject, ModelCandidate
+from identification.project.selection import ModelSelection, select_model
 
 if TYPE_CHECKING:
     from identification.project.problem import CalibrationSolution
 
-__all__ = ["FIRMWARE_CALIBRATION_KEYS", "FIRMWARE_MESH", "FirmwareRefit", "refit_for_firmware"]
+__all__ = ["FIRMWARE_CALIBRATION_KEYS", "FIRMWARE_MESH", "PER_TOWER_RODS", "FirmwareRefit", "refit_for_firmware"]
 
 _ENDSTOPS = ("carriage_1_off_mm", "carriage_2_off_mm", "carriage_3_off_mm")
+_TOWER_RODS = ("rod_1_mm", "rod_2_mm", "rod_3_mm")
+#: The name of the firmware's set with per-tower arm lengths among the selection's candidates.
+PER_TOWER_RODS = "per_tower_rods"
 _SIX = (*_ENDSTOPS, "delta_radius_mm", "tower_1_angle_deg", "tower_2_angle_deg")
 
 #: Each firmware's own calibration set, as candidate key sets tried in order (the first the
@@ -84,6 +95,9 @@ class FirmwareRefit:
         remaining_rms_mm: The same as an RMS over the probed area [mm].
         left_out: What the full calibration holds that the firmware does not, in words.
         warnings: What the firmware will still get wrong, and the export's own warnings.
+        selection: The choice between the firmware's own set and the same with per-tower arm
+            lengths (:class:`~identification.project.selection.ModelSelection`), or None when it
+            was not weighed (the arm lengths held known, or too few probes).
     """
 
     firmware: str
@@ -97,6 +111,19 @@ class FirmwareRefit:
     remaining_rms_mm: float
     left_out: tuple[str, ...]
     warnings: tuple[str, ...]
+    selection: ModelSelection | None = None
+
+    def selection_line(self) -> str:
+        """One line: whether per-tower arm lengths were freed, and what the probes said."""
+        if self.selection is None:
+            return ""
+        own, rods = self.selection.candidates
+        chosen = "freed" if self.selection.recommended == PER_TOWER_RODS else "not freed"
+        return (
+            f"per-tower arm lengths {chosen}: held out over {self.selection.folds} folds of the "
+            f"{self.selection.poses} probes, the firmware's set predicts {own.cv_rms_mm:.4f} mm "
+            f"(se {own.cv_se_mm:.4f}), with the arm lengths {rods.cv_rms_mm:.4f} mm (se {rods.cv_se_mm:.4f})"
+        )
 
 
 def _printer_keys(values: Mapping[str, float]) -> dict[str, float]:
@@ -105,8 +132,9 @@ def _printer_keys(values: Mapping[str, float]) -> dict[str, float]:
     return {k: v for k, v in values.items() if k in valid}
 
 
-def _refit(solution: CalibrationSolution, firmware: str) -> CalibrationProblem:
-    """The same data and noise, with the first candidate set of the firmware the data separate."""
+def _refit(solution: CalibrationSolution, firmware: str) -> tuple[CalibrationProblem, ModelSelection | None]:
+    """The same data and noise, with the first candidate set of the firmware the data separate, and
+    per-tower arm lengths where selection over the probes recommends them."""
     problem = solution.problem
     own = problem.measurement_keys
     fitted = {k: v * unit_scale(k) for k, v in solution.fit.estimates.items()}
@@ -126,7 +154,19 @@ def _refit(solution: CalibrationSolution, firmware: str) -> CalibrationProblem:
 
     *larger, smallest = FIRMWARE_CALIBRATION_KEYS[firmware]
     separable = (p for p in map(build, larger) if p.observability().separable)
-    return next(separable, None) or build(smallest)
+    chosen = next(separable, None) or build(smallest)
+    if any(k in held for k in (*_TOWER_RODS, "rod_mm")):
+        return chosen, None
+    rods = (*(k for k in chosen.keys if k != "rod_mm"), *_TOWER_RODS)
+    project = CalibrationProject(
+        problem.source, robot, tuple(problem.kinematics.base_position), tuple(chosen.keys), held, {}, {},
+        problem.data, candidates=(ModelCandidate(PER_TOWER_RODS, rods, rods),),
+    )
+    poses = len(pose_index(problem.data))
+    if poses < 2 * len(rods):
+        return chosen, None
+    selection = select_model(project)
+    return (build(rods) if selection.recommended == PER_TOWER_RODS else chosen), selection
 
 
 def _rms_mm(solution: CalibrationSolution) -> float:
@@ -180,7 +220,8 @@ def refit_for_firmware(firmware: str, solution: CalibrationSolution, nominal: No
     """
     if firmware not in FIRMWARE_CALIBRATION_KEYS:
         raise FirmwareExportError(f"unknown firmware {firmware!r}; valid: {', '.join(FIRMWARES)}")
-    refit = _refit(solution, firmware).solve(drop_unobservable=True)
+    problem, selection = _refit(solution, firmware)
+    refit = problem.solve(drop_unobservable=True)
     parameters = _printer_keys(refit.parameters)
     export = export_firmware(firmware, parameters, nominal)
     full = _printer_keys(solution.parameters)
@@ -203,5 +244,5 @@ def refit_for_firmware(firmware: str, solution: CalibrationSolution, nominal: No
     warnings += list(export.warnings)
     return FirmwareRefit(
         firmware, tuple(refit.problem.keys), parameters, export, _rms_mm(refit), _rms_mm(solution), radius,
-        worst, rms, tuple(left_out), tuple(warnings),
+        worst, rms, tuple(left_out), tuple(warnings), selection,
     )
