@@ -23,6 +23,9 @@ _EXPORTS = {
         "ConvergenceError", "DeltaPinError", "InvalidInputError", "ModelFileError", "UnknownNameError",
         "UnreachablePoseError",
     ),
+    "delta_pin.joint_compliance": (
+        "COMPLIANCE_GROUP", "Payload", "compliance_joint", "compliance_key", "generalized_gravity", "is_compliance_key",
+    ),
     "delta_pin.inverse_kinematics": ("solve_inverse_kinematics", "solve_pose_inverse_kinematics"),
     "delta_pin.loop_closure": ("LoopClosure",),
     "delta_pin.robot_model": ("BuiltinRobot", "RobotModel", "load_robot", "load_robot_file"),

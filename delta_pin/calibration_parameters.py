@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InvalidInputError, UnknownNameError
+from .joint_compliance import COMPLIANCE_GROUP, COMPLIANCE_SUFFIXES, compliance_key
 from .robot_model import RobotModel
 
 __all__ = [
@@ -51,13 +52,21 @@ BASE_KEYS = ("d_x_mm", "d_y_mm", "d_z_mm", "delta_x_deg", "delta_y_deg", "delta_
 #: Suffixes of the six placement-error keys of a joint or frame ``<name>_px_mm`` ...
 PLACEMENT_SUFFIXES = ("px_mm", "py_mm", "pz_mm", "rx_deg", "ry_deg", "rz_deg")
 #: Parameter groups usable wherever keys are listed.
-GROUPS = ("base", "offsets", "geometry")
+GROUPS = ("base", "offsets", "geometry", COMPLIANCE_GROUP)
 
 TARGET_KINDS = ("base", "frame", "joint")
 
 
 def unit_scale(key: str) -> float:
-    """SI value of one unit of a key: 1e-3 for ``*_mm``, pi/180 for ``*_deg``, 1 otherwise."""
+    """SI value of one unit of a key: 1e-3 for ``*_mm``, pi/180 for ``*_deg``, 1 otherwise.
+
+    A joint compliance's key is per unit of load: ``*_deg_per_Nm`` is pi/180 rad per N m,
+    ``*_mm_per_N`` 1e-3 m per N.
+    """
+    if key.endswith("_deg_per_Nm"):
+        return math.pi / 180.0
+    if key.endswith("_mm_per_N"):
+        return 1e-3
     if key.endswith("_mm"):
         return 1e-3
     if key.endswith("_deg"):
@@ -261,7 +270,8 @@ def _movable_joints(robot: RobotModel) -> tuple[str, ...]:
 
 
 def group_keys(robot: RobotModel, group: str) -> tuple[str, ...]:
-    """The keys of a group: ``base``, ``offsets`` (actuated joints) or ``geometry``.
+    """The keys of a group: ``base``, ``offsets`` (actuated joints), ``geometry`` or ``compliance``
+    (actuated joints).
 
     A built-in robot may name its own members of a group (the Delta 4's offsets keep their
     first-part names).
@@ -277,6 +287,8 @@ def group_keys(robot: RobotModel, group: str) -> tuple[str, ...]:
         return tuple(
             f"{joint}_{suffix}" for joint in _movable_joints(robot) for suffix in PLACEMENT_SUFFIXES
         )
+    if group == COMPLIANCE_GROUP:
+        return tuple(compliance_key(robot, joint) for joint in robot.actuated_joints)
     raise UnknownNameError("parameter group", group, (*GROUPS, *overrides), robot.source)
 
 
@@ -336,7 +348,8 @@ def robot_parameter(robot: RobotModel, key: str) -> CalibrationParameter:
             return CalibrationParameter(key, kind, name, tuple(coefficients))
     valid = (
         *(p.key for p in robot.named_parameters), *BASE_KEYS, "<joint>_off_deg", "<joint>_off_mm",
-        *(f"<joint or frame>_{s}" for s in PLACEMENT_SUFFIXES), *GROUPS,
+        *(f"<joint or frame>_{s}" for s in PLACEMENT_SUFFIXES),
+        *(f"<joint>_{s}" for s in COMPLIANCE_SUFFIXES), *GROUPS,
     )
     raise UnknownNameError("parameter key", key, valid, robot.source)
 

@@ -207,7 +207,7 @@ def test_unknown_key_lists_the_valid_keys(tracker):
     with pytest.raises(SetupError, match="parameters.candidates.wide") as caught:
         load_project(project)
     assert "unknown parameter key 'no_such_joint_off_deg'" in str(caught.value)
-    assert str(caught.value).endswith("base, offsets, geometry")  # the valid keys and groups
+    assert str(caught.value).endswith("base, offsets, geometry, compliance")  # the valid keys and groups
 
 
 @pytest.mark.parametrize("folds, status, message", [

@@ -43,8 +43,9 @@ __all__ = [
 DEFAULT_SCALE = {"mm": 1e-3, "deg": math.pi / 180.0}
 #: The value of ``noise_mm`` / ``noise_deg`` that asks the fit to estimate the noise (as when absent).
 NOISE_ESTIMATE = "estimate"
-#: Keys every ``[[measurements]]`` table of ``calibration.toml`` may hold, whatever its kind.
-COMMON_KEYS = ("name", "type", "frame", "data", "noise_mm", "noise_deg")
+#: Keys every ``[[measurements]]`` table of ``calibration.toml`` may hold, whatever its kind
+#: (``payload``, the mass the robot carried for this file, is the project's to read).
+COMMON_KEYS = ("name", "type", "frame", "data", "noise_mm", "noise_deg", "payload")
 
 
 class TableReader(Protocol):

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from delta_pin import RobotModel, offset_key
+from delta_pin.joint_compliance import Payload
 from identification.measurements import Measurement
 from identification.outputs.text_files import csv_rows, read_text
 
@@ -61,6 +62,8 @@ class MeasurementData:
         source: The file, as named in messages.
         lines: The 1-based line of each row in the file (the header is line 1).
         poses: The ``pose`` column's text of each row, or None when the file has no such column.
+        payload: The point mass the robot carried while the file was recorded (its joints' sag
+            under it, :mod:`delta_pin.joint_compliance`), or None.
     """
 
     measurement: Measurement
@@ -69,6 +72,7 @@ class MeasurementData:
     source: str
     lines: tuple[int, ...]
     poses: tuple[str, ...] | None = None
+    payload: Payload | None = None
 
     def __len__(self) -> int:
         return int(self.actuated.shape[0])
@@ -85,7 +89,7 @@ class MeasurementData:
         observed.setflags(write=False)
         return MeasurementData(
             self.measurement, actuated, observed, self.source, tuple(self.lines[r] for r in rows),
-            None if self.poses is None else tuple(self.poses[r] for r in rows),
+            None if self.poses is None else tuple(self.poses[r] for r in rows), self.payload,
         )
 
 

@@ -152,6 +152,9 @@ def plan_poses(
         raise InvalidValueError("candidates", candidates, "0 or more candidates to draw")
     problem = project.problem()
     _require_noise(problem, "planning")
+    if problem.compliance_keys:
+        raise SetupError(project.path, "planning does not take the joints' compliance keys yet ("
+                         f"{', '.join(problem.compliance_keys)}): plan without them, then calibrate with them")
     data = problem.data[measurement]
     if data.measurement.records_events:
         raise SetupError(project.path, f"measurement {data.measurement.name!r} is a {data.measurement.kind}: only "
@@ -261,8 +264,9 @@ def noise_study(
     x = _x(problem, values_mm_deg)
     problem.kinematics.set_parameters(problem._robot_values(x))
     exact = []
-    for data in problem.data:
-        frames = problem.kinematics.frame_derivatives_many(data.measurement.frame, data.actuated, ())
+    for index, data in enumerate(problem.data):
+        sagged = problem._sagged(index, problem.values(x))  # the joints' sag under the load, if any
+        frames = problem.kinematics.frame_derivatives_many(data.measurement.frame, sagged.actuated, ())
         exact.append(data.measurement.exact_values(frames))
     limits = bound(problem, values_mm_deg)
     rng = np.random.default_rng(seed)
@@ -272,7 +276,8 @@ def noise_study(
         for data, values in zip(problem.data, exact):
             sigma = data.measurement.sigma(None, problem.joint_units)
             observed = data.measurement.with_noise(values, rng.normal(0.0, 1.0, values.shape), sigma)
-            noisy.append(MeasurementData(data.measurement, data.actuated, observed, data.source, data.lines))
+            noisy.append(MeasurementData(data.measurement, data.actuated, observed, data.source, data.lines,
+                                         payload=data.payload))
         trial = CalibrationProblem(problem.kinematics, noisy, problem.keys, problem.known, problem.prior, problem.bounds, problem.source)
         result = fit(trial.evaluate, problem.keys, x, noise_known=True)
         estimates.append([result.estimates[k] for k in problem.keys])

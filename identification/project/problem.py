@@ -13,6 +13,12 @@ the weighted fit with the variance components ``sigma_k^2 = r_k^T r_k / (n_k - p
 :data:`NOISE_TOLERANCE`. The covariance is then ``(J^T J)^-1`` of the Jacobian weighted by the
 noise in use. A prior ``[value, std]`` is one more residual ``(x - value) / std``.
 
+A joint compliance key ``<joint>_k_deg_per_Nm`` / ``<joint>_k_mm_per_N`` (:mod:`delta_pin.joint_compliance`)
+is not a placement of the kinematics: the problem hands it the readings ``q_read - k g(q_read)``,
+``g`` the generalized gravity under each file's payload, evaluated once per file at the recorded
+readings with the nominal model (the sag is small, so its own change of ``g`` is second order),
+and the Jacobian column of ``k_j`` is ``dr/dq_j (-g_j)``.
+
 Which keys the data cannot separate is decided at the solution: the keys the start can separate
 are fitted, the whole set is analysed again at their solution, and a key dropped at the start that
 the solution separates is brought back and fitted (:meth:`CalibrationProblem.solve`).
@@ -30,6 +36,7 @@ from scipy.special import chdtr, chdtrc, chdtri
 
 from delta_pin import ClosedChainKinematics, unit_scale
 from delta_pin.closed_chain import RowError
+from delta_pin.joint_compliance import compliance_joint, generalized_gravity, is_compliance_key
 from identification.errors import SolverError, UnobservableError
 from identification.fit.least_squares import CRITERIA, FitResult, blas_threads, fit
 from identification.fit.observability import Combination, ObservabilityReport, analyse_observability
@@ -122,6 +129,7 @@ class CalibrationProblem:
         self.noise_known = all(d.measurement.noise_stated for d in self.data)
         #: the measurements' own keys (a probe's trigger height), not the robot's
         self.measurement_keys = {d.measurement.bias_key for d in self.data if d.measurement.bias_key}
+        self.compliance_keys  # a compliance key the robot cannot take fails here
         self.max_evaluations = max_evaluations
         self.threads = threads
         #: every noise of every entry (:func:`~identification.project.noise.noise_components`)
@@ -136,6 +144,22 @@ class CalibrationProblem:
     def budget(self) -> int:
         """The solver's evaluation budget: ``max_evaluations``, else the default for the keys."""
         return self.max_evaluations or default_max_evaluations(len(self.keys))
+
+    @property
+    def compliance_keys(self) -> dict[str, int]:
+        """The joints' compliance keys identified or held, by the index of their joint among the actuated ones."""
+        return {
+            k: self.kinematics.actuated_joints.index(compliance_joint(self.kinematics.robot, k))
+            for k in (*self.keys, *self.known) if is_compliance_key(k)
+        }
+
+    def _gravity(self, index: int) -> np.ndarray:
+        """The generalized gravity at file ``index``'s readings under its payload, (N, n_act) SI, computed once."""
+        cache = self.__dict__.setdefault("_gravity_cache", {})
+        if index not in cache:
+            data = self.data[index]
+            cache[index] = generalized_gravity(self.kinematics.robot, data.actuated, data.payload)
+        return cache[index]
 
     @property
     def poses(self) -> PoseIndex:
@@ -199,13 +223,25 @@ class CalibrationProblem:
         self.kinematics.set_parameters(self._robot_values(x))
         values = self.values(x)
         return [
-            d.measurement.residuals(self._frames(d, ()), d.observed).value + self._bias(d, values)
-            for d in self.data
+            d.measurement.residuals(self._frames(self._sagged(i, values), ()), d.observed).value + self._bias(d, values)
+            for i, d in enumerate(self.data)
         ]
 
     def _robot_values(self, x: np.ndarray) -> dict[str, float]:
-        """The values of the robot's parameters (the measurements' own keys left out)."""
-        return {k: v for k, v in self.values(x).items() if k not in self.measurement_keys}
+        """The values of the robot's parameters (the measurements' own keys and the compliances left out)."""
+        compliance = self.compliance_keys
+        return {k: v for k, v in self.values(x).items() if k not in self.measurement_keys and k not in compliance}
+
+    def _sagged(self, index: int, values: Mapping[str, float]) -> MeasurementData:
+        """File ``index`` with the readings the kinematics takes: ``q_read - k g(q_read)``."""
+        data = self.data[index]
+        compliance = self.compliance_keys
+        if not compliance:
+            return data
+        k = np.zeros(data.actuated.shape[1])
+        for key, joint in compliance.items():
+            k[joint] = values.get(key, 0.0)
+        return replace(data, actuated=data.actuated - k * self._gravity(index))
 
     def _bias(self, data: MeasurementData, values: Mapping[str, float]) -> float:
         key = data.measurement.bias_key
@@ -218,19 +254,23 @@ class CalibrationProblem:
             return memo[1].copy(), memo[2].copy()
         own = keys is None
         keys = self.keys if keys is None else tuple(keys)
-        robot_keys = tuple(k for k in keys if k not in self.measurement_keys)
+        compliance = self.compliance_keys
+        robot_keys = tuple(k for k in keys if k not in self.measurement_keys and k not in compliance)
         columns = [keys.index(k) for k in robot_keys]
         self.kinematics.set_parameters(self._robot_values(x))
         all_values = self.values(x)
         blocks, jacobians, raw = [], [], []
-        for data, sigma in zip(self.data, self._sigma):
-            residual = data.measurement.residuals(self._frames(data, robot_keys), data.observed)
+        for index, (data, sigma) in enumerate(zip(self.data, self._sigma)):
+            residual = data.measurement.residuals(self._frames(self._sagged(index, all_values), robot_keys), data.observed)
             value = residual.value + self._bias(data, all_values)
             jacobian = np.zeros((*value.shape, len(keys)))
             jacobian[..., columns] = residual.d_parameters
             bias = data.measurement.bias_key
             if bias in keys:
                 jacobian[..., keys.index(bias)] = data.measurement.bias_sign
+            for key, joint in compliance.items():
+                if key in keys:
+                    jacobian[..., keys.index(key)] = residual.d_actuated[..., joint] * -self._gravity(index)[:, None, joint]
             raw.append(value)
             blocks.append((value / sigma).reshape(-1))
             jacobians.append((jacobian / sigma[:, :, None]).reshape(-1, len(keys)))

@@ -9,7 +9,7 @@ identify, known values, priors and bounds, and one table per measurement file) i
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from os import PathLike
 from pathlib import Path
 from typing import Any
@@ -18,6 +18,7 @@ import numpy as np
 
 from delta_pin import ClosedChainKinematics, DeltaPinError, RobotModel, robot_parameters, unit_scale
 from delta_pin.calibration_parameters import GROUPS, expand_keys, group_keys
+from delta_pin.joint_compliance import Payload, compliance_joint, is_compliance_key
 from delta_pin.robots import load_robot
 from identification.errors import SetupError
 from identification.measurements import MEASUREMENT_TYPES, Measurement
@@ -28,7 +29,9 @@ from identification.project.problem import CalibrationProblem
 __all__ = ["OWN_CANDIDATE", "CalibrationProject", "ModelCandidate", "load_project"]
 
 _TOP_KEYS = {"robot", "parameters", "measurements", "fit"}
-_ROBOT_KEYS = {"model", "loops", "base_position_mm", "geometry"}
+_ROBOT_KEYS = {"model", "loops", "base_position_mm", "geometry", "payload"}
+#: Keys of a payload table (``[robot] payload``, a measurement's ``payload``); the first two required.
+_PAYLOAD_KEYS = ("frame", "mass_kg", "com_mm")
 _PARAMETER_KEYS = {"identify", "known", "prior", "bounds", "candidates"}
 #: The name model selection gives the project's own ``identify`` among the candidates.
 OWN_CANDIDATE = "identify"
@@ -94,11 +97,11 @@ class CalibrationProject:
     def kinematics(self) -> ClosedChainKinematics:
         """Kinematics with every identified and known parameter, at the known values."""
         own = {m.measurement.bias_key for m in self.measurements if m.measurement.bias_key}
-        keys = tuple(k for k in (*self.identify, *self.known) if k not in own)
+        keys = tuple(k for k in (*self.identify, *self.known) if k not in own and not is_compliance_key(k))
         kinematics = ClosedChainKinematics(
             self.robot, robot_parameters(self.robot, dict.fromkeys(keys)), base_position=self.base_position
         )
-        kinematics.set_parameters({k: v for k, v in self.known.items() if k not in own})
+        kinematics.set_parameters({k: v for k, v in self.known.items() if k in keys})
         return kinematics
 
     def problem(
@@ -145,8 +148,11 @@ def load_project(path: str | PathLike[str]) -> CalibrationProject:
         raise reader.error("must hold at least one [[measurements]] table", "measurements")
     configured = []
     names: set[str] = set()
+    payload = _read_payload(reader, document["robot"].get("payload"), "robot.payload", robot)
+    payloads = []
     for index, table in enumerate(tables):
         measurement, data_path = _read_measurement(reader, table, index, robot)
+        payloads.append(_read_payload(reader, table.get("payload"), f"measurements[{index}].payload", robot) or payload)
         if measurement.name in names:
             raise reader.error(f"name {measurement.name!r} repeats", f"measurements[{index}].name")
         names.add(measurement.name)
@@ -155,6 +161,7 @@ def load_project(path: str | PathLike[str]) -> CalibrationProject:
     identify, known, prior, bounds, candidates = _read_parameters(reader, document["parameters"], robot, own_keys)
     max_evaluations, threads = _read_fit(reader, document.get("fit", {}))
     measurements = [read_measurement_csv(folder / data_path, robot, m) for m, data_path in configured]
+    measurements = [replace(m, payload=p) for m, p in zip(measurements, payloads)]
     return CalibrationProject(
         str(path), robot, tuple(base_position), identify, known, prior, bounds, tuple(measurements),
         max_evaluations, threads, candidates, tuple(document["parameters"]["identify"]),
@@ -240,7 +247,7 @@ def _read_parameters(reader: TomlReader, table: Any, robot: RobotModel, own_keys
         raise reader.error("must be a non-empty list of keys and groups", "parameters.identify")
     try:
         identify = expand_keys(robot, items)
-        robot_parameters(robot, [k for k in identify if k not in own_keys])
+        robot_parameters(robot, _placement_keys(robot, identify, own_keys))
     except DeltaPinError as err:
         raise SetupError(reader.path, f"parameters.identify: {err}", key="parameters.identify") from err
     known_table = reader.table(table.get("known", {}), "parameters.known", set(table.get("known", {})))
@@ -250,8 +257,7 @@ def _read_parameters(reader: TomlReader, table: Any, robot: RobotModel, own_keys
         if key in GROUPS:
             raise reader.error("a group cannot be held at one value; list its keys", where)
         try:
-            if key not in own_keys:
-                robot_parameters(robot, [key])
+            robot_parameters(robot, _placement_keys(robot, [key], own_keys))
         except DeltaPinError as err:
             raise SetupError(reader.path, f"{where}: {err}", key=where) from err
         if key in identify:
@@ -281,6 +287,34 @@ def _read_parameters(reader: TomlReader, table: Any, robot: RobotModel, own_keys
     return identify, known, prior, bounds, candidates
 
 
+def _placement_keys(robot: RobotModel, keys: Sequence[str], own_keys: set[str]) -> list[str]:
+    """The keys the kinematics places: the measurements' own keys and the joints' compliances
+    (checked here: an actuated joint of an open chain) left out.
+
+    Raises:
+        DeltaPinError: A compliance key the robot cannot take (names the key).
+    """
+    for key in keys:
+        if is_compliance_key(key):
+            compliance_joint(robot, key)
+    return [k for k in keys if k not in own_keys and not is_compliance_key(k)]
+
+
+def _read_payload(reader: TomlReader, table: Any, where: str, robot: RobotModel) -> Payload | None:
+    """A payload table ``{ frame, mass_kg, com_mm = [x, y, z] }`` (``com_mm`` in that frame, default
+    its origin), or None when absent."""
+    if table is None:
+        return None
+    reader.table(table, where, _PAYLOAD_KEYS, required=_PAYLOAD_KEYS[:2])
+    frame = reader.string(table["frame"], f"{where}.frame")
+    if not robot.model.existFrame(frame):
+        raise reader.error(f"frame {frame!r} is not in {robot.name}; valid: {', '.join(robot.frame_names)}",
+                           f"{where}.frame")
+    mass = reader.number(table["mass_kg"], f"{where}.mass_kg", positive=True)
+    com = reader.vector(table.get("com_mm", [0.0, 0.0, 0.0]), f"{where}.com_mm", 3) * 1e-3
+    return Payload(frame, float(mass), tuple(float(c) for c in com))
+
+
 def _read_candidates(
     reader: TomlReader, table: Any, robot: RobotModel, own_keys: set[str], known: Mapping[str, float],
 ) -> tuple[ModelCandidate, ...]:
@@ -304,7 +338,7 @@ def _read_candidates(
                 raise reader.error(f"group {item!r} has no keys on robot {robot.name}", where)
         try:
             keys = expand_keys(robot, items)
-            robot_parameters(robot, [k for k in keys if k not in own_keys])
+            robot_parameters(robot, _placement_keys(robot, keys, own_keys))
         except DeltaPinError as err:
             raise SetupError(reader.path, f"{where}: {err}", key=where) from err
         held = [k for k in keys if k in known]
