@@ -220,3 +220,19 @@ def test_linear_delta_bed_probes_recover_the_nine_factors(tmp_path):
     result = json.loads(out.read_text())
     _check_against_truth(result, json.loads((folder / "truth.json").read_text()))
     assert len(result["identified"]) == 9 and 1e-3 < result["chi_square_p"] < 0.999
+
+
+def test_compliance_example_recovers_its_stiffnesses_and_offsets(tmp_path, ur5_urdf):
+    """examples/ur5_compliance: two payloads; each stiffness within 4 std and 10 % of the truth its
+    generator put in (with plain Pinocchio's generalized gravity), and selection prefers it to rigid."""
+    folder = _generate("ur5_compliance", tmp_path)
+    out = tmp_path / "result.json"
+    assert main(["calibrate", str(folder / "compliance.toml"), "--quiet", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    truth = json.loads((folder / "truth.json").read_text())
+    _check_against_truth(result, truth)
+    for key in (k for k in result["identified"] if "_k_" in k):
+        assert result["parameters"][key] == pytest.approx(truth[key], rel=0.10), key
+    selection = tmp_path / "selection.json"
+    assert main(["select", str(folder / "compliance.toml"), "--quiet", "--json", str(selection)]) == 0
+    assert json.loads(selection.read_text())["selection"]["recommended"] == "identify"
