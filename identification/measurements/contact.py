@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from identification.measurements.measurement import Measurement, Residual, TableReader, point_on_frame
+from identification.measurements.measurement import Measurement, Residual, TableReader, plane_setup, point_on_frame, point_setup
 
 __all__ = ["ContactMeasurement"]
 
@@ -69,6 +69,9 @@ class ContactMeasurement(Measurement):
             "plane_point_mm": (self.plane_point * 1e3).tolist(),
             "plane_normal": self.plane_normal.tolist(),
         }
+
+    def setup_values(self):
+        return (*point_setup(self), *plane_setup(self))
 
     def residuals(self, frames, observed) -> Residual:
         p, dp, da = point_on_frame(frames, self.point)

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from identification.measurements.measurement import Measurement, Residual, TableReader, turned
+from identification.measurements.measurement import Measurement, Residual, TableReader, plane_setup, turned
 
 __all__ = ["DistanceMeasurement", "laser_rays", "rays_to_planes"]
 
@@ -93,6 +93,9 @@ class DistanceMeasurement(Measurement):
 
     def options_to_table(self) -> dict[str, Any]:
         return {"plane_point_mm": (self.plane_point * 1e3).tolist(), "plane_normal": self.plane_normal.tolist()}
+
+    def setup_values(self):
+        return plane_setup(self)
 
     def rays(self, frames):
         """``(t, dt_p, dt_a, o, u)`` for a batch of solves."""

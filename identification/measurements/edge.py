@@ -26,7 +26,7 @@ import numpy as np
 
 from identification.errors import InputFileError
 from identification.measurements.distance import laser_rays, rays_to_planes
-from identification.measurements.measurement import Measurement, Residual, TableReader
+from identification.measurements.measurement import Measurement, Residual, SetupValue, TableReader
 
 __all__ = ["EdgeMeasurement", "RimTarget"]
 
@@ -99,6 +99,24 @@ class EdgeMeasurement(Measurement):
             {"center_mm": [c[0] * 1e3, c[1] * 1e3], "radius_mm": r * 1e3, "top_mm": c[2] * 1e3, "axis": a.tolist()}
             for c, r, a in zip(self._centers.tolist(), self._radii.tolist(), self._axes)
         ]}
+
+    def setup_values(self) -> tuple[SetupValue, ...]:
+        """Each cylinder's centre (x, y), top height and radius."""
+        out = []
+        for k in range(len(self.targets)):
+            for label, column in (("center_mm x", 0), ("center_mm y", 1), ("top_mm", 2)):
+                def moved(amount: float, k=k, column=column) -> EdgeMeasurement:
+                    centers = self._centers.copy()
+                    centers[k, column] += amount
+                    return self.copy_with(_centers=centers)
+                out.append(SetupValue(f"cylinders[{k}].{label}", "mm", moved))
+
+            def grown(amount: float, k=k) -> EdgeMeasurement:
+                radii = self._radii.copy()
+                radii[k] += amount
+                return self.copy_with(_radii=radii)
+            out.append(SetupValue(f"cylinders[{k}].radius_mm", "mm", grown))
+        return tuple(out)
 
     def check_observed(self, observed: np.ndarray, source: str, lines: Sequence[int]) -> None:
         for row, value in enumerate(observed[:, 0]):

@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+import copy
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
 
@@ -32,6 +33,7 @@ __all__ = [
     "NOISE_ESTIMATE",
     "Measurement",
     "Residual",
+    "SetupValue",
     "TableReader",
     "one",
     "point_on_frame",
@@ -74,6 +76,54 @@ class TableReader(Protocol):
 
     def direction(self, value: Any, key: str) -> np.ndarray:
         """``value`` as a unit vector, if it is a list of 3 numbers not all zero."""
+
+
+@dataclass(frozen=True)
+class SetupValue:
+    """One value of a measurement's set-up the fit holds as stated (a plane's height, a tip's offset).
+
+    Attributes:
+        label: What it is, as the project file names it (``plane_point_mm along the normal``).
+        unit: ``mm`` or ``deg``: the unit the value is judged in.
+        moved: ``amount (SI) -> the measurement with that value moved by amount``.
+    """
+
+    label: str
+    unit: str
+    moved: Callable[[float], Measurement]
+
+
+def plane_setup(measurement: Measurement) -> tuple[SetupValue, ...]:
+    """A plane's set-up values (``plane_point``, ``plane_normal`` attributes): its offset along the
+    normal and its tilts about the two in-plane axes nearest the world's."""
+    normal = measurement.plane_normal
+    axes = []
+    for name, axis in zip("xyz", np.eye(3)):
+        in_plane = axis - (axis @ normal) * normal
+        if np.linalg.norm(in_plane) > 0.5:
+            axes.append((name, in_plane / np.linalg.norm(in_plane)))
+    axes = axes[:2]
+    if len(axes) == 2:  # made orthogonal, the first kept
+        second = axes[1][1] - (axes[1][1] @ axes[0][1]) * axes[0][1]
+        axes[1] = (axes[1][0], second / np.linalg.norm(second))
+
+    def shifted(amount: float) -> Measurement:
+        return measurement.copy_with(plane_point=measurement.plane_point + amount * normal)
+
+    def tilted(axis: np.ndarray) -> Callable[[float], Measurement]:
+        def turn(amount: float) -> Measurement:
+            return measurement.copy_with(plane_normal=normal * math.cos(amount) + np.cross(axis, normal) * math.sin(amount))
+        return turn
+
+    return (SetupValue("plane_point_mm along the normal", "mm", shifted),
+            *(SetupValue(f"plane_normal tilted about {name}", "deg", tilted(axis)) for name, axis in axes))
+
+
+def point_setup(measurement: Measurement) -> tuple[SetupValue, ...]:
+    """The three coordinates of a point on the frame (a ``point`` attribute, ``point_mm``)."""
+    def moved(k: int) -> Callable[[float], Measurement]:
+        return lambda amount: measurement.copy_with(point=measurement.point + amount * np.eye(3)[k])
+    return tuple(SetupValue(f"point_mm {axis}", "mm", moved(k)) for k, axis in enumerate("xyz"))
 
 
 @dataclass(frozen=True)
@@ -331,6 +381,18 @@ class Measurement(ABC):
     def _reading_offset(self, observed: np.ndarray) -> np.ndarray:
         """What turns a residual of ``observed`` into a reading: the observation itself."""
         return np.zeros(self.rows) if not len(self.columns) else np.asarray(observed, dtype=float)
+
+    def setup_values(self) -> tuple[SetupValue, ...]:
+        """The values of the set-up this kind holds as stated (none by default): a fit that absorbs
+        one of them cannot see it wrong (:mod:`identification.project.absorption`)."""
+        return ()
+
+    def copy_with(self, **attributes: Any) -> Measurement:
+        """A shallow copy with some attributes replaced (a set-up value moved)."""
+        out = copy.copy(self)
+        for name, value in attributes.items():
+            setattr(out, name, value)
+        return out
 
     # ---------------------------------------------------------------- the project file's table
     @classmethod

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from identification.measurements.measurement import Measurement, Residual, TableReader, point_on_frame
+from identification.measurements.measurement import Measurement, Residual, TableReader, point_on_frame, point_setup
 
 __all__ = ["PointMeasurement"]
 
@@ -45,6 +45,9 @@ class PointMeasurement(Measurement):
 
     def options_to_table(self) -> dict[str, Any]:
         return {"point_mm": (self.point * 1e3).tolist()}
+
+    def setup_values(self):
+        return point_setup(self)
 
     def residuals(self, frames, observed) -> Residual:
         p, dp, da = point_on_frame(frames, self.point)

@@ -41,6 +41,7 @@ from identification.errors import SolverError, UnobservableError
 from identification.fit.least_squares import CRITERIA, FitResult, blas_threads, fit
 from identification.fit.observability import Combination, ObservabilityReport, analyse_observability
 from identification.fit.variance_components import block_variances
+from identification.project.absorption import absorbed_setup_values
 from identification.project.measurement_files import MeasurementData, joint_units
 from identification.project.noise import NoiseEstimate, noise_components
 from identification.project.poses import PoseIndex, pose_index
@@ -376,6 +377,10 @@ class CalibrationProblem:
                 f"{len(flagged)} outlying measurement(s), beyond the chi-square quantile 1 - "
                 f"{OUTLIER_PROBABILITY:g} of the noise in use: {shown}{more}; check them, or refit with --loss soft_l1",
             ))
+        absorbed = absorbed_setup_values(solution)
+        if absorbed:
+            solution = replace(solution, absorbed=absorbed,
+                               warnings=solution.warnings + tuple(a.message() for a in absorbed))
         return solution
 
     def _kept(self, report: ObservabilityReport) -> CalibrationProblem:
@@ -612,6 +617,8 @@ class CalibrationSolution:
         bootstrap: The pose bootstrap, when asked for.
         noise: What the residuals say about every noise, and the noise in use.
         cross_validation: The K-fold cross-validation over poses, when asked for.
+        absorbed: The set-up values the identified keys absorb
+            (:func:`~identification.project.absorption.absorbed_setup_values`).
     """
 
     problem: CalibrationProblem
@@ -626,6 +633,7 @@ class CalibrationSolution:
     bootstrap: dict | None = None
     noise: tuple[NoiseEstimate, ...] = ()
     cross_validation: dict | None = None
+    absorbed: tuple = ()
 
     @property
     def misfit(self) -> bool:
@@ -717,6 +725,7 @@ class CalibrationSolution:
             "minima": list(self.minima),
             "bootstrap": self.bootstrap,
             "cross_validation": self.cross_validation,
+            "absorbed": [a.to_json() for a in self.absorbed],
             "warnings": list(self.warnings),
             "fit": {k: fit[k] for k in (
                 "correlation", "condition_number", "singular_values", "n_observations", "evaluations",

@@ -1,0 +1,183 @@
+"""Set-up values the identified keys absorb: what no misfit test can see.
+
+A plane 20 mm lower than stated, a probe tip 5 mm off, a tracker's placement guessed wrong: if an
+identified key can move the model exactly as that error moves it, the fit takes the error into
+the key and the residuals stay at the noise, so no misfit test can tell. This module says which.
+
+For every set-up value ``s`` a measurement entry holds as stated (its kind's
+:meth:`~identification.measurements.Measurement.setup_values`: a plane's offset and tilts, a
+cylinder's centre and radius, a point on the frame; and the placement keys of the instrument's
+frame and of its observer that are not identified), the column ``c = dr/ds`` of the weighted
+residuals per unit of ``s`` is compared with the solution's weighted Jacobian ``J``:
+``a = argmin |J a - c|`` is how the estimates move when the true ``s`` is one unit more than the
+stated one (to first order: the fit then matches ``J dx = c``),
+and ``|c - J a| / |c|`` the part of its effect no key can mimic. A value whose leftover is below
+:data:`ABSORBED` and which moves some key by more than its standard deviation per unit is
+reported. The columns of the kind's own values are central differences of its residuals (the
+chain is not solved again: the robot does not move); those of placement keys are the kinematics'
+exact derivatives.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from delta_pin import ClosedChainKinematics, DeltaPinError, robot_parameter, robot_parameters, unit_scale
+from delta_pin.calibration_parameters import PLACEMENT_SUFFIXES
+from identification.measurements.measurement import WORLD
+
+if TYPE_CHECKING:
+    from identification.project.problem import CalibrationProblem, CalibrationSolution
+
+__all__ = ["ABSORBED", "Absorption", "absorbed_setup_values"]
+
+#: A set-up value is absorbed when the identified keys mimic all but this fraction of its effect
+#: on the weighted residuals (99 % of its squared effect).
+ABSORBED = 0.1
+#: Central-difference step of a kind's own set-up values, SI (m or rad).
+_STEP = 1e-6
+#: Keys named per absorbed value, the ones it moves most (in their standard deviations) first.
+_SHOWN = 3
+
+
+@dataclass(frozen=True)
+class Absorption:
+    """A set-up value the identified keys absorb.
+
+    Attributes:
+        entry: The measurement entry's name.
+        value: The set-up value (``plane_point_mm along the normal``, ``tracker_px_mm``).
+        unit: Its unit, ``mm`` or ``deg``.
+        leftover: The fraction of its effect on the weighted residuals no identified key mimics.
+        shifts: ``{key: how much the estimate moves when the true value is one unit more than the
+            stated one}``, in the key's unit, the keys it moves most first.
+        stds: The identified keys' standard deviations, in their units.
+    """
+
+    entry: str
+    value: str
+    unit: str
+    leftover: float
+    shifts: dict[str, float]
+    stds: dict[str, float]
+
+    def message(self) -> str:
+        """One line: the value, the keys that take it, and by how much."""
+        keys = list(self.shifts)[:_SHOWN]
+        moves = ", ".join(f"{k} by {self.shifts[k]:+.3g} {_unit(k)}" for k in keys)
+        return (
+            f"{self.entry}: {self.value} and {', '.join(keys)} cannot be told apart: a {self.value} truly 1 "
+            f"{self.unit} more than stated moves {moves} ({1.0 - self.leftover**2:.1%} of its effect absorbed, so no "
+            "misfit test sees it); check the set-up value, the fit cannot"
+        )
+
+    def to_json(self) -> dict:
+        return {"measurement": self.entry, "value": self.value, "unit": self.unit, "leftover": self.leftover,
+                "shifts": dict(self.shifts), "message": self.message()}
+
+
+def _unit(key: str) -> str:
+    return key.rsplit("_", 1)[-1] if key.endswith(("_mm", "_deg")) else ""
+
+
+def _frame_keys(problem: CalibrationProblem) -> list[tuple[int, str]]:
+    """``(entry, key)``: the placement keys of each entry's observer and, for a kind without a point
+    of its own, of its measured frame (the sensor's mounting), that the fit holds."""
+    robot = problem.kinematics.robot
+    fitted = set(problem.keys)
+    out: list[tuple[int, str]] = []
+    seen: set[str] = set()
+    for index, data in enumerate(problem.data):
+        measurement = data.measurement
+        frames = [] if hasattr(measurement, "point") else [measurement.frame]
+        if measurement.observer != WORLD:
+            frames.append(measurement.observer)
+        for frame in frames:
+            for suffix in PLACEMENT_SUFFIXES:
+                key = f"{frame}_{suffix}"
+                if key in fitted or key in seen:
+                    continue
+                try:
+                    if robot_parameter(robot, key).target_kind != "frame":
+                        continue
+                except DeltaPinError:
+                    continue
+                seen.add(key)
+                out.append((index, key))
+    return out
+
+
+def _columns(problem: CalibrationProblem, x: np.ndarray) -> tuple[np.ndarray, list[tuple[str, str, str, np.ndarray]]]:
+    """The weighted Jacobian of the fitted keys at ``x`` and ``(entry, value, unit, column)`` of
+    every set-up value, per unit of the value (mm or deg)."""
+    frame_keys = _frame_keys(problem)
+    extra = [k for _, k in frame_keys]
+    if extra:
+        robot = problem.kinematics.robot
+        own = problem.measurement_keys | set(getattr(problem, "compliance_keys", ()))
+        every = [k for k in (*problem.keys, *problem.known, *extra) if k not in own]
+        kinematics = ClosedChainKinematics(robot, robot_parameters(robot, every),
+                                           base_position=problem.kinematics.base_position)
+        wider = type(problem)(
+            kinematics, problem.data, (*problem.keys, *extra), {k: v for k, v in problem.known.items() if k not in extra},
+            problem.prior, problem.bounds, problem.source, noise_scale=problem.noise_scale, threads=None,
+        )
+        at = np.concatenate([x, [problem.known.get(k, 0.0) for k in extra]])
+        _, jacobian = wider.evaluate(at)
+        problem.kinematics.set_parameters(problem._robot_values(x))
+    else:
+        _, jacobian = problem.evaluate(x)
+    n = len(problem.keys)
+    columns = [(problem.data[i].measurement.name, k, _unit(k), jacobian[:, n + j] * unit_scale(k))
+               for j, (i, k) in enumerate(frame_keys)]
+    offsets = np.cumsum([0] + [len(d) * d.measurement.rows for d in problem.data])
+    values = problem.values(x)
+    for index, data in enumerate(problem.data):
+        setup = data.measurement.setup_values()
+        if not setup:
+            continue
+        frames = problem._frames(problem._sagged(index, values) if hasattr(problem, "_sagged") else data, ())
+        sigma = problem._sigma[index]
+        for value in setup:
+            up = value.moved(_STEP).residuals(frames, data.observed).value
+            down = value.moved(-_STEP).residuals(frames, data.observed).value
+            column = np.zeros(jacobian.shape[0])
+            scale = 1e-3 if value.unit == "mm" else math.pi / 180.0
+            column[offsets[index]:offsets[index + 1]] = ((up - down) / (2 * _STEP) / sigma).reshape(-1) * scale
+            columns.append((data.measurement.name, value.label, value.unit, column))
+    return jacobian[:, :n], columns
+
+
+def absorbed_setup_values(solution: CalibrationSolution) -> tuple[Absorption, ...]:
+    """The set-up values the solution's identified keys absorb (see the module's docstring)."""
+    problem = solution.problem
+    keys: Sequence[str] = problem.keys
+    if not keys:
+        return ()
+    x = np.array([solution.fit.estimates[k] * unit_scale(k) for k in keys])
+    jacobian, columns = _columns(problem, x)
+    stds = {k: solution.fit.std[k] for k in keys}
+    scales = np.array([unit_scale(k) for k in keys])
+    out = []
+    for entry, label, unit, column in columns:
+        size = float(np.linalg.norm(column))
+        if size == 0.0 or not math.isfinite(size):
+            continue
+        shift, *_ = np.linalg.lstsq(jacobian, column, rcond=None)
+        leftover = float(np.linalg.norm(column - jacobian @ shift)) / size
+        if leftover >= ABSORBED:
+            continue
+        in_units = shift / scales
+        weight = {k: abs(v) / stds[k] for k, v in zip(keys, in_units) if stds[k] and stds[k] > 0.0}
+        if not weight or max(weight.values()) < 1.0:
+            continue  # a unit's error moves no estimate beyond its std: harmless
+        order = sorted(weight, key=weight.get, reverse=True)
+        shown = [k for k in order if weight[k] >= 0.1 * weight[order[0]]]
+        shifts = {k: float(in_units[list(keys).index(k)]) for k in shown}
+        out.append(Absorption(entry, label, unit, leftover, shifts, {k: stds[k] for k in shown}))
+    return tuple(out)
