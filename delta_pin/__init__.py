@@ -20,10 +20,11 @@ _EXPORTS = {
     ),
     "delta_pin.closed_chain": ("ClosedChainKinematics", "FrameDerivatives", "FrameDerivativesBatch", "RowError"),
     "delta_pin.errors": (
-        "ConvergenceError", "DeltaPinError", "InvalidInputError", "ModelFileError", "UnknownNameError",
-        "UnreachablePoseError",
+        "ConvergenceError", "DeltaPinError", "InvalidInputError", "JointRoleError", "ModelFileError",
+        "UnknownNameError", "UnreachablePoseError",
     ),
     "delta_pin.inverse_kinematics": ("solve_inverse_kinematics", "solve_pose_inverse_kinematics"),
+    "delta_pin.joint_roles": ("MimicJoint", "actuated_readings", "select_joints"),
     "delta_pin.loop_closure": ("LoopClosure",),
     "delta_pin.robot_model": ("BuiltinRobot", "RobotModel", "load_robot", "load_robot_file"),
     "delta_pin.sidecar_loops": ("Sidecar", "read_sidecar"),

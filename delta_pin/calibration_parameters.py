@@ -163,31 +163,59 @@ def placement_parameters(
 _AXIS_OF_JOINT = {"RX": 3, "RY": 4, "RZ": 5, "PX": 0, "PY": 1, "PZ": 2}
 
 
-def joint_offset(robot: RobotModel, key: str, joint: str) -> CalibrationParameter:
-    """A joint offset (true reading = recorded + offset) as a placement error of the joint.
+def _offset_coefficients(robot: RobotModel, joint: str) -> tuple[float, ...]:
+    """The placement error of one unit of a joint's reading: along its axis, exactly.
 
-    Args:
-        robot: The model holding the joint.
-        key: Parameter name (``elbow_joint_off_deg``).
-        joint: Joint name; its axis must be a frame axis (revolute or prismatic x, y, z).
-
-    Raises:
-        UnknownNameError: No such joint.
-        InvalidInputError: The joint's axis is not one of its frame's axes.
+    A prismatic joint moves along ``R0 @ axis`` in its parent's frame, whatever the axis; a
+    revolute joint turns about a signed axis of its frame (``+-x``, ``+-y``, ``+-z``), which the
+    roll-pitch-yaw error holds exactly (``M0 R(a, q_off) R(a, q) = M0 R(a, q + q_off)``).
     """
     jid = robot.joint_id(joint)
     shortname = robot.model.joints[jid].shortname()
     kind = shortname.replace("JointModel", "")
     axis = _AXIS_OF_JOINT.get(kind)
-    if axis is None:
+    if axis is not None:
+        if axis < 3:
+            rotation = robot.model.jointPlacements[jid].rotation
+            return (*rotation[:, axis], 0.0, 0.0, 0.0)
+        return unit_direction(axis)
+    if kind in ("PrismaticUnaligned", "RevoluteUnaligned"):
+        direction = np.asarray(robot.model.joints[jid].extract().axis, dtype=float)
+        direction = direction / np.linalg.norm(direction)
+        if kind == "PrismaticUnaligned":
+            return (*(robot.model.jointPlacements[jid].rotation @ direction), 0.0, 0.0, 0.0)
+        along = np.flatnonzero(np.abs(direction) > 1.0 - 1e-12)
+        if along.size == 1:
+            return unit_direction(3 + int(along[0]), float(np.sign(direction[along[0]])))
         raise InvalidInputError(
-            f"joint {joint!r} is a {shortname}; an offset needs a revolute or prismatic joint "
-            "about an axis of its frame (RX, RY, RZ, PX, PY, PZ)"
+            f"joint {joint!r} turns about the oblique axis ({', '.join(f'{v:.6g}' for v in direction)}); an offset "
+            "needs an axis along +-x, +-y or +-z of the joint's frame: turn its <origin> so that <axis> is one"
         )
-    if axis < 3:
-        rotation = robot.model.jointPlacements[jid].rotation
-        return CalibrationParameter(key, "joint", joint, (*rotation[:, axis], 0.0, 0.0, 0.0))
-    return CalibrationParameter(key, "joint", joint, unit_direction(axis))
+    raise InvalidInputError(
+        f"joint {joint!r} is a {shortname}; an offset needs a revolute or prismatic joint with one coordinate"
+    )
+
+
+def joint_offset(robot: RobotModel, key: str, joint: str) -> CalibrationParameter:
+    """A joint offset (true reading = recorded + offset) as a placement error of the joint.
+
+    A joint that follows this one (URDF ``<mimic>``, multiplier ``m``) follows its true value:
+    the same key moves it by ``m`` times the offset.
+
+    Args:
+        robot: The model holding the joint.
+        key: Parameter name (``elbow_joint_off_deg``).
+        joint: Joint name: prismatic along any axis, or revolute about a signed axis of its frame.
+
+    Raises:
+        UnknownNameError: No such joint.
+        InvalidInputError: A revolute joint about an oblique axis, or a joint of another kind.
+    """
+    more = tuple(
+        ("joint", mimic.joint, tuple(mimic.multiplier * c for c in _offset_coefficients(robot, mimic.joint)))
+        for mimic in robot.mimics if mimic.master == joint
+    )
+    return CalibrationParameter(key, "joint", joint, _offset_coefficients(robot, joint), more)
 
 
 class ParameterSet:
@@ -237,8 +265,8 @@ class ParameterSet:
 
 
 # ------------------------------------------------------------------ keys on any robot
-_REVOLUTE = ("RX", "RY", "RZ", "RUBX", "RUBY", "RUBZ")
-_PRISMATIC = ("PX", "PY", "PZ")
+_REVOLUTE = ("RX", "RY", "RZ", "RUBX", "RUBY", "RUBZ", "RevoluteUnaligned", "RevoluteUnboundedUnaligned")
+_PRISMATIC = ("PX", "PY", "PZ", "PrismaticUnaligned")
 
 
 def _joint_kind(robot: RobotModel, joint: str) -> str:
@@ -261,7 +289,7 @@ def _movable_joints(robot: RobotModel) -> tuple[str, ...]:
 
 
 def group_keys(robot: RobotModel, group: str) -> tuple[str, ...]:
-    """The keys of a group: ``base``, ``offsets`` (actuated joints) or ``geometry``.
+    """The keys of a group: ``base``, ``offsets`` (read joints) or ``geometry``.
 
     A built-in robot may name its own members of a group (the Delta 4's offsets keep their
     first-part names).
@@ -272,7 +300,7 @@ def group_keys(robot: RobotModel, group: str) -> tuple[str, ...]:
     if group == "base":
         return BASE_KEYS
     if group == "offsets":
-        return tuple(offset_key(robot, joint) for joint in robot.actuated_joints)
+        return tuple(offset_key(robot, joint) for joint in robot.read_joints)
     if group == "geometry":
         return tuple(
             f"{joint}_{suffix}" for joint in _movable_joints(robot) for suffix in PLACEMENT_SUFFIXES
@@ -289,6 +317,10 @@ def expand_keys(robot: RobotModel, items: Iterable[str]) -> tuple[str, ...]:
 
 
 def _placement_target(robot: RobotModel, name: str, key: str) -> tuple[str, str]:
+    if name in dict(robot.held):
+        # locked out of the model: its frame is fixed, and moving it would not move what hangs below
+        raise InvalidInputError(f"key {key}: joint {name!r} is held, not in the model; read it (actuated) "
+                                "to calibrate its placement")
     if name in _movable_joints(robot):
         return "joint", name
     if robot.model.existFrame(name):
@@ -322,6 +354,9 @@ def robot_parameter(robot: RobotModel, key: str) -> CalibrationParameter:
         suffix = f"_off_{unit}"
         if key.endswith(suffix):
             joint = key[: -len(suffix)]
+            if joint in dict(robot.held):
+                raise InvalidInputError(f"key {key}: joint {joint!r} is held, not read; only a read joint "
+                                        "(actuated) takes an offset")
             if joint not in robot.joint_names:
                 break
             expected = offset_key(robot, joint)

@@ -63,3 +63,20 @@ class RowError(DeltaPinError):
         super().__init__(str(cause))
         self.row = row
         self.cause = cause
+
+
+class JointRoleError(InvalidInputError):
+    """A joint named where it cannot be: in ``actuated`` or ``hold``, unknown, named twice, both
+    read and held, a mimic joint, or a joint the loops solve.
+
+    Attributes:
+        key: ``"actuated"`` or ``"hold"``: the list or table that names it.
+        joint: The joint named.
+        reason: What is wrong, in one line (without the key).
+    """
+
+    def __init__(self, key: str, joint: str, reason: str) -> None:
+        self.key = key
+        self.joint = joint
+        self.reason = reason
+        super().__init__(f"{key}: {reason}")

@@ -14,6 +14,7 @@ from typing import Any
 import pinocchio as pin
 
 from .errors import ModelFileError, UnknownNameError
+from .joint_roles import MimicJoint, follow_mimics, one_coordinate_urdf, parse_mimics
 from .loop_closure import LoopClosure, parse_robot_extensions
 from .sidecar_loops import apply_sidecar, read_sidecar
 
@@ -38,6 +39,11 @@ class RobotModel:
         groups: ``(group, keys)`` pairs that replace or add parameter groups.
         home: ``(joint, value)`` pairs, SI, near which the loops close (built-in robots whose
             zero configuration is not assembled); the kinematics' assembly starts there.
+        mimics: The actuated joints that follow a read one (URDF ``<mimic>``), last in
+            ``actuated_joints``: their readings are computed, never given
+            (:func:`~delta_pin.joint_roles.actuated_readings`).
+        held: ``(joint, value)`` pairs, SI: the joints locked out of ``model`` at a value
+            (:func:`~delta_pin.joint_roles.select_joints`); ``urdf`` still has them.
     """
 
     name: str
@@ -51,6 +57,8 @@ class RobotModel:
     named_parameters: tuple[Any, ...] = ()
     groups: tuple[tuple[str, tuple[str, ...]], ...] = ()
     home: tuple[tuple[str, float], ...] = ()
+    mimics: tuple[MimicJoint, ...] = ()
+    held: tuple[tuple[str, float], ...] = ()
 
     def frame_id(self, name: str) -> int:
         """Index of a frame by name; raises :class:`UnknownNameError` listing the valid ones."""
@@ -73,6 +81,12 @@ class RobotModel:
     def joint_names(self) -> tuple[str, ...]:
         """Names of the joints, the universe excluded."""
         return tuple(self.model.names[1:])
+
+    @property
+    def read_joints(self) -> tuple[str, ...]:
+        """The actuated joints whose readings are given: ``actuated_joints`` but the mimic ones."""
+        following = {m.joint for m in self.mimics}
+        return tuple(j for j in self.actuated_joints if j not in following)
 
 
 @dataclass(frozen=True)
@@ -106,21 +120,24 @@ class BuiltinRobot:
 
 def _build(xml: str, source: str, free_flyer: bool, package_dirs: list[str]) -> RobotModel:
     loops, actuated = parse_robot_extensions(xml, source)
+    mimics = parse_mimics(xml, source)
+    # Pinocchio's own text: continuous joints with one coordinate; ``urdf`` keeps the file's
+    pin_xml = one_coordinate_urdf(xml)
     try:
         if free_flyer:
-            model = pin.buildModelFromXML(xml, pin.JointModelFreeFlyer())
+            model = pin.buildModelFromXML(pin_xml, pin.JointModelFreeFlyer())
         else:
-            model = pin.buildModelFromXML(xml)
+            model = pin.buildModelFromXML(pin_xml)
     except (RuntimeError, ValueError) as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise ModelFileError(f"{source}: cannot build the model: {first}") from err
     try:
         visual = (
             pin.buildGeomFromUrdfString(
-                model, xml, pin.GeometryType.VISUAL, package_dirs=package_dirs
+                model, pin_xml, pin.GeometryType.VISUAL, package_dirs=package_dirs
             )
             if package_dirs
-            else pin.buildGeomFromUrdfString(model, xml, pin.GeometryType.VISUAL)
+            else pin.buildGeomFromUrdfString(model, pin_xml, pin.GeometryType.VISUAL)
         )
     except (RuntimeError, ValueError):
         # meshes that cannot be found (a URDF copied without its package): kinematics and
@@ -152,7 +169,7 @@ def _build(xml: str, source: str, free_flyer: bool, package_dirs: list[str]) -> 
     if not actuated:
         first = 2 if free_flyer else 1
         robot = replace(robot, actuated_joints=tuple(model.names[first:]))
-    return robot
+    return follow_mimics(robot, mimics) if mimics else robot
 
 
 def load_robot_file(
@@ -177,7 +194,9 @@ def load_robot_file(
         known_names: Robot names the caller also takes, listed when the file does not exist.
 
     Returns:
-        The robot. Without ``<actuated_joint>`` elements, every joint but the root is actuated.
+        The robot. Without ``<actuated_joint>`` elements, every joint but the root is actuated;
+        a ``<mimic>`` joint of an actuated one follows it (it is actuated, last, without a
+        reading of its own); a ``continuous`` joint is a revolute one without limits.
 
     Raises:
         ModelFileError: Unreadable file, or a loop naming a frame the model lacks.

@@ -167,7 +167,7 @@ def test_bad_data_rows_name_file_row_and_column(ur5_example, tmp_path, capsys):
     assert "camera.csv row 3 (line 4): elbow_joint_deg nan is not finite" in capsys.readouterr().err
     (folder / "camera.csv").write_text(lines[0].replace("wrist_3_joint_deg", "wrist_9_joint_deg") + "\n")
     assert main(["calibrate", str(folder / "camera.toml"), "--quiet"]) == 2
-    assert "unknown column 'wrist_9_joint_deg'" in capsys.readouterr().err
+    assert "missing column 'wrist_3_joint_deg' (the file has 'wrist_9_joint_deg', ignored" in capsys.readouterr().err
 
 
 def test_load_project_reports_missing_tables(tmp_path):

@@ -428,7 +428,8 @@ def test_a_misspelt_column_is_still_named(ur5, tmp_path, capsys):
     data = tmp_path / "data.csv"
     data.write_text((ur5 / "tracker.csv").read_text().replace("x_mm", "x_mn", 1))
     assert main(["calibrate", str(_project_with_data(ur5, tmp_path, str(data))), "--quiet"]) == 2
-    assert "unknown column 'x_mn'" in _one_line(capsys.readouterr().err)
+    # a column the project does not read is ignored; the missing one is named with the one like it
+    assert "missing column 'x_mm' (the file has 'x_mn', ignored" in _one_line(capsys.readouterr().err)
 
 
 # ---- plan --project plans what is observable; compare stays within one robot --------------------------

@@ -212,14 +212,28 @@ def _read_and_check(args: argparse.Namespace) -> CalibrationProject:
     from identification.project.project_file import load_project
 
     project = load_project(args.project)
+    robot = project.robot
+    joints = f"{len(robot.actuated_joints)} actuated joints"
+    if robot.held or robot.mimics:
+        joints = f"{len(robot.read_joints)} read joints, {len(robot.mimics)} following them, {len(robot.held)} held"
     print(
-        f"{project.path}: {project.robot.name} ({len(project.robot.actuated_joints)} actuated joints, "
-        f"{len(project.robot.loops)} loops), {len(project.identify)} parameters to identify from "
-        + ", ".join(f"{m.measurement.name} ({m.measurement.kind}, {len(m)} rows)" for m in project.measurements)
+        f"{project.path}: {robot.name} ({joints}, {len(robot.loops)} loops), {len(project.identify)} parameters to "
+        "identify from " + ", ".join(f"{m.measurement.name} ({m.measurement.kind}, {len(m)} rows)" for m in project.measurements)
     )
+    for source, columns in _ignored_columns(project).items():
+        print(f"{source}: ignored column(s) {', '.join(columns)}: neither a read joint's, the measurement's own nor pose")
     for output in args.outputs:
         output.check(args, project)
     return project
+
+
+def _ignored_columns(project: CalibrationProject) -> dict[str, list[str]]:
+    """``{data file: its ignored columns}`` of the files that have some, each file once."""
+    out: dict[str, list[str]] = {}
+    for data in project.measurements:
+        if data.ignored_columns:
+            out.setdefault(data.source, list(data.ignored_columns))
+    return out
 
 
 def _select(args: argparse.Namespace, project: CalibrationProject):
@@ -301,6 +315,9 @@ def _result_json(args: argparse.Namespace, project: CalibrationProject, solution
     from identification.outputs.run_record import record_run
 
     result = solution.to_json()
+    ignored = _ignored_columns(project)
+    if ignored:
+        result["ignored_columns"] = ignored
     result["project"] = str(Path(args.project))
     result["record"] = record_run(project.path, [m.source for m in project.measurements], getattr(args, "argv", None)).to_json()
     return result

@@ -43,7 +43,8 @@ def plan_project(args: argparse.Namespace) -> int:
         text = io.StringIO()
         writer = csv.writer(text, lineterminator="\n")
         writer.writerow(columns)
-        for row in plan.readings / scales:
+        # the read joints' readings come first; a mimic joint has no column
+        for row in plan.readings[:, : len(columns)] / scales:
             writer.writerow([repr(float(v)) for v in row])
         with outputs as out:
             out.add_text(args.out, text.getvalue())

@@ -21,7 +21,7 @@ _EXPORTS = {
         "OutputOption", "RenderedOutput", "SolutionOutput", "register_output", "registered_outputs",
     ),
     "identification.outputs.text_files": (
-        "MAX_JSON_DEPTH", "MAX_JSON_DIGITS", "MAX_ROWS", "CsvRow", "csv_rows", "describe_json", "read_json",
+        "MAX_JSON_DEPTH", "MAX_JSON_DIGITS", "MAX_ROWS", "CsvRow", "csv_header", "csv_rows", "describe_json", "read_json",
         "read_parameters_json", "read_text", "render_json", "write_bytes_atomic", "write_json", "write_text_atomic",
     ),
 }

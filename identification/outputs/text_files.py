@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import difflib
 import io
 import json
 import math
 import os
 import stat
 import tempfile
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
@@ -33,6 +34,7 @@ __all__ = [
     "MAX_ROWS",
     "CsvRow",
     "check_input_file",
+    "csv_header",
     "csv_rows",
     "describe_json",
     "read_json",
@@ -193,10 +195,27 @@ class CsvRow:
         return value
 
 
-def csv_rows(path: str | PathLike[str], columns: Sequence[str]) -> Iterator[CsvRow]:
+def csv_header(path: str | PathLike[str]) -> tuple[str, ...]:
+    """The column names of a CSV file's header (its first line with a field), stripped; empty
+    for a file without one.
+
+    Raises:
+        InputFileError: The file cannot be read (:func:`read_text`).
+    """
+    for record in csv.reader(io.StringIO(read_text(path))):
+        if record and any(field.strip() for field in record):
+            return tuple(field.strip() for field in record)
+    return ()
+
+
+def csv_rows(
+    path: str | PathLike[str], columns: Sequence[str], *, ignored: Collection[str] = (),
+) -> Iterator[CsvRow]:
     """The data rows of a CSV file whose header holds exactly ``columns``, in any order.
 
-    Blank lines and rows of empty fields are skipped.
+    Blank lines and rows of empty fields are skipped. Columns of ``ignored`` may be in the header
+    too (their fields are in the rows, unchecked); a column of ``columns`` that is missing is named
+    with the ignored one that looks like it, if any (``arm_1_joint_dg`` for ``arm_1_joint_deg``).
 
     Raises:
         InputFileError: Unreadable file, a header with a column repeated, unknown or missing,
@@ -214,7 +233,7 @@ def csv_rows(path: str | PathLike[str], columns: Sequence[str]) -> Iterator[CsvR
                 continue
             if header is None:
                 header = [field.strip() for field in record]
-                _check_header(name, header, columns, reader.line_num)
+                _check_header(name, header, columns, reader.line_num, ignored)
                 continue
             row += 1
             if row > MAX_ROWS:
@@ -233,7 +252,7 @@ def csv_rows(path: str | PathLike[str], columns: Sequence[str]) -> Iterator[CsvR
         raise InputFileError(name, "no data rows after the header")
 
 
-def _check_header(name: str, header: list[str], columns: Sequence[str], line: int) -> None:
+def _check_header(name: str, header: list[str], columns: Sequence[str], line: int, ignored: Collection[str] = ()) -> None:
     valid = ", ".join(columns)
     if not set(header) & set(columns):
         # not this kind of file at all (a secret given by mistake): its first line is not echoed
@@ -243,11 +262,14 @@ def _check_header(name: str, header: list[str], columns: Sequence[str], line: in
         if column in seen:
             raise InputFileError(name, f"column {column!r} appears twice", key=column, line=line)
         seen.add(column)
-        if column not in columns:
+        if column not in columns and column not in ignored:
             raise InputFileError(name, f"unknown column {column!r}; valid: {valid}", key=column, line=line)
     for column in columns:
         if column not in seen:
-            raise InputFileError(name, f"missing column {column!r}; the header needs {valid}", key=column, line=line)
+            alike = difflib.get_close_matches(column, [c for c in header if c in ignored], n=1, cutoff=0.75)
+            hint = f" (the file has {alike[0]!r}, ignored: is it that one misspelt?)" if alike else ""
+            raise InputFileError(name, f"missing column {column!r}{hint}; the header needs {valid}", key=column,
+                                 line=line)
 
 
 class _DuplicateKeyError(Exception):  # a key seen twice, raised from the parser's hook

@@ -27,6 +27,7 @@ import numpy as np
 
 from delta_pin import unit_scale
 from delta_pin.closed_chain import RowError
+from delta_pin.joint_roles import actuated_readings
 from identification.errors import IdentificationError, InvalidValueError, SetupError, SolverError
 from identification.fit.least_squares import fit
 from identification.fit.observability import Combination
@@ -114,6 +115,9 @@ def _candidates(problem: CalibrationProblem, data: MeasurementData, count: int, 
     spread = np.maximum(data.actuated.std(axis=0), 1e-3)
     rows = data.actuated[rng.integers(0, len(data), count)] + rng.normal(0.0, 0.5, (count, spread.size)) * spread
     rows = np.where(limited, np.clip(rows, low, high), rows)
+    if kinematics.robot.mimics:
+        # a mimic joint is not moved at random: it follows its master's new reading
+        rows = actuated_readings(kinematics.robot, rows[:, : len(kinematics.robot.read_joints)])
     reachable = []
     for row in rows:
         try:

@@ -17,7 +17,9 @@ from typing import Any
 import numpy as np
 
 from delta_pin import ClosedChainKinematics, DeltaPinError, RobotModel, robot_parameters, unit_scale
-from delta_pin.calibration_parameters import GROUPS, expand_keys, group_keys
+from delta_pin.calibration_parameters import GROUPS, expand_keys, group_keys, offset_key
+from delta_pin.errors import JointRoleError
+from delta_pin.joint_roles import select_joints
 from delta_pin.robots import load_robot
 from identification.errors import SetupError
 from identification.measurements import MEASUREMENT_TYPES, Measurement
@@ -28,7 +30,7 @@ from identification.project.problem import CalibrationProblem
 __all__ = ["OWN_CANDIDATE", "CalibrationProject", "ModelCandidate", "load_project"]
 
 _TOP_KEYS = {"robot", "parameters", "measurements", "fit"}
-_ROBOT_KEYS = {"model", "loops", "base_position_mm", "geometry"}
+_ROBOT_KEYS = {"model", "loops", "base_position_mm", "geometry", "actuated", "hold"}
 _PARAMETER_KEYS = {"identify", "known", "prior", "bounds", "candidates"}
 #: The name model selection gives the project's own ``identify`` among the candidates.
 OWN_CANDIDATE = "identify"
@@ -211,7 +213,30 @@ def _read_robot(reader: TomlReader, table: Any, folder: Path) -> tuple[RobotMode
                 robot = load_robot(urdf)
     except DeltaPinError as err:
         raise SetupError(reader.path, f"robot.model: {err}", key="robot.model") from err
+    if "actuated" in table or "hold" in table:
+        robot = _read_joint_roles(reader, table, robot)
     return robot, base
+
+
+def _read_joint_roles(reader: TomlReader, table: Any, robot: RobotModel) -> RobotModel:
+    """``[robot] actuated`` (the joints the files read) and ``hold = { joint = value }`` (deg for a
+    revolute or continuous joint, mm for a prismatic one): the other joints held out of the model."""
+    actuated = None
+    if "actuated" in table:
+        actuated = table["actuated"]
+        if not isinstance(actuated, list) or not actuated or not all(isinstance(j, str) for j in actuated):
+            raise reader.error("must be a non-empty list of joint names", "robot.actuated")
+    values = reader.table(table.get("hold", {}), "robot.hold", set(table.get("hold", {})))
+    hold = {}
+    for joint, value in values.items():
+        number = float(reader.number(value, f"robot.hold.{joint}"))
+        # a name that is no joint keeps its number: select_joints names the valid ones
+        hold[joint] = number * unit_scale(offset_key(robot, joint)) if joint in robot.joint_names else number
+    try:
+        return select_joints(robot, actuated, hold)
+    except JointRoleError as err:
+        key = f"robot.hold.{err.joint}" if err.key == "hold" else "robot.actuated"
+        raise reader.error(err.reason, key) from err
 
 
 def _read_geometry(reader: TomlReader, table: Any, model: str, names: Sequence[str], builtin: Callable) -> Any:
