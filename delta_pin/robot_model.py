@@ -30,7 +30,8 @@ class RobotModel:
         model: The open tree; joint 1 is the free-flyer ``root_joint`` when ``free_flyer``.
         visual_model: Visual geometry of the tree.
         loops: The loop closures that make the tree a closed chain.
-        actuated_joints: Joints whose readings are given; the others (root aside) are passive.
+        actuated_joints: Joints the kinematics takes readings of: the read ones, then those
+            that follow a read one (``mimics``); the others (root aside) are passive.
         free_flyer: Whether the root joint is a free-flyer carrying the base placement.
         source: Where the model came from (file path or built-in name).
         urdf: The URDF text, loop closures included.

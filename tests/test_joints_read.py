@@ -24,6 +24,7 @@ from conftest import missing, robots_share_path
 from delta_pin import ClosedChainKinematics, InvalidInputError, load_robot, robot_parameters, to_si
 from delta_pin.calibration_parameters import group_keys, offset_key
 from delta_pin.joint_roles import actuated_readings, select_joints
+from delta_pin.tree_batch import TreeBatch
 from identification.cli import main
 from identification.measurements import PointMeasurement
 from identification.project.measurement_files import joint_columns, read_measurement_csv, render_measurement_csv
@@ -234,6 +235,7 @@ def test_continuous_negative_axis_and_prismatic_axis_keys(tmp_path):
                                                                            "wrist_off_deg"]
     assert joint_columns(robot) == ("turn_deg", "slide_mm", "wrist_deg")
     assert robot.urdf == SMALL  # the file's text: continuous stays continuous in a calibrated URDF
+    assert TreeBatch.build(robot.model) is not None  # one coordinate each: the batch evaluator takes it
 
 
 def test_small_robot_offsets_recovered_with_readings_beyond_half_a_turn(tmp_path):
@@ -317,8 +319,13 @@ def test_a_mimic_joint_follows_its_read_master(tmp_path):
     assert group_keys(robot, "offsets") == ("yaw_off_deg", "fold_off_deg")
     header = render_measurement_csv(robot, data.measurement, data.actuated, data.observed).splitlines()[0]
     assert header == "yaw_deg,fold_deg,x_mm,y_mm,z_mm"
-    result = _calibrate(project, tmp_path)
+    urdf = tmp_path / "calibrated.urdf"
+    result = _calibrate(project, tmp_path, "--urdf", str(urdf))
     _assert_recovered(result, truth)
+    # the calibrated file, its mimic set by hand from the recorded master, gives the points
+    recorded = [{"yaw": math.radians(yaw), "fold": math.radians(fold), "follow": -0.5 * math.radians(fold) + 0.1}
+                for yaw, fold in readings]
+    assert np.abs(_plain_points(urdf, "l3", {}, recorded) - points).max() < 1e-9
 
 
 def test_the_master_offset_carries_to_the_mimic_exactly(tmp_path):
@@ -372,7 +379,7 @@ def test_extra_columns_are_ignored_and_named_once(tmp_path, capsys):
     result = _calibrate(project, tmp_path)
     _assert_recovered(result, SMALL_TRUTH)
     printed = capsys.readouterr().out
-    assert printed.count("ignored column(s) t") == 1
+    assert printed.count("ignored column(s) 't'") == 1
     assert result["ignored_columns"] == {str(tmp_path / "marker.csv"): ["t"]}
     data = read_measurement_csv(tmp_path / "marker.csv", load_robot(tmp_path / "small.urdf"),
                                 PointMeasurement("marker", "tool", MARKER))
@@ -395,6 +402,7 @@ def test_a_misspelt_joint_column_names_the_ignored_one_like_it(tmp_path, capsys)
                                                     "first): wrist, "),
     ('actuated = ["turn"]\nhold = { wrist = "ten" }', "robot.hold.wrist: must be a number"),
     ('actuated = "turn"', "robot.actuated: must be a non-empty list of joint names"),
+    ("hold = 5.0", "robot.hold: must be a table"),
 ])
 def test_bad_actuated_and_hold_keys_are_one_line_errors(tmp_path, capsys, lines, expected):
     project = _small_project(tmp_path, ["turn_deg", "slide_mm", "wrist_deg", "t", "x_mm", "y_mm", "z_mm"], lines)

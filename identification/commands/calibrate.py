@@ -221,7 +221,8 @@ def _read_and_check(args: argparse.Namespace) -> CalibrationProject:
         "identify from " + ", ".join(f"{m.measurement.name} ({m.measurement.kind}, {len(m)} rows)" for m in project.measurements)
     )
     for source, columns in _ignored_columns(project).items():
-        print(f"{source}: ignored column(s) {', '.join(columns)}: neither a read joint's, the measurement's own nor pose")
+        print(f"{source}: ignored column(s) {', '.join(map(repr, columns))}: neither a read joint's, the "
+              "measurement's own nor pose")
     for output in args.outputs:
         output.check(args, project)
     return project

@@ -226,7 +226,8 @@ def _read_joint_roles(reader: TomlReader, table: Any, robot: RobotModel) -> Robo
         actuated = table["actuated"]
         if not isinstance(actuated, list) or not actuated or not all(isinstance(j, str) for j in actuated):
             raise reader.error("must be a non-empty list of joint names", "robot.actuated")
-    values = reader.table(table.get("hold", {}), "robot.hold", set(table.get("hold", {})))
+    given = table.get("hold", {})
+    values = reader.table(given, "robot.hold", set(given) if isinstance(given, dict) else set())
     hold = {}
     for joint, value in values.items():
         number = float(reader.number(value, f"robot.hold.{joint}"))
