@@ -14,6 +14,7 @@ from typing import Any
 import pinocchio as pin
 
 from .errors import ModelFileError, UnknownNameError
+from .joint_roles import MimicJoint, follow_mimics, one_coordinate_urdf, parse_mimics
 from .loop_closure import LoopClosure, parse_robot_extensions
 from .sidecar_loops import apply_sidecar, read_sidecar
 
@@ -29,7 +30,8 @@ class RobotModel:
         model: The open tree; joint 1 is the free-flyer ``root_joint`` when ``free_flyer``.
         visual_model: Visual geometry of the tree.
         loops: The loop closures that make the tree a closed chain.
-        actuated_joints: Joints whose readings are given; the others (root aside) are passive.
+        actuated_joints: Joints the kinematics takes readings of: the read ones, then those
+            that follow a read one (``mimics``); the others (root aside) are passive.
         free_flyer: Whether the root joint is a free-flyer carrying the base placement.
         source: Where the model came from (file path or built-in name).
         urdf: The URDF text, loop closures included.
@@ -40,6 +42,11 @@ class RobotModel:
             zero configuration is not assembled); the kinematics' assembly starts there.
         declared_frames: Frames added to the URDF's, each after its parent
             (:func:`~delta_pin.declared_frames.with_declared_frames`).
+        mimics: The actuated joints that follow a read one (URDF ``<mimic>``), last in
+            ``actuated_joints``: their readings are computed, never given
+            (:func:`~delta_pin.joint_roles.actuated_readings`).
+        held: ``(joint, value)`` pairs, SI: the joints locked out of ``model`` at a value
+            (:func:`~delta_pin.joint_roles.select_joints`); ``urdf`` still has them.
     """
 
     name: str
@@ -54,6 +61,8 @@ class RobotModel:
     groups: tuple[tuple[str, tuple[str, ...]], ...] = ()
     home: tuple[tuple[str, float], ...] = ()
     declared_frames: tuple[Any, ...] = ()
+    mimics: tuple[MimicJoint, ...] = ()
+    held: tuple[tuple[str, float], ...] = ()
 
     def frame_id(self, name: str) -> int:
         """Index of a frame by name; raises :class:`UnknownNameError` listing the valid ones."""
@@ -76,6 +85,12 @@ class RobotModel:
     def joint_names(self) -> tuple[str, ...]:
         """Names of the joints, the universe excluded."""
         return tuple(self.model.names[1:])
+
+    @property
+    def read_joints(self) -> tuple[str, ...]:
+        """The actuated joints whose readings are given: ``actuated_joints`` but the mimic ones."""
+        following = {m.joint for m in self.mimics}
+        return tuple(j for j in self.actuated_joints if j not in following)
 
 
 @dataclass(frozen=True)
@@ -109,21 +124,24 @@ class BuiltinRobot:
 
 def _build(xml: str, source: str, free_flyer: bool, package_dirs: list[str]) -> RobotModel:
     loops, actuated = parse_robot_extensions(xml, source)
+    mimics = parse_mimics(xml, source)
+    # Pinocchio's own text: continuous joints with one coordinate; ``urdf`` keeps the file's
+    pin_xml = one_coordinate_urdf(xml)
     try:
         if free_flyer:
-            model = pin.buildModelFromXML(xml, pin.JointModelFreeFlyer())
+            model = pin.buildModelFromXML(pin_xml, pin.JointModelFreeFlyer())
         else:
-            model = pin.buildModelFromXML(xml)
+            model = pin.buildModelFromXML(pin_xml)
     except (RuntimeError, ValueError) as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise ModelFileError(f"{source}: cannot build the model: {first}") from err
     try:
         visual = (
             pin.buildGeomFromUrdfString(
-                model, xml, pin.GeometryType.VISUAL, package_dirs=package_dirs
+                model, pin_xml, pin.GeometryType.VISUAL, package_dirs=package_dirs
             )
             if package_dirs
-            else pin.buildGeomFromUrdfString(model, xml, pin.GeometryType.VISUAL)
+            else pin.buildGeomFromUrdfString(model, pin_xml, pin.GeometryType.VISUAL)
         )
     except (RuntimeError, ValueError):
         # meshes that cannot be found (a URDF copied without its package): kinematics and
@@ -155,7 +173,7 @@ def _build(xml: str, source: str, free_flyer: bool, package_dirs: list[str]) -> 
     if not actuated:
         first = 2 if free_flyer else 1
         robot = replace(robot, actuated_joints=tuple(model.names[first:]))
-    return robot
+    return follow_mimics(robot, mimics) if mimics else robot
 
 
 def load_robot_file(
@@ -180,7 +198,9 @@ def load_robot_file(
         known_names: Robot names the caller also takes, listed when the file does not exist.
 
     Returns:
-        The robot. Without ``<actuated_joint>`` elements, every joint but the root is actuated.
+        The robot. Without ``<actuated_joint>`` elements, every joint but the root is actuated;
+        a ``<mimic>`` joint of an actuated one follows it (it is actuated, last, without a
+        reading of its own); a ``continuous`` joint is a revolute one without limits.
 
     Raises:
         ModelFileError: Unreadable file, or a loop naming a frame the model lacks.

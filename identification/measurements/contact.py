@@ -13,7 +13,14 @@ from typing import Any
 
 import numpy as np
 
-from identification.measurements.measurement import Measurement, Residual, TableReader, plane_setup, point_on_frame, point_setup
+from identification.measurements.measurement import (
+    Measurement,
+    Residual,
+    TableReader,
+    plane_setup,
+    point_on_frame,
+    point_setup,
+)
 
 __all__ = ["ContactMeasurement"]
 

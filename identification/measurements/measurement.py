@@ -16,9 +16,9 @@ it owns its files: the keys of its ``[[measurements]]`` table in ``calibration.t
 
 from __future__ import annotations
 
+import copy
 import math
 from abc import ABC, abstractmethod
-import copy
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
