@@ -164,6 +164,8 @@ def _summary(solution) -> str:
             lines.append(f"  held-out {name}: rms {'; '.join(parts)}")
     for text in solution.warnings:
         lines.append(f"warning: {text}")
+    for text in solution.swapped_columns:
+        lines.append(f"note: {text}")
     return "\n".join(lines)
 
 
@@ -266,6 +268,7 @@ def _fit(args: argparse.Namespace, project: CalibrationProject) -> CalibrationSo
     """The solution: the fit with its options, the hold-out and the bootstrap when asked for, all on
     ``--threads`` BLAS threads (else the project's ``[fit] threads``)."""
     from identification.fit.least_squares import blas_threads
+    from identification.project.absorption import swapped_columns
     from identification.project.resampling import bootstrap, cross_validate, solve_with_validation
 
     if getattr(args, "threads", None) is not None:
@@ -293,6 +296,7 @@ def _fit(args: argparse.Namespace, project: CalibrationProject) -> CalibrationSo
                 ))
             if args.bootstrap > 0:
                 solution = replace(solution, bootstrap=bootstrap(solution, args.bootstrap, args.seed))
+            solution = replace(solution, swapped_columns=swapped_columns(solution))
         finally:
             if not args.quiet:
                 print(file=sys.stderr)

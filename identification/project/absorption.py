@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -34,7 +34,7 @@ from identification.measurements.measurement import WORLD
 if TYPE_CHECKING:
     from identification.project.problem import CalibrationProblem, CalibrationSolution
 
-__all__ = ["ABSORBED", "Absorption", "absorbed_setup_values"]
+__all__ = ["ABSORBED", "SWAP_TOLERANCE", "Absorption", "absorbed_setup_values", "swapped_columns"]
 
 #: A set-up value is absorbed when the identified keys mimic all but this fraction of its effect
 #: on the weighted residuals (99 % of its squared effect).
@@ -180,4 +180,71 @@ def absorbed_setup_values(solution: CalibrationSolution) -> tuple[Absorption, ..
         shown = [k for k in order if weight[k] >= 0.1 * weight[order[0]]]
         shifts = {k: float(in_units[list(keys).index(k)]) for k in shown}
         out.append(Absorption(entry, label, unit, leftover, shifts, {k: stds[k] for k in shown}))
+    return tuple(out)
+
+
+#: Two joint columns swapped "fit as well" when the refit's weighted cost is at most this much above
+#: the solution's (relative), plus one (a unit of chi-square: what one residual of noise adds).
+SWAP_TOLERANCE = 0.05
+#: Files with more rows than this are not refitted swapped (the check costs one fit per pair).
+_SWAP_ROWS = 5000
+
+
+def swapped_columns(solution: CalibrationSolution) -> tuple[str, ...]:
+    """Joint columns of one file that, swapped in pairs, fit as well as in their order.
+
+    Each pair of read joints of the same unit is swapped in one file at a time and the keys fitted
+    again from their nominal start with the noise in use; a pair whose weighted cost comes within
+    :data:`SWAP_TOLERANCE` of the solution's cannot be told apart by the data (a delta printer's
+    towers seen by bed probes only: the mirrored printer fits the same heights), so a file written
+    in the wrong order would calibrate to a wrong robot without a misfit. One line per file.
+    """
+    from identification.errors import SolverError, UnobservableError
+    from identification.project.measurement_files import joint_units
+
+    problem = solution.problem
+    robot = problem.kinematics.robot
+    if not problem.keys:
+        return ()
+    units = dict(zip(robot.actuated_joints, joint_units(robot)))
+    columns = [robot.actuated_joints.index(j) for j in robot.read_joints]
+    cost = float(solution.fit.residuals @ solution.fit.residuals)
+    # a kinematics of its own: the swapped rows' solutions must not warm-start the solution's
+    kinematics = ClosedChainKinematics(robot, problem.kinematics.parameters,
+                                       base_position=problem.kinematics.base_position)
+    out = []
+    for index, data in enumerate(problem.data):
+        if len(data) > _SWAP_ROWS or len(data) < 2:
+            continue
+        pairs, worst = [], 0.0
+        for i, a in enumerate(columns):
+            for b in columns[i + 1:]:
+                first, second = robot.actuated_joints[a], robot.actuated_joints[b]
+                if units[first] != units[second]:
+                    continue
+                actuated = data.actuated.copy()
+                actuated[:, [a, b]] = actuated[:, [b, a]]
+                actuated.setflags(write=False)
+                swapped = [*problem.data]
+                swapped[index] = replace(data, actuated=actuated)
+                kinematics.forget_solutions()
+                try:
+                    trial = type(problem)(
+                        kinematics, swapped, problem.keys, problem.known, problem.prior, problem.bounds,
+                        problem.source, noise_scale=problem.noise_scale,
+                        max_evaluations=min(problem.budget, 30 * len(problem.keys) + 60), threads=None,
+                    )
+                    result = trial._fit(np.zeros(len(problem.keys)), "linear")
+                except (SolverError, UnobservableError, DeltaPinError):
+                    continue
+                other = float(result.residuals @ result.residuals)
+                if math.isfinite(other) and other <= cost * (1.0 + SWAP_TOLERANCE) + 1.0:
+                    pairs.append(f"{first}_{units[first]} and {second}_{units[second]}")
+                    worst = max(worst, other)
+        if pairs:
+            out.append(
+                f"{data.source}: the data cannot tell columns apart: {'; '.join(pairs)} swapped fit as well as "
+                f"in their order (weighted cost up to {worst:.6g} against {cost:.6g}); check that the header "
+                "names each column as the robot's controller does"
+            )
     return tuple(out)

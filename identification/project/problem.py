@@ -619,6 +619,8 @@ class CalibrationSolution:
         cross_validation: The K-fold cross-validation over poses, when asked for.
         absorbed: The set-up values the identified keys absorb
             (:func:`~identification.project.absorption.absorbed_setup_values`).
+        swapped_columns: The files whose joint columns fit as well swapped, in words
+            (:func:`~identification.project.absorption.swapped_columns`; ``calibrate`` asks).
     """
 
     problem: CalibrationProblem
@@ -634,6 +636,7 @@ class CalibrationSolution:
     noise: tuple[NoiseEstimate, ...] = ()
     cross_validation: dict | None = None
     absorbed: tuple = ()
+    swapped_columns: tuple[str, ...] = ()
 
     @property
     def misfit(self) -> bool:
@@ -726,6 +729,7 @@ class CalibrationSolution:
             "bootstrap": self.bootstrap,
             "cross_validation": self.cross_validation,
             "absorbed": [a.to_json() for a in self.absorbed],
+            "swapped_columns": list(self.swapped_columns),
             "warnings": list(self.warnings),
             "fit": {k: fit[k] for k in (
                 "correlation", "condition_number", "singular_values", "n_observations", "evaluations",
