@@ -129,3 +129,31 @@ def test_a_tracker_placed_wrong_is_taken_by_the_base_and_named(tmp_path):
     assert status == 0
     assert not [a for a in result["absorbed"] if a["value"].startswith("tracker_p")]
     assert result["misfit"]
+
+
+def test_swapped_columns_are_named_where_the_data_cannot_tell_them_apart(ur5_example, tmp_path):
+    """A delta printer probed on its bed: the mirrored printer fits the same heights, so every pair of
+    carriage columns fits as well swapped (named); a UR5 read by a tracker: no pair does."""
+    status, result = _calibrate(ur5_example / "tracker.toml", "--drop-unobservable")
+    assert status == 0 and result["swapped_columns"] == []
+    printer = tmp_path / "printer"
+    shutil.copytree(ROOT / "examples" / "linear_delta_printer", printer)
+    subprocess.run([sys.executable, str(printer / "generate_data.py"), "--out", str(printer)], check=True,
+                   capture_output=True)
+    status, result = _calibrate(printer / "calibration.toml", "--drop-unobservable")
+    assert status == 0
+    (note,) = result["swapped_columns"]
+    for pair in ("carriage_1_mm and carriage_2_mm", "carriage_1_mm and carriage_3_mm",
+                 "carriage_2_mm and carriage_3_mm"):
+        assert pair in note
+    # the swapped file itself, calibrated: as good a fit, a different printer
+    swapped = printer / "swapped.csv"
+    rows = [line.split(",") for line in (printer / "probe.csv").read_text().splitlines()]
+    body = [",".join([r[1], r[0], *r[2:]]) for r in rows[1:]]  # the values swapped under the same header
+    swapped.write_text("\n".join([",".join(rows[0]), *body]) + "\n")
+    project = printer / "swapped.toml"
+    project.write_text((printer / "calibration.toml").read_text().replace('"probe.csv"', '"swapped.csv"'))
+    status, other = _calibrate(project, "--drop-unobservable")
+    assert status == 0
+    assert other["chi_square"] == pytest.approx(result["chi_square"], rel=0.05)
+    assert other["parameters"] != result["parameters"]
