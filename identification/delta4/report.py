@@ -119,8 +119,9 @@ def delta_report_data(
         visits = group_plane_readings(plane.knot, plane.joints, plane.distance)
         stage = PlaneStage(nominal, visits, setup.plane_height, PLANE_KEYS, {}, sensor, combine)
         before, _ = stage.evaluate(np.zeros(len(PLANE_KEYS)))
+        # the file's rows are readings, its poses the visits, the fit's residuals one per knot
         residuals.append(ResidualSet("plane (stage 1), per knot", "mm", tuple(before * 1e3),
-                                     tuple(result.plane.residuals * 1e3)))
+                                     tuple(result.plane.residuals * 1e3), poses=len(visits), rows=len(plane)))
         singular["stage 1 (plane)"] = result.plane.singular_values.tolist()
         if sigma_plane is not None:
             # a knot's row is sum_k w_k mean_k over its visits: variance sigma^2 sum_k w_k^2 / n_k
@@ -136,8 +137,10 @@ def delta_report_data(
     if edges is not None and result.edges is not None:
         stage = EdgeStage(nominal, edges.cylinder, edges.joints, setup.cylinders, EDGE_KEYS, {}, sensor)
         before, _ = stage.evaluate(np.zeros(len(EDGE_KEYS)))
+        poses = len(np.unique(np.round(np.asarray(edges.joints, dtype=float), 12) + 0.0, axis=0))
         residuals.append(ResidualSet("edges (stage 2), per crossing", "deg of joint angle",
-                                     tuple(np.degrees(before)), tuple(np.degrees(result.edges.residuals))))
+                                     tuple(np.degrees(before)), tuple(np.degrees(result.edges.residuals)),
+                                     poses=poses, rows=len(edges)))
         singular["stage 2 (edges)"] = result.edges.singular_values.tolist()
         if sigma_joint is not None:
             misfit += _misfit_tests("stage 2 (edges)", result.misfit.get("edges"), setup.edge_noise, sigma_joint,
