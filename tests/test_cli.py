@@ -108,7 +108,7 @@ def test_fk_and_ik_invert_each_other(campaign, tmp_path, capsys, with_result):
 
 
 def test_fk_nominal_home_height(capsys):
-    """SPEC.md: all joints at 0 put the plate centre at z = -536.190 mm."""
+    """docs/parameters.md (the Delta 4): all joints at 0 put the plate centre at z = -536.190 mm."""
     x, y, z = _fk(capsys, [0.0, 0.0, 0.0])
     assert (x, y) == pytest.approx((0.0, 0.0), abs=1e-4)
     assert z == pytest.approx(-math.sqrt(700.0**2 - 450.0**2), abs=1e-3)
@@ -219,6 +219,51 @@ def test_demo_identifies_within_four_std(tmp_path, capsys):
         assert float(identified) - float(true) == pytest.approx(float(error), abs=2e-4)
         assert abs(float(error)) < 4.0 * float(std), key
     assert (tmp_path / "result.json").exists()
+
+
+def _bar_ends(stderr: str) -> dict[str, int]:
+    """The count each stage's progress bar ends on (its last redraw)."""
+    ends = {}
+    for stage, count in re.findall(r"(plane|edges|joint)\s*:\s*(?:evaluation )?(\d+)(?: eval|,)", stderr):
+        ends[stage] = int(count)
+    return ends
+
+
+def test_the_demos_progress_bars_end_on_the_evaluations_its_summary_counts(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "demo")]) == 0
+    captured = capsys.readouterr()
+    bars = _bar_ends(captured.err)
+    assert set(bars) == {"plane", "edges"}, captured.err[-800:]
+    result = json.loads((tmp_path / "demo" / "result.json").read_text())
+    for name, stage in (("stage 1 (plane)", "plane"), ("stage 2 (edges)", "edges")):
+        line = next(x for x in captured.out.splitlines() if x.startswith(name + ":"))
+        said = re.search(r"(\d+) model evaluations", line)
+        assert int(said.group(1)) == bars[stage], (line, bars)
+        # the solver's count of the fit kept, result.json's, is never given as the bar's
+        solver = result["stages"][stage]["evaluations"]
+        assert solver <= bars[stage] and (solver == bars[stage] or f"{solver} by" in line), line
+    # the demo's sensor is mounted off its nominal place, so stage 2 fits again with its lateral keys
+    assert set(result["stage2_nuisance"]) == {"sensor_d_x_mm", "sensor_d_y_mm"}
+    assert "in 2 fits" in next(x for x in captured.out.splitlines() if x.startswith("stage 2 (edges):"))
+
+
+def test_calibrates_progress_line_ends_on_the_evaluations_its_summary_counts(tmp_path, ur5_urdf, capsys):
+    import shutil
+
+    from identification.project.project_file import load_project
+
+    folder = tmp_path / "ur5"
+    shutil.copytree(ROOT / "examples" / "ur5", folder)
+    subprocess.run([sys.executable, str(folder / "generate_data.py")], check=True, capture_output=True)
+    assert main(["calibrate", str(folder / "probe.toml"), "--drop-unobservable"]) == 0
+    captured = capsys.readouterr()
+    shown = int(re.findall(r"evaluation (\d+): cost", captured.err)[-1])
+    said = re.search(r"^fit: .*?, (\d+) model evaluations \(the last fit's solver: (\d+) of", captured.out, re.M)
+    assert said and int(said.group(1)) == shown, captured.out[-600:]
+    # counted apart: the same solve with a callback of the test's own
+    calls = []
+    solution = load_project(folder / "probe.toml").problem().solve(drop_unobservable=True, callback=calls.append)
+    assert len(calls) == shown and int(said.group(2)) == solution.fit.evaluations
 
 
 @pytest.mark.parametrize("argv, option", [

@@ -108,6 +108,40 @@ def test_calibrate_refuses_an_output_onto_an_input_before_the_fit(ur5, printer, 
     assert _snapshot(folder) == before
 
 
+#: Options a fit cannot make right: (example, extra options, what the one line names).
+BEFORE_THE_FIT = {
+    "json into a missing folder": ("ur5", ["--json", "missing/result.json"], "--json missing/result.json"),
+    "urdf into a missing folder": ("ur5", ["--urdf", "missing/ur5.urdf"], "--urdf missing/ur5.urdf"),
+    "report into a missing folder": ("ur5", ["--report", "missing/report.html"], "--report missing/report.html"),
+    "export on a robot that is not a printer": (
+        "ur5", ["--export", "klipper", "--export-out", "printer.cfg", "--homed-height-mm", "300"], "--export klipper"),
+    "export-out without export": ("printer", ["--export-out", "printer.cfg"], "--export-out without --export"),
+    "homed height without export": ("printer", ["--homed-height-mm", "300"], "--homed-height-mm without --export"),
+    "export into a missing folder": (
+        "printer", ["--export", "rrf", "--export-out", "missing/config.g", "--homed-height-mm", "300"],
+        "--export-out missing/config.g"),
+    "more folds than poses": ("ur5", ["--folds", "51"], "--folds 51"),
+    "a bootstrap of one refit": ("ur5", ["--bootstrap", "1"], "--bootstrap 1"),
+}
+
+
+@pytest.mark.parametrize("name", list(BEFORE_THE_FIT))
+def test_calibrate_checks_every_option_before_the_fit(ur5, printer, monkeypatch, capsys, no_work, name):
+    example, extra, named = BEFORE_THE_FIT[name]
+    folder = {"ur5": ur5, "printer": printer}[example]
+    project = "tracker.toml" if example == "ur5" else "calibration.toml"
+    monkeypatch.chdir(folder)
+    before = sorted(p.name for p in folder.iterdir())
+    status = main(["calibrate", project, "--drop-unobservable", *extra])
+    captured = capsys.readouterr()
+    assert status == 2, captured
+    assert named in _one_line(captured.err)
+    # the project's one line, then nothing: no fit ran (no_work), none was printed
+    assert not any(line.startswith(("fit:", "evaluation")) for line in captured.out.splitlines())
+    assert "evaluation" not in captured.err
+    assert sorted(p.name for p in folder.iterdir()) == before
+
+
 def test_identify_and_view_refuse_to_write_over_the_campaign(demo, monkeypatch, capsys, no_work):
     monkeypatch.chdir(demo.parent)
     before = _snapshot(demo)

@@ -121,7 +121,9 @@ def _table(solution) -> str:
     return "\n".join(lines)
 
 
-def _summary(solution) -> str:
+def _summary(solution, evaluations: int | None = None) -> str:
+    """The fit's statistics; ``evaluations``: the model evaluations the progress line counted (every
+    fit of the solve: the noise's refits, the observability rounds), beside the last fit's own."""
     fit = solution.fit
     lines = []
     for row in solution.residual_table():
@@ -137,10 +139,14 @@ def _summary(solution) -> str:
         if fit.noise_known else "std from the noise in use (table above)"
     )
     poses = solution.problem.poses
+    if evaluations is None or evaluations == fit.evaluations:
+        counted = f"{fit.evaluations} of {fit.max_evaluations} evaluations ({fit.message})"
+    else:
+        counted = (f"{evaluations} model evaluations (the last fit's solver: {fit.evaluations} of "
+                   f"{fit.max_evaluations}, {fit.message})")
     lines.append(
         f"fit: {len(poses)} poses, {poses.rows} rows, {fit.n_observations} residuals, {len(fit.keys)} parameters, "
-        f"condition number {fit.condition_number:.3g}, {fit.evaluations} of {fit.max_evaluations} evaluations "
-        f"({fit.message}), {solution.time_s:.2f} s; {noise}"
+        f"condition number {fit.condition_number:.3g}, {counted}, {solution.time_s:.2f} s; {noise}"
     )
     for combination in solution.dropped:
         lines.append(f"dropped: {combination.absorbed_text()}")
@@ -194,8 +200,8 @@ def run(args: argparse.Namespace) -> int:
     selection = None
     if getattr(args, "select", False):
         project, selection = _select(args, project)
-    solution = _fit(args, project)
-    _print_solution(solution)
+    solution, evaluations = _fit(args, project)
+    _print_solution(solution, evaluations)
     if args.strict and solution.warnings:
         raise SolverError(f"--strict: {len(solution.warnings)} warning(s), first: {solution.warnings[0]}")
     result = _result_json(args, project, solution)
@@ -217,9 +223,32 @@ def _read_and_check(args: argparse.Namespace) -> CalibrationProject:
         f"{len(project.robot.loops)} loops), {len(project.identify)} parameters to identify from "
         + ", ".join(f"{m.measurement.name} ({m.measurement.kind}, {len(m)} rows)" for m in project.measurements)
     )
+    _check_options(args, project)
     for output in args.outputs:
         output.check(args, project)
     return project
+
+
+def _check_options(args: argparse.Namespace, project: CalibrationProject) -> None:
+    """The resampling options against the project's poses, before any fit spends time on them.
+
+    Raises:
+        SetupError: ``--folds`` above the number of poses, ``--validate`` on fewer than two poses,
+            or ``--bootstrap 1`` (one refit gives no interval).
+    """
+    from identification.errors import SetupError
+    from identification.project.poses import pose_index
+
+    folds, validate = getattr(args, "folds", None), getattr(args, "validate", None)
+    if folds is not None or validate is not None:
+        poses = len(pose_index(project.measurements))
+        if folds is not None and folds > poses:
+            raise SetupError(project.path, f"--folds {folds}: must be between 2 and the number of poses ({poses})")
+        if validate is not None and poses < 2:
+            raise SetupError(project.path, f"--validate {validate:g}: {poses} pose cannot be split into fitted and "
+                             "held-out poses")
+    if getattr(args, "bootstrap", 0) == 1:
+        raise SetupError(project.path, "--bootstrap 1: one refit gives no interval; give 0 (none) or at least 2")
 
 
 def _select(args: argparse.Namespace, project: CalibrationProject):
@@ -247,18 +276,22 @@ def _claim_outputs(args: argparse.Namespace, inputs: Sequence[tuple[str, str]]) 
     return claim_outputs(inputs, files)
 
 
-def _fit(args: argparse.Namespace, project: CalibrationProject) -> CalibrationSolution:
+def _fit(args: argparse.Namespace, project: CalibrationProject) -> tuple[CalibrationSolution, int]:
     """The solution: the fit with its options, the hold-out and the bootstrap when asked for, all on
-    ``--threads`` BLAS threads (else the project's ``[fit] threads``)."""
+    ``--threads`` BLAS threads (else the project's ``[fit] threads``); and the model evaluations
+    the progress line counted."""
     from identification.fit.least_squares import blas_threads
     from identification.project.resampling import bootstrap, cross_validate, solve_with_validation
 
     if getattr(args, "threads", None) is not None:
         project = replace(project, threads=args.threads)
 
+    seen = [0]
+
     def progress(state) -> None:
+        seen[0] += 1
         if not args.quiet:
-            print(f"\revaluation {state.evaluation}: cost {state.cost:.6g}", end="", file=sys.stderr)
+            print(f"\revaluation {seen[0]}: cost {state.cost:.6g}", end="", file=sys.stderr)
 
     with blas_threads(project.threads):
         try:
@@ -281,17 +314,17 @@ def _fit(args: argparse.Namespace, project: CalibrationProject) -> CalibrationSo
         finally:
             if not args.quiet:
                 print(file=sys.stderr)
-    return solution
+    return solution, seen[0]
 
 
-def _print_solution(solution: CalibrationSolution) -> None:
+def _print_solution(solution: CalibrationSolution, evaluations: int | None = None) -> None:
     """The parameter table, the fit statistics and the bootstrap intervals."""
     print()
     print(_table(solution))
     print()
     print(_noise_table(solution))
     print()
-    print(_summary(solution))
+    print(_summary(solution, evaluations))
     if solution.bootstrap is not None:
         print(_summary_of_bootstrap(solution))
 

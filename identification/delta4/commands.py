@@ -41,11 +41,16 @@ class _Progress:
         self.enabled = enabled
         self._bar = None
         self._stage = None
-        #: Model evaluations seen per stage (also counted when the bar is off).
+        #: Model evaluations seen per stage, over all its fits (also counted when the bar is off):
+        #: the number the bar ends on.
         self.counts: dict[str, int] = {}
+        #: Fits per stage: stage 2 fits again with the sensor's lateral keys when theta4 turns.
+        self.fits: dict[str, int] = {}
 
     def __call__(self, state) -> None:
-        self.counts[state.stage] = state.evaluation
+        self.counts[state.stage] = self.counts.get(state.stage, 0) + 1
+        if state.evaluation == 1:  # each fit counts its own evaluations from 1
+            self.fits[state.stage] = self.fits.get(state.stage, 0) + 1
         if not self.enabled:
             return
         if state.stage != self._stage:
@@ -62,7 +67,7 @@ class _Progress:
             self._bar.update(1)
             self._bar.set_postfix_str(rms)
         else:
-            print(f"\r{state.stage}: evaluation {state.evaluation}, {rms}", end="", file=sys.stderr)
+            print(f"\r{state.stage}: evaluation {self.counts[state.stage]}, {rms}", end="", file=sys.stderr)
 
     def close(self) -> None:
         if self._bar is not None:
@@ -101,11 +106,12 @@ def _table(result, truth: dict | None = None) -> str:
     return "\n".join(lines)
 
 
-def _fit_summary(result, counts: dict[str, int] | None = None) -> str:
+def _fit_summary(result, counts: dict[str, int] | None = None, fits: dict[str, int] | None = None) -> str:
     """The fit statistics, residual RMS in mm (plane) and deg of joint angle (edges).
 
-    ``counts`` are the model evaluations the progress bar counted; the solver's own count
-    (which leaves out the evaluation at the solution for the statistics) is given beside.
+    ``counts`` are the model evaluations the progress bar counted over all of a stage's fits
+    (``fits``, stage 2 may fit twice); the kept fit's solver count (which leaves out the
+    evaluation at the solution for the statistics) is given beside.
     """
     lines = []
     stages = (
@@ -116,9 +122,13 @@ def _fit_summary(result, counts: dict[str, int] | None = None) -> str:
     for name, stage, fit, factor, unit in stages:
         if fit is None:
             continue
-        seen = (counts or {}).get(stage)
-        evaluations = (f"{seen} model evaluations ({fit.evaluations} by the solver)"
-                       if seen is not None and seen != fit.evaluations else f"{fit.evaluations} model evaluations")
+        seen, runs = (counts or {}).get(stage), (fits or {}).get(stage, 1)
+        if seen is None or (seen == fit.evaluations and runs == 1):
+            evaluations = f"{fit.evaluations} model evaluations"
+        elif runs == 1:
+            evaluations = f"{seen} model evaluations ({fit.evaluations} by the solver)"
+        else:
+            evaluations = f"{seen} model evaluations in {runs} fits (the fit kept: {fit.evaluations} by its solver)"
         lines.append(
             f"{name}: {fit.n_observations} residuals, rms {fit.residual_rms * factor:.4g} {unit}, condition number "
             f"{fit.condition_number:.3g}, {evaluations}, {fit.time_s:.2f} s"
@@ -291,7 +301,7 @@ def _cmd_demo(args) -> int:
     print()
     print(_table(result, truth))
     print()
-    print(_fit_summary(result, progress.counts))
+    print(_fit_summary(result, progress.counts, progress.fits))
     error = positioning_error(true, identified, campaign_planner(setup, robot), _workspace_targets(setup))
     figures = error.to_dict()
     print(
@@ -408,7 +418,7 @@ def _cmd_identify(args) -> int:
         kinematics.set_parameters(__import__("delta_pin").to_si(result.parameters))
         print(_table(result))
         print()
-        print(_fit_summary(result, progress.counts))
+        print(_fit_summary(result, progress.counts, progress.fits))
         if validation is not None:
             print(validation.verdict())
             if args.urdf and not validation.improved and not args.force:

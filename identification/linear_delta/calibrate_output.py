@@ -29,8 +29,24 @@ def _targets(args: argparse.Namespace) -> tuple[str, ...]:
 
 
 def _check(args: argparse.Namespace, project: CalibrationProject) -> None:
-    if args.export and (args.homed_height_mm is None or not args.export_out):
+    """The export's options before the fit: together, on a linear delta."""
+    from delta_pin.errors import InvalidInputError
+    from delta_pin.robots.linear_delta import linear_delta_geometry
+
+    if not args.export:
+        given = [flag for flag, value in (("--export-out", args.export_out), ("--homed-height-mm", args.homed_height_mm))
+                 if value is not None]
+        if given:
+            raise SetupError(project.path, f"{' and '.join(given)} without --export: give --export rrf, klipper or "
+                             "marlin too, or leave them out")
+        return
+    if args.homed_height_mm is None or not args.export_out:
         raise SetupError(project.path, "--export needs --homed-height-mm and --export-out")
+    try:
+        linear_delta_geometry(project.robot)
+    except InvalidInputError as err:
+        raise SetupError(project.path, f"--export {args.export}: {err}; the export writes a linear delta "
+                         "printer's firmware settings") from err
     if args.export and not (math.isfinite(args.homed_height_mm) and args.homed_height_mm > 0.0):
         # argparse's type checks the command line; a namespace built in code comes here unchecked
         raise SetupError(project.path, f"--homed-height-mm {args.homed_height_mm}: a height in mm, finite and > 0")
