@@ -38,7 +38,8 @@ from identification.outputs.text_files import read_parameters_json, write_json
 RANGE_M = (0.030, 0.050)
 PARAMETER_KEYS = (*BASE_KEYS, *OFFSET_KEYS, *SENSOR_KEYS)
 
-SPEC_SETUP = """\
+#: The setup.toml example of docs/file_formats.md, without its optional noise.
+DOCUMENTED_SETUP = """\
 [robot]
 model = "delta4"                 # built-in name, or a path to a URDF with loop closures
 base_position_mm = [0.0, 0.0, 0.0]
@@ -92,8 +93,8 @@ def listing(folder: Path) -> list[str]:
 # ---- setup.toml -----------------------------------------------------------------------------
 
 
-def test_spec_example_reads_in_si(tmp_path: Path) -> None:
-    setup = load_setup(write(tmp_path / "setup.toml", SPEC_SETUP))
+def test_the_documented_example_reads_in_si(tmp_path: Path) -> None:
+    setup = load_setup(write(tmp_path / "setup.toml", DOCUMENTED_SETUP))
     assert setup.robot == "delta4"
     assert setup.sensor_offset == (0.0, 0.0, -0.09)
     assert setup.sensor_range == (0.03, 0.05)
@@ -140,12 +141,12 @@ def test_setup_round_trip_is_exact(tmp_path: Path) -> None:
 
 
 def test_setup_defaults_and_optional_sections(tmp_path: Path) -> None:
-    text = SPEC_SETUP.replace("samples = 30\n", "").replace("theta4_deg = [0.0, 180.0]\n", "")
+    text = DOCUMENTED_SETUP.replace("samples = 30\n", "").replace("theta4_deg = [0.0, 180.0]\n", "")
     setup = load_setup(write(tmp_path / "setup.toml", text))
     assert setup.grid.samples == 30
     assert setup.grid.theta4 == (0.0, math.pi)
     assert setup.sweep.theta4 == (0.0, math.pi)
-    bare = SPEC_SETUP.split("[grid]")[0]
+    bare = DOCUMENTED_SETUP.split("[grid]")[0]
     setup = load_setup(write(tmp_path / "bare.toml", bare))
     assert setup.grid is None and setup.sweep is None
 
@@ -153,7 +154,7 @@ def test_setup_defaults_and_optional_sections(tmp_path: Path) -> None:
 def test_setup_urdf_path_relative_to_its_folder(tmp_path: Path) -> None:
     (tmp_path / "robots").mkdir()
     (tmp_path / "robots" / "mine.urdf").write_text("<robot name='x'/>")
-    text = SPEC_SETUP.replace('model = "delta4"', 'model = "robots/mine.urdf"')
+    text = DOCUMENTED_SETUP.replace('model = "delta4"', 'model = "robots/mine.urdf"')
     setup = load_setup(write(tmp_path / "setup.toml", text))
     assert setup.robot == str(tmp_path / "robots" / "mine.urdf")
     write_setup(setup, tmp_path / "copy.toml")
@@ -191,14 +192,14 @@ def test_setup_urdf_path_relative_to_its_folder(tmp_path: Path) -> None:
     ],
 )
 def test_setup_bad_input(tmp_path: Path, old: str, new: str, parts: list[str]) -> None:
-    assert old in SPEC_SETUP
-    path = write(tmp_path / "setup.toml", SPEC_SETUP.replace(old, new, 1))
+    assert old in DOCUMENTED_SETUP
+    path = write(tmp_path / "setup.toml", DOCUMENTED_SETUP.replace(old, new, 1))
     error = expect_error(lambda: load_setup(path), "setup.toml: ", *parts, error=SetupError)
     assert error.row is None
 
 
 def test_setup_error_carries_key(tmp_path: Path) -> None:
-    path = write(tmp_path / "setup.toml", SPEC_SETUP.replace("height_mm = -650.0",
+    path = write(tmp_path / "setup.toml", DOCUMENTED_SETUP.replace("height_mm = -650.0",
                                                              "heigth_mm = -650.0"))
     error = expect_error(lambda: load_setup(path), error=SetupError)
     assert error.key == "plane.heigth_mm"

@@ -41,7 +41,7 @@ def test_home_plate_height_matches_spec():
     kinematics.solve([0.0, 0.0, 0.0, 0.0])
     p_plate = kinematics.frame_placement("plate").translation
     np.testing.assert_allclose(p_plate * 1e3, [0.0, 0.0, -536.190], atol=1e-3)
-    # SPEC.md's figure from the dimensions alone: sqrt(LB^2 - (R + LA - r)^2)
+    # docs/parameters.md's 536.190 mm from the dimensions alone: sqrt(LB^2 - (R + LA - r)^2)
     assert np.sqrt(700.0**2 - (200.0 + 300.0 - 50.0) ** 2) == pytest.approx(536.190, abs=1e-3)
 
 

@@ -1,4 +1,5 @@
-"""Firmware export round trip: SPEC's linear-delta geometry, written here from its definition,
+"""Firmware export round trip: the linear-delta geometry of docs/parameters.md and
+docs/firmware_export.md, written here from its definition,
 gives the carriage readings at bed-probe triggers; the exported text, read back through each
 firmware's own kinematics (ported here from RepRapFirmware's LinearDeltaKinematics.cpp,
 Klipper's kinematics/delta.py and mathutil.trilateration, Marlin's module/delta.cpp and its
@@ -26,7 +27,7 @@ R_CARRIAGE, E_EFFECTOR, L_ROD = 140.0, 35.0, 215.0
 TOL_MM = 1e-6
 
 
-# ---- SPEC's geometry, from its definition ---------------------------------------------------
+# ---- the geometry, from its definition ------------------------------------------------------
 
 
 def _u(angle_deg: float) -> np.ndarray:
@@ -331,7 +332,7 @@ def test_klipper_marlin_round_trip_without_tilt(firmware, seed):
 def test_unequal_radii_exact_with_recentred_origin(firmware):
     rng = np.random.default_rng(7)
     p = random_parameters(rng, tilt=firmware == "rrf", unequal_radii=True)
-    # the towers' circumcentre, from SPEC's tower lines: |c - P_i| equal for the three towers
+    # the towers' circumcentre, from the tower lines: |c - P_i| equal for the three towers
     d = R_CARRIAGE - E_EFFECTOR
     towers = [(d + p["delta_radius_mm"] + p[f"tower_{i + 1}_radius_mm"])
               * _u(AZIMUTHS[i] + p[f"tower_{i + 1}_angle_deg"]) for i in range(3)]
@@ -560,7 +561,7 @@ def firmware_own_calibration(firmware: str, readings: np.ndarray) -> str:
 
 
 def spec_readings(p: dict, nozzle: np.ndarray) -> np.ndarray:
-    """SPEC's recorded readings for the nozzle at a base-frame point (as ``spec_probe``, off the bed too)."""
+    """The recorded readings for the nozzle at a base-frame point (as ``spec_probe``, off the bed too)."""
     g = lambda k: p.get(k, 0.0)  # noqa: E731
     d = R_CARRIAGE - E_EFFECTOR
     out = np.empty(3)
@@ -575,7 +576,7 @@ def spec_readings(p: dict, nozzle: np.ndarray) -> np.ndarray:
 
 
 def spec_nozzle_height(p: dict, readings: np.ndarray, guess: np.ndarray) -> float:
-    """The true nozzle's height above the bed (world z) at recorded readings: SPEC's readings inverted."""
+    """The true nozzle's height above the bed (world z) at recorded readings: ``spec_readings`` inverted."""
     g = lambda k: math.radians(p.get(k, 0.0))  # noqa: E731
     rot = _rot_z(g("delta_z_deg")) @ _rot_y(g("delta_y_deg")) @ _rot_x(g("delta_x_deg"))
     nozzle = np.array(guess, dtype=float)
@@ -625,7 +626,7 @@ PRINTERS = {
 
 
 def calibrated_printer(tmp_path, p: dict, seed: int = 0):
-    """The nine-factor calibration of SPEC's printer ``p`` from 37 probes with 0.01 mm trigger noise."""
+    """The nine-factor calibration of the printer ``p`` from 37 probes with 0.01 mm trigger noise."""
     from identification.project.project_file import load_project
 
     rng = np.random.default_rng(seed)

@@ -97,3 +97,54 @@ def test_ur5_unobservable_offset_is_refused(ur5, visits, key):
     _, kinematics = ur5
     with pytest.raises(SolverError, match=f"rank-deficient.*{key}"):
         _stage(kinematics, visits, (*OBSERVABLE, key)).solve()
+
+
+# ---- what docs/parameters.md and docs/file_formats.md say of a serial robot ---------------------
+
+
+def _rotation_written_out(rx: float, ry: float, rz: float) -> np.ndarray:
+    cx, sx, cy, sy, cz, sz = np.cos(rx), np.sin(rx), np.cos(ry), np.sin(ry), np.cos(rz), np.sin(rz)
+    x = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
+    y = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
+    z = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
+    return z @ y @ x
+
+
+def test_the_base_keys_turn_the_robot_about_the_base_origin_not_the_worlds(ur5_urdf):
+    """docs/parameters.md: ``p_w = b0 + d + R p_b`` with ``R = Rz Ry Rx`` about world-parallel axes."""
+    robot = load_robot(ur5_urdf, free_flyer=True)
+    b0 = np.array([0.4, -0.3, 0.2])  # a base away from the world origin: the two pivots differ
+    kinematics = ClosedChainKinematics(robot, ParameterSet(base_parameters()), base_position=b0)
+    readings = np.radians([[10.0, -80.0, 90.0, -30.0, 80.0, 10.0], [-40.0, -60.0, 70.0, 20.0, -30.0, 90.0]])
+    nominal = np.array([kinematics.frame_placement("tool0", q).translation for q in readings])
+    errors = {"d_x_mm": 4.0, "d_y_mm": -3.0, "d_z_mm": 2.0, "delta_x_deg": 3.0, "delta_y_deg": -5.0, "delta_z_deg": 30.0}
+    kinematics.set_parameters(to_si(errors))
+    rotation = _rotation_written_out(*np.radians([errors["delta_x_deg"], errors["delta_y_deg"], errors["delta_z_deg"]]))
+    d = np.array([errors["d_x_mm"], errors["d_y_mm"], errors["d_z_mm"]]) * 1e-3
+    expected = b0 + d + (nominal - b0) @ rotation.T
+    moved = np.array([kinematics.frame_placement("tool0", q).translation for q in readings])
+    np.testing.assert_allclose(moved, expected, atol=1e-12)
+    batch, _ = kinematics.frame_placements_many("tool0", readings)  # the batched evaluation too
+    np.testing.assert_allclose(batch, expected, atol=1e-12)
+    # about the world origin instead, the tool would be centimetres away
+    assert np.abs(d + nominal @ rotation.T - expected).max() > 0.1
+
+
+def test_a_serial_urdf_declares_the_joints_the_controller_logs_and_the_others_stay_at_zero(ur5_urdf, tmp_path):
+    """docs/file_formats.md: ``<actuated_joint>`` on a robot without loops; the other joints are passive."""
+    text = ur5_urdf.read_text()
+    logged = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint")
+    declared = "".join(f'<actuated_joint name="{name}"/>' for name in logged)
+    (tmp_path / "ur5.urdf").write_text(text.replace("</robot>", declared + "</robot>"))
+    robot = load_robot(tmp_path / "ur5.urdf", free_flyer=True)
+    assert robot.actuated_joints == logged
+    kinematics = ClosedChainKinematics(robot)
+    plain = pin.buildModelFromUrdf(str(ur5_urdf))
+    data = plain.createData()
+    readings = np.radians([25.0, -70.0, 80.0, -40.0, 60.0])
+    q = np.zeros(plain.nq)
+    for name, value in zip(logged, readings):
+        q[plain.joints[plain.getJointId(name)].idx_q] = value
+    pin.framesForwardKinematics(plain, data, q)  # wrist_3_joint at 0
+    np.testing.assert_allclose(kinematics.frame_placement("tool0", readings).translation,
+                               data.oMf[plain.getFrameId("tool0")].translation, atol=1e-10)

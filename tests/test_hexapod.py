@@ -1,4 +1,5 @@
-"""The built-in Gough-Stewart hexapod against SPEC's leg-length closed form, with every key set."""
+"""The built-in Gough-Stewart hexapod against its leg-length closed form (docs/parameters.md, the
+hexapod), with every key set."""
 
 from __future__ import annotations
 
@@ -32,7 +33,7 @@ def _errors(seed: int) -> dict[str, float]:
 
 
 def closed_form_readings(values: dict[str, float], platform_in_world: pin.SE3) -> np.ndarray:
-    """SPEC: leg_i = |p + R P_i - B_i| in the base frame; the reading is that less the offset."""
+    """The closed form: leg_i = |p + R P_i - B_i| in the base frame; the reading is that less the offset."""
     base = pin.SE3(
         pin.rpy.rpyToMatrix(values["delta_x_deg"], values["delta_y_deg"], values["delta_z_deg"]),
         np.array([values["d_x_mm"], values["d_y_mm"], values["d_z_mm"]]),

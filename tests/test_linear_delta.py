@@ -1,4 +1,5 @@
-"""The built-in linear delta printer against SPEC's closed form, with every error key set."""
+"""The built-in linear delta printer against its closed form (the geometry of docs/parameters.md and
+docs/firmware_export.md, written out here), with every error key set."""
 
 from __future__ import annotations
 
@@ -38,7 +39,7 @@ def _u(a: float) -> np.ndarray:
 
 
 def closed_form_readings(values: dict[str, float], p_world: np.ndarray) -> np.ndarray:
-    """SPEC: carriage_i = z + sqrt(L_i^2 - |p_xy - foot_i|^2) in the base frame, less the offset."""
+    """The closed form: carriage_i = z + sqrt(L_i^2 - |p_xy - foot_i|^2) in the base frame, less the offset."""
     base = pin.SE3(
         pin.rpy.rpyToMatrix(values["delta_x_deg"], values["delta_y_deg"], values["delta_z_deg"]),
         np.array([values["d_x_mm"], values["d_y_mm"], values["d_z_mm"]]),
@@ -68,7 +69,7 @@ POINTS = np.array([
 
 def test_nominal_home_and_closed_form(kinematics: ClosedChainKinematics) -> None:
     kinematics.set_parameters({})
-    # SPEC: with every error zero, carriage_i = z + sqrt(L^2 - (x - D cos a_i)^2 - (y - D sin a_i)^2)
+    # the closed form: with every error zero, carriage_i = z + sqrt(L^2 - (x - D cos a_i)^2 - (y - D sin a_i)^2)
     x, y, z = 0.03, -0.02, 0.04
     readings = [z + math.sqrt(L**2 - (x - D * math.cos(a)) ** 2 - (y - D * math.sin(a)) ** 2)
                 for a in AZIMUTHS]
@@ -93,7 +94,7 @@ def test_fk_and_ik_with_every_key_set(kinematics: ClosedChainKinematics) -> None
 
 
 def _virtual_towers(values: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
-    """SPEC's virtual towers (x, y) and rods with every key set, SI."""
+    """The virtual towers (x, y) and rods with every key set, SI (docs/firmware_export.md)."""
     towers = np.array([
         (D + values["delta_radius_mm"] + values[f"tower_{i}_radius_mm"])
         * _u(a + values[f"tower_{i}_angle_deg"])[:2]
@@ -308,7 +309,7 @@ def test_probe_noise_within_three_sigma_of_the_bound(tmp_path) -> None:
 
 
 def _readings_of(values_si: dict[str, float], p_world: np.ndarray, delta_m: float, rod_m: float) -> np.ndarray:
-    """SPEC's closed form for a printer of delta radius ``delta_m`` and rods ``rod_m`` (SI)."""
+    """The closed form for a printer of delta radius ``delta_m`` and rods ``rod_m`` (SI)."""
     full = {k: 0.0 for k in KEYS} | values_si
     base = pin.SE3(pin.rpy.rpyToMatrix(full["delta_x_deg"], full["delta_y_deg"], full["delta_z_deg"]),
                    np.array([full["d_x_mm"], full["d_y_mm"], full["d_z_mm"]]))

@@ -18,7 +18,7 @@ from identification.delta4.laser import LaserSensor, edge_residual, plane_distan
 from identification.delta4.procedure import calibration_kinematics, campaign_robot
 from identification.delta4.setup import paper_setup
 
-# SPEC.md's nominal Delta 4, in [m]
+# the nominal Delta 4 of docs/parameters.md, in [m]
 R_BASE, L_ARM, L_FOREARM, R_PLATE = 0.200, 0.300, 0.700, 0.050
 AZIMUTHS = np.radians([0.0, 120.0, 240.0])
 

@@ -25,15 +25,26 @@ from identification.cli import _parser
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+#: The contract this project was built to, which is not shipped: nothing shipped may cite it (the
+#: name is written in two halves so that this file does not cite it either).
+UNSHIPPED = "SP" + "EC"
 SKIPPED = {
     "pip install": "the package is installed in the test's venv; reinstalling needs the network and minutes",
     "python -m pytest": "the test suite itself",
 }
 
 
-def _blocks() -> list[tuple[str, str]]:
-    text = README.read_text()
+def _blocks(text: str | None = None) -> list[tuple[str, str]]:
+    """The ```bash and ```python blocks of a page (default: the README), in order."""
+    text = README.read_text() if text is None else text
     return [(m.group(1), m.group(2)) for m in re.finditer(r"```(bash|python)\n(.*?)```", text, re.S)]
+
+
+def _environment() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    env["PYTHONPATH"] = str(ROOT)
+    return env
 
 
 def _commands(block: str) -> tuple[list[str], list[tuple[str, str]]]:
@@ -61,9 +72,7 @@ def _commands(block: str) -> tuple[list[str], list[tuple[str, str]]]:
 def session(tmp_path_factory):
     folder = tmp_path_factory.mktemp("readme")
     (folder / "examples").symlink_to(ROOT / "examples")
-    env = dict(os.environ)
-    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
-    env["PYTHONPATH"] = str(ROOT)
+    env = _environment()
     outputs, skipped = [], []
     for kind, block in _blocks():
         if kind == "bash":
@@ -148,12 +157,63 @@ def test_docs_command_line_lists_every_option():
             assert f"`{option}" in text, f"{name} {option}"
 
 
+def _pages_with_bash() -> list[str]:
+    return sorted(p.name for p in (ROOT / "docs").glob("*.md") if "```bash\n" in p.read_text())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("page", _pages_with_bash())
+def test_the_docs_bash_blocks_run_as_written(page, tmp_path):
+    """docs/command_line.md: a ```bash block of a docs page runs from a clone's root, as the
+    README's do (an ```sh block is a template with names to fill in, and is not run)."""
+    (tmp_path / "examples").symlink_to(ROOT / "examples")
+    ran = 0
+    for kind, block in _blocks((ROOT / "docs" / page).read_text()):
+        if kind != "bash":
+            continue
+        commands, skipped = _commands(block)
+        assert not skipped, skipped
+        for command in commands:
+            done = subprocess.run(["bash", "-e", "-c", command], cwd=tmp_path, env=_environment(),
+                                  capture_output=True, text=True, timeout=600)
+            assert done.returncode == 0, f"{page}: {command}\n{done.stderr[-2000:]}"
+            ran += 1
+    assert ran > 0
+
+
+def test_the_docs_pages_with_commands_to_run_are_found():
+    assert "command_line.md" in _pages_with_bash()
+
+
+def test_no_help_text_shows_an_escaped_percent():
+    """argparse expands ``%%`` to ``%`` in an option's help; a page or a description that shows the
+    raw string would read ``95 %%``."""
+    parser = _parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for name, command in sub.choices.items():
+        shown = command.format_help()
+        assert "%%" not in shown, name
+        assert "%(" not in shown, name
+    for page in [README, *(ROOT / "docs").glob("*.md")]:
+        assert "%%" not in page.read_text(), page.name
+
+
+def test_nothing_shipped_cites_the_unshipped_spec():
+    word = re.compile(rf"\b{UNSHIPPED}\b")
+    folders = ("delta_pin", "identification", "viz", "tests", "docs", "examples", "benchmarks")
+    files = [README, *(p for f in folders if (ROOT / f).is_dir() for p in (ROOT / f).rglob("*")
+                       if p.suffix in {".py", ".md", ".toml", ".yaml", ".txt"} and p.is_file())]
+    cited = [f"{p.relative_to(ROOT)}:{n}" for p in files for n, line in enumerate(p.read_text().splitlines(), 1)
+             if word.search(line)]
+    assert not cited, cited
+
+
 def test_nothing_the_project_writes_cites_a_file_outside_the_repository():
     from identification.delta4.setup import paper_setup, render_setup
 
-    assert "SPEC" not in render_setup(paper_setup())
+    assert UNSHIPPED not in render_setup(paper_setup())
     assert "docs/file_formats.md" in render_setup(paper_setup())
-    assert "SPEC" not in README.read_text()
+    assert UNSHIPPED not in README.read_text()
     for page in (ROOT / "docs").glob("*.md"):
         for link in re.findall(r"\]\(([^)#]+)", page.read_text()):
             if not link.startswith("http"):

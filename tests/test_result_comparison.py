@@ -52,7 +52,7 @@ def test_rows_match_hand_arithmetic(tmp_path):
     assert radius.flagged
     same = rows["carriage_1_off_mm"]
     assert same.difference == 0.0 and same.std_units == 0.0 and not same.flagged
-    only_a = rows["only_a_deg"]        # absent from B: SPEC reads it as 0, with no std of its own
+    only_a = rows["only_a_deg"]        # absent from B: read as 0 (docs/comparing_results.md), with no std of its own
     assert only_a.value_b is None and only_a.difference == pytest.approx(-0.2)
     assert only_a.std_units == pytest.approx(-4.0) and only_a.flagged
     only_b = rows["only_b_mm"]
