@@ -41,6 +41,7 @@ class ContactMeasurement(Measurement):
     records_events = True
     columns = ()
     units = ("mm",)
+    reads_point = True
     #: ``<name>_bias_mm``: the trigger height, the tip's height above the plane when it fires
     bias_sign = -1.0
     required_keys = ("plane_point_mm", "plane_normal")

@@ -227,6 +227,9 @@ class Measurement(ABC):
     #: how the offset enters the residual (+1: added to the modelled reading; -1: subtracted
     #: from the modelled gap); 0 for kinds without one.
     bias_sign: ClassVar[float] = 0.0
+    #: Whether the kind reads a point of its own on the frame (``point_mm``), whose set-up values
+    #: then stand for the frame's placement (:mod:`identification.project.absorption`).
+    reads_point: ClassVar[bool] = False
     #: The keys the kind's ``[[measurements]]`` table must hold, beyond :data:`COMMON_KEYS`.
     required_keys: ClassVar[tuple[str, ...]] = ()
     #: The keys the kind's table may hold, beyond :data:`COMMON_KEYS` and ``required_keys``.

@@ -31,6 +31,7 @@ class PointMeasurement(Measurement):
     kind = "point"
     columns = ("x_mm", "y_mm", "z_mm")
     units = ("mm", "mm", "mm")
+    reads_point = True
     optional_keys = ("point_mm",)
 
     def __init__(self, name: str, frame: str, point: Sequence[float] = (0.0, 0.0, 0.0), **noise) -> None:

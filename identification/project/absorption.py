@@ -94,7 +94,7 @@ def _frame_keys(problem: CalibrationProblem) -> list[tuple[int, str]]:
     seen: set[str] = set()
     for index, data in enumerate(problem.data):
         measurement = data.measurement
-        frames = [] if hasattr(measurement, "point") else [measurement.frame]
+        frames = [] if measurement.reads_point else [measurement.frame]
         if measurement.observer != WORLD:
             frames.append(measurement.observer)
         for frame in frames:
@@ -119,7 +119,7 @@ def _columns(problem: CalibrationProblem, x: np.ndarray) -> tuple[np.ndarray, li
     extra = [k for _, k in frame_keys]
     if extra:
         robot = problem.kinematics.robot
-        own = problem.measurement_keys | set(getattr(problem, "compliance_keys", ()))
+        own = problem.measurement_keys | set(problem.compliance_keys)
         every = [k for k in (*problem.keys, *problem.known, *extra) if k not in own]
         kinematics = ClosedChainKinematics(robot, robot_parameters(robot, every),
                                            base_position=problem.kinematics.base_position)
@@ -141,7 +141,7 @@ def _columns(problem: CalibrationProblem, x: np.ndarray) -> tuple[np.ndarray, li
         setup = data.measurement.setup_values()
         if not setup:
             continue
-        frames = problem._frames(problem._sagged(index, values) if hasattr(problem, "_sagged") else data, ())
+        frames = problem._frames(problem._sagged(index, values), ())
         sigma = problem._sigma[index]
         for value in setup:
             up = value.moved(_STEP).residuals(frames, data.observed).value
