@@ -235,6 +235,62 @@ def test_animation_tracks_follow_configurations(headless) -> None:
     assert scene.animations[0]["clip"]["fps"] == 5.0
 
 
+def _placement(rotation: np.ndarray, position) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = rotation, position
+    return T
+
+
+def test_oriented_box_cylinder_and_axes_closed_form(headless) -> None:
+    R = pin.rpy.rpyToMatrix(0.3, -0.5, 1.1)
+    T = _placement(R, [0.2, -0.1, 0.4])
+    headless.add_box("slab", (0.4, 0.2, 0.01), T)
+    headless.add_oriented_cylinder("post", T, 0.03, 0.5)
+    frames = np.array([T, _placement(rot_z(0.7), [1.0, 2.0, 3.0])])
+    headless.set_axes("axes", frames, 0.1)
+    scene = parse_scene(headless.static_html())
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    corners = (signs * [0.2, 0.1, 0.005]) @ R.T + T[:3, 3]
+    np.testing.assert_allclose(scene.box_corners_world("/meshcat/slab"), corners, atol=1e-12)
+    bottom, top = scene.cylinder_axis_world("/meshcat/post")
+    np.testing.assert_allclose(top, T[:3, 3] + 0.25 * R[:, 2], atol=1e-12)
+    np.testing.assert_allclose(bottom, T[:3, 3] - 0.25 * R[:, 2], atol=1e-12)
+    starts, ends, colors = scene.segments("/meshcat/axes")
+    for k, frame in enumerate(frames):
+        for axis in range(3):
+            np.testing.assert_allclose(starts[3 * k + axis], frame[:3, 3], atol=2e-7)
+            np.testing.assert_allclose(ends[3 * k + axis], frame[:3, 3] + 0.1 * frame[:3, axis], atol=2e-7)
+            np.testing.assert_allclose(colors[3 * k + axis], viz.scene_viewer.AXIS_RGB[axis], atol=1e-6)
+
+
+def test_animation_moves_placed_paths(headless) -> None:
+    headless.set_axes("tracker", np.eye(4), 0.1)
+    moves = [_placement(rot_z(0.2 * k), [k, 0.0, 0.5]) for k in range(3)]
+    anim = viz.Animation(fps=1.0)
+    for T in moves:
+        anim.add_frame(placements={"tracker": T})
+    headless.animate(anim, play=False)
+    track = parse_scene(headless.static_html()).animation_tracks()["/meshcat/tracker"]
+    for k, T in enumerate(moves):
+        np.testing.assert_allclose(track["position"][k][1], T[:3, 3], atol=1e-12)
+        x, y, z, w = track["quaternion"][k][1]
+        np.testing.assert_allclose(pin.Quaternion(w, x, y, z).toRotationMatrix(), T[:3, :3], atol=1e-12)
+    with pytest.raises(viz.VizError):
+        anim.add_frame(placements={"tracker": np.eye(3)})
+
+
+def test_annotated_page_keeps_the_scene_and_aims_the_camera(headless) -> None:
+    from viz.static_page import annotate_page
+
+    headless.add_plane("table", 0.0)
+    page = annotate_page(headless.static_html(), title="a <title>", lines=["x < y", "z"], target=(1.0, 2.0, 3.0),
+                         buttons=[("hide", "viewer.set_property(['meshcat', 'table'], 'visible', false);")])
+    assert "<title>a &lt;title&gt;</title>" in page and "x &lt; y<br>z" in page
+    assert "viewer.controls.target.set(1.0, 3.0, -2.0);" in page  # three.js' y-up axes
+    assert "onclick=\"viewer.set_property([&#x27;meshcat&#x27;, &#x27;table&#x27;], &#x27;visible&#x27;, false);\"" in page
+    assert parse_scene(page).object_paths() == parse_scene(headless.static_html()).object_paths()
+
+
 def test_save_html_is_standalone_and_atomic(headless, tmp_path: Path) -> None:
     headless.add_plane("table", 0.0)
     target = headless.save_html(tmp_path / "scene.html")

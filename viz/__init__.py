@@ -14,7 +14,7 @@ from viz.errors import (
     VizError,
 )
 from viz.robot_drawing import RobotDrawing
-from viz.scene_viewer import SceneViewer
+from viz.scene_viewer import SceneViewer, serve_forever
 
 __all__ = [
     "Animation",
@@ -28,4 +28,5 @@ __all__ = [
     "ViewerServerError",
     "VizError",
     "colormap",
+    "serve_forever",
 ]

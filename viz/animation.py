@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import numpy as np
@@ -21,10 +21,12 @@ class AnimationFrame:
     Attributes:
         robot_q: Configuration of each robot, by robot name (read-only arrays).
         visible: Visibility of scene paths, e.g. the rays measured in this frame.
+        placements: 4x4 transforms of scene paths (a frame drawn as axes), read-only arrays.
     """
 
     robot_q: Mapping[str, NDArray[np.float64]]
     visible: Mapping[str, bool]
+    placements: Mapping[str, NDArray[np.float64]] = field(default_factory=lambda: MappingProxyType({}))
 
 
 class Animation:
@@ -66,6 +68,7 @@ class Animation:
         *,
         robot_q: Mapping[str, ArrayLike] | None = None,
         visible: Mapping[str, bool] | None = None,
+        placements: Mapping[str, ArrayLike] | None = None,
     ) -> Animation:
         """Append a frame.
 
@@ -73,6 +76,8 @@ class Animation:
             robot_q: Configuration of robots by name; robots not listed keep their pose.
             visible: Visibility of scene paths (as given to SceneViewer methods); paths not
                 listed keep their visibility.
+            placements: 4x4 transforms of scene paths (relative to their parents); paths not
+                listed keep theirs.
 
         Returns:
             This animation, to chain calls.
@@ -83,5 +88,12 @@ class Animation:
             arr.flags.writeable = False
             qs[str(name)] = arr
         flags = {str(path): bool(v) for path, v in (visible or {}).items()}
-        self._frames.append(AnimationFrame(MappingProxyType(qs), MappingProxyType(flags)))
+        moves = {}
+        for path, T in (placements or {}).items():
+            arr = np.array(T, dtype=float)
+            if arr.shape != (4, 4):
+                raise VizError(f"placement of {path!r} must be a 4x4 transform, got shape {arr.shape}")
+            arr.flags.writeable = False
+            moves[str(path)] = arr
+        self._frames.append(AnimationFrame(MappingProxyType(qs), MappingProxyType(flags), MappingProxyType(moves)))
         return self

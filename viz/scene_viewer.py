@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import time
+from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -25,7 +27,10 @@ from viz.shapes import (
 )
 from viz.static_page import write_text_atomically
 
-__all__ = ["SceneViewer"]
+__all__ = ["AXIS_RGB", "SceneViewer", "serve_forever"]
+
+#: Colours of a frame's x, y and z axes.
+AXIS_RGB = ((0.9, 0.1, 0.1), (0.1, 0.8, 0.1), (0.1, 0.3, 0.95))
 
 
 def _points(argument: str, value: ArrayLike) -> NDArray[np.float64]:
@@ -44,6 +49,13 @@ def _vertex_colors(colors: ArrayLike, n: int) -> NDArray[np.float64]:
     if c.shape != (n, 3) or not np.all((c >= 0.0) & (c <= 1.0)):
         raise ArrayShapeError("colors", f"(3,) or ({n}, 3) with values in [0, 1]", c.shape)
     return c
+
+
+def _placement(value: ArrayLike) -> NDArray[np.float64]:
+    T = np.asarray(value, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ArrayShapeError("placement", "(4, 4) of finite numbers", T.shape)
+    return T
 
 
 def _translation(x: float, y: float, z: float) -> NDArray[np.float64]:
@@ -119,23 +131,28 @@ class SceneViewer:
 
     # Robots
 
-    def add_robot(self, name: str, model: pin.Model, visual_model: pin.GeometryModel) -> None:
+    def add_robot(
+        self, name: str, model: pin.Model, visual_model: pin.GeometryModel, *, color: ArrayLike | None = None
+    ) -> None:
         """Draw a robot's visual geometries under ``/<name>``, at the neutral configuration.
 
         Each GeometryObject is drawn at ``/<name>/<geometry name>`` with its ``meshColor``.
 
         Args:
-            name: Scene path of the robot.
-            model: Kinematic model.
+            name: Scene path of the robot (``"a/b"`` nests it under ``/a``).
+            model: Kinematic model. The drawing keeps it: parameters written into it later move
+                the geometries at the next :meth:`display_robot`.
             visual_model: Visual geometries (boxes, cylinders, spheres, capsules, cones,
                 ellipsoids, or .dae/.obj/.stl meshes).
+            color: One RGB(A) colour for every geometry instead of their own (a translucent
+                ghost of a second robot: alpha < 1).
         """
         drawing = RobotDrawing(name, model, visual_model)
         root = self._node(name)
         root.delete()
         for g in visual_model.geometryObjects:
-            color = np.clip(np.asarray(g.meshColor, dtype=float), 0.0, 1.0)
-            root[g.name].set_object(geometry_object_shape(g), phong_material(color))
+            own = np.clip(np.asarray(g.meshColor, dtype=float), 0.0, 1.0) if color is None else color
+            root[g.name].set_object(geometry_object_shape(g), phong_material(own))
         self._robots[name] = drawing
         self.display_robot(name, pin.neutral(model))
 
@@ -282,6 +299,75 @@ class SceneViewer:
         node.set_object(mg.Points(geometry, material))
         node.set_transform(np.eye(4))
 
+    def add_box(
+        self, path: str, size_m: ArrayLike, placement: ArrayLike, color: ArrayLike = (0.7, 0.7, 0.7)
+    ) -> None:
+        """Draw a box centred on a placement, its edges along the placement's axes.
+
+        Args:
+            path: Scene path.
+            size_m: Edge lengths along the placement's x, y, z in [m], each positive.
+            placement: 4x4 world transform of the box's centre.
+            color: RGB(A) colour.
+        """
+        size = np.asarray(size_m, dtype=float).reshape(-1)
+        if size.shape != (3,) or not np.all(size > 0.0):
+            raise VizError(f"box {path!r} needs three positive edge lengths, got {size_m}")
+        mg = require_meshcat().geometry
+        node = self._node(path)
+        node.set_object(mg.Box(size.tolist()), phong_material(color))
+        node.set_transform(_placement(placement))
+
+    def add_oriented_cylinder(
+        self, path: str, placement: ArrayLike, radius_m: float, length_m: float, color: ArrayLike = (0.8, 0.5, 0.2)
+    ) -> None:
+        """Draw a cylinder centred on a placement, its axis along the placement's z.
+
+        Args:
+            path: Scene path.
+            placement: 4x4 world transform of the cylinder's centre.
+            radius_m: Radius in [m].
+            length_m: Length along the axis in [m].
+            color: RGB(A) colour.
+        """
+        if not (radius_m > 0.0 and length_m > 0.0):
+            raise VizError(f"cylinder {path!r} needs radius_m > 0 and length_m > 0, got {radius_m}, {length_m}")
+        mg = require_meshcat().geometry
+        node = self._node(path)
+        node.set_object(with_intrinsic_transform(mg.Cylinder(length_m, radius_m), Y_TO_Z), phong_material(color))
+        node.set_transform(_placement(placement))
+
+    def set_axes(
+        self, path: str, placements: ArrayLike, length_m: float, colors: ArrayLike = AXIS_RGB
+    ) -> None:
+        """Draw frames as x, y, z axes (one LineSegments object, three segments per frame).
+
+        Replaces what ``path`` held; with no frames, ``path`` is deleted.
+
+        Args:
+            path: Scene path.
+            placements: (N, 4, 4) world transforms of the frames (one frame: (4, 4)).
+            length_m: Length of each axis in [m].
+            colors: RGB colours of the x, y and z axes, (3, 3), floats in [0, 1].
+        """
+        T = np.asarray(placements, dtype=float)
+        if T.shape == (4, 4):
+            T = T[None]
+        if T.ndim != 3 or T.shape[1:] != (4, 4):
+            raise ArrayShapeError("placements", "(N, 4, 4) or (4, 4)", T.shape)
+        rgb = np.asarray(colors, dtype=float)
+        if rgb.shape != (3, 3):
+            raise ArrayShapeError("colors", "(3, 3)", rgb.shape)
+        if not length_m > 0.0:
+            raise VizError(f"axes {path!r} need length_m > 0, got {length_m}")
+        origins = np.repeat(T[:, :3, 3], 3, axis=0)
+        tips = origins + length_m * T[:, :3, :3].transpose(0, 2, 1).reshape(-1, 3)
+        self.set_segments(path, origins, tips, np.tile(rgb, (len(T), 1)))
+
+    def set_placement(self, path: str, placement: ArrayLike) -> None:
+        """Set the 4x4 transform of the node at ``path`` (relative to its parent)."""
+        self._node(path).set_transform(_placement(placement))
+
     def set_visible(self, path: str, visible: bool) -> None:
         """Show or hide the object at ``path`` and its children."""
         self._node(path).set_property("visible", bool(visible))
@@ -310,6 +396,9 @@ class SceneViewer:
                 for path, visible in frame.visible.items():
                     parts = [p for p in path.split("/") if p]
                     at["/".join(parts)].set_property("visible", "boolean", visible)
+                for path, T in frame.placements.items():
+                    parts = [p for p in path.split("/") if p]
+                    at["/".join(parts)].set_transform(T)
         self._vis.set_animation(clip, play=play, repetitions=repetitions)
 
     def static_html(self) -> str:
@@ -323,3 +412,15 @@ class SceneViewer:
             The absolute path written.
         """
         return write_text_atomically(path, self.static_html())
+
+
+def serve_forever(viewer: SceneViewer, sleep: Callable[[float], None] = time.sleep) -> None:
+    """Keep a live viewer's server up until Ctrl-C (or any exception, such as a signal turned into
+    one), then close it."""
+    try:
+        while True:
+            sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.close()

@@ -113,6 +113,15 @@ def _mesh_geometry(geometry_object: pin.GeometryObject) -> Any | None:
     return mg.ObjMeshGeometry.from_file(path)
 
 
+def can_draw(geometry_object: pin.GeometryObject) -> bool:
+    """Whether :func:`geometry_object_shape` can draw it: a supported primitive, or a mesh whose
+    .dae, .obj or .stl file exists."""
+    if type(geometry_object.geometry).__name__ in SUPPORTED_SHAPES:
+        return True
+    path = geometry_object.meshPath
+    return bool(path) and os.path.splitext(path)[1].lower() in _MESH_FORMATS and os.path.isfile(path)
+
+
 def geometry_object_shape(geometry_object: pin.GeometryObject) -> Any:
     """Build the meshcat geometry of a pinocchio GeometryObject, in its own frame.
 

@@ -88,6 +88,11 @@ def register(sub, outputs: Sequence[SolutionOutput] | None = None) -> None:
     for output in outputs:
         for option in output.options:
             option.add_to(p)
+    p.add_argument("--view", action="store_true",
+                   help="watch the fit live in the browser: the robot and every row at each evaluation's estimate, "
+                   "beside the nominal robot (needs the viz extra)")
+    p.add_argument("--keep-open", action="store_true", help="with --view: keep the viewer up after the fit, until Ctrl-C")
+    p.add_argument("--host", default="127.0.0.1", help="with --view: address the viewer listens on (default %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(run=run, outputs=outputs)
 
@@ -194,17 +199,48 @@ def run(args: argparse.Namespace) -> int:
     selection = None
     if getattr(args, "select", False):
         project, selection = _select(args, project)
-    solution = _fit(args, project)
-    _print_solution(solution)
-    if args.strict and solution.warnings:
-        raise SolverError(f"--strict: {len(solution.warnings)} warning(s), first: {solution.warnings[0]}")
-    result = _result_json(args, project, solution)
-    if selection is not None:
-        result["selection"] = selection.to_dict()
-    written = _write_all(args, project, solution, result, _render_outputs(args, solution), outputs, selection)
-    if written:
-        print(f"wrote {', '.join(written)}")
+    live = _live_view(args, project)
+    try:
+        solution = _fit(args, project, watch=live)
+        if live is not None:
+            live.show_solution(solution)
+        _print_solution(solution)
+        if args.strict and solution.warnings:
+            raise SolverError(f"--strict: {len(solution.warnings)} warning(s), first: {solution.warnings[0]}")
+        result = _result_json(args, project, solution)
+        if selection is not None:
+            result["selection"] = selection.to_dict()
+        written = _write_all(args, project, solution, result, _render_outputs(args, solution), outputs, selection)
+        if written:
+            print(f"wrote {', '.join(written)}")
+        if live is not None and getattr(args, "keep_open", False):
+            import viz
+
+            print("viewer running; press Ctrl-C to stop", flush=True)
+            viewer, live = live.viewer, None
+            viz.serve_forever(viewer)
+    finally:
+        if live is not None:
+            live.viewer.close()
     return 0 if not math.isnan(solution.fit.residual_rms) else 3
+
+
+def _live_view(args: argparse.Namespace, project: CalibrationProject):
+    """``--view``: the meshcat server started and the project drawn at the nominal model, its URL
+    printed; None without ``--view``."""
+    if not getattr(args, "view", False):
+        return None
+    import viz
+    from identification.view.live import LiveCalibrationView
+
+    viewer = viz.SceneViewer(server=True, host=args.host)
+    try:
+        live = LiveCalibrationView(viewer, project.problem())
+    except BaseException:
+        viewer.close()
+        raise
+    print(f"viewer: {viewer.url}", flush=True)
+    return live
 
 
 def _read_and_check(args: argparse.Namespace) -> CalibrationProject:
@@ -247,9 +283,10 @@ def _claim_outputs(args: argparse.Namespace, inputs: Sequence[tuple[str, str]]) 
     return claim_outputs(inputs, files)
 
 
-def _fit(args: argparse.Namespace, project: CalibrationProject) -> CalibrationSolution:
+def _fit(args: argparse.Namespace, project: CalibrationProject, watch=None) -> CalibrationSolution:
     """The solution: the fit with its options, the hold-out and the bootstrap when asked for, all on
-    ``--threads`` BLAS threads (else the project's ``[fit] threads``)."""
+    ``--threads`` BLAS threads (else the project's ``[fit] threads``); ``watch`` is called at every
+    evaluation of the fit (a live view)."""
     from identification.fit.least_squares import blas_threads
     from identification.project.resampling import bootstrap, cross_validate, solve_with_validation
 
@@ -259,6 +296,8 @@ def _fit(args: argparse.Namespace, project: CalibrationProject) -> CalibrationSo
     def progress(state) -> None:
         if not args.quiet:
             print(f"\revaluation {state.evaluation}: cost {state.cost:.6g}", end="", file=sys.stderr)
+        if watch is not None:
+            watch(state)
 
     with blas_threads(project.threads):
         try:
@@ -395,15 +434,16 @@ def run_resolve(args: argparse.Namespace) -> int:
         raise InputFileError(args.result, "record.command is not a calibrate command", key="record.command")
     options = command[command.index("calibrate") + 1:]
     # the files it wrote: solving again writes nothing
-    skip = {"--json", "--urdf", "--report", *(o.flag for out in args.outputs for o in out.options if o.names_file)}
+    skip = {"--json", "--urdf", "--report", "--host",
+            *(o.flag for out in args.outputs for o in out.options if o.names_file)}
     keep = []
     iterator = iter(options)
     for item in iterator:
         if item in skip:
             next(iterator, None)
             continue
-        if item == "--quiet":
-            continue
+        if item in ("--quiet", "--view", "--keep-open") or item.startswith("--host="):
+            continue  # how the run was watched, not what it solved
         keep.append(item)
     if record.project is not None:
         keep[0] = record.project.path

@@ -607,9 +607,19 @@ class _PhaseBar:
 
 def _cmd_view(args) -> int:
     from identification.commands.command_files import claim_outputs
+    from identification.commands.view import is_project_file, run_view
     from identification.delta4.setup import load_setup
     from identification.delta4.view import view_campaign
 
+    if args.file is not None and args.setup is not None:
+        raise UsageError(f"view takes one file: {args.file} or --setup {args.setup}, not both")
+    if args.file is None and args.setup is None:
+        raise UsageError("view needs a calibration.toml (any robot) or a Delta 4 campaign's setup.toml")
+    if args.setup is None and is_project_file(args.file):
+        return run_view(args)  # any robot's project: the core's view
+    args.setup = args.setup or args.file
+    if args.magnify is not None:
+        raise UsageError("--magnify is for a calibration.toml; a campaign's rays are drawn as they are")
     if args.html:
         inputs = _setup_inputs(args.setup, load_setup(args.setup))
         inputs += [(path, what) for path, what in ((args.plane, "the plane readings"), (args.edges, "the edge crossings"),
@@ -799,13 +809,24 @@ def register(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_plan)
 
-    p = sub.add_parser("view", help="the campaign in the browser, or one standalone HTML page")
-    p.add_argument("--setup", required=True, help="the campaign's setup.toml")
-    p.add_argument("--plane", help="plane.csv: draw one ray per visit (default: none)")
-    p.add_argument("--edges", help="edges.csv: draw one ray per edge crossing (default: none)")
-    p.add_argument("--result", help="result.json: draw the identified robot and colour rays by residual (default: the nominal robot)")
+    p = sub.add_parser("view", help="a calibration in the browser, or one standalone HTML page: any robot's "
+                       "calibration.toml, or a Delta 4 campaign's setup.toml",
+                       description="Draw a calibration.toml project's rows (the robot's meshes at every pose, each "
+                       "row modelled and read, the errors magnified, coloured by residual in noise units) under "
+                       "the nominal and, with --result, the calibrated model; or a Delta 4 campaign (setup.toml, "
+                       "its plane and edge readings).")
+    p.add_argument("file", nargs="?", help="calibration.toml (any robot), or a Delta 4 campaign's setup.toml "
+                   "(default: none, give --setup)")
+    p.add_argument("--setup", help="the Delta 4 campaign's setup.toml (default: none, give the file)")
+    p.add_argument("--plane", help="with a setup.toml: plane.csv, draw one ray per visit (default: none)")
+    p.add_argument("--edges", help="with a setup.toml: edges.csv, draw one ray per edge crossing (default: none)")
+    p.add_argument("--result", help="result.json: draw the calibrated robot beside the nominal one, rows coloured by "
+                   "its residuals (default: the nominal robot)")
     p.add_argument("--html", help="write one standalone HTML page here instead of serving (default: serve on --host)")
     p.add_argument("--host", default="127.0.0.1", help="address the viewer listens on (default 127.0.0.1)")
+    p.add_argument("--magnify", type=finite(above=0.0), metavar="FACTOR",
+                   help="with a calibration.toml: draw every error this many times longer (default: a round "
+                   "factor per model that makes its errors visible, stated on the page)")
     p.set_defaults(run=_cmd_view)
 
     p = sub.add_parser("study", help="the paper's simulation studies (CSV and PNG)")

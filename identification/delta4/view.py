@@ -405,19 +405,10 @@ def build_campaign_scene(
 
 
 def _page(viewer: viz.SceneViewer, title: str, legend: str) -> str:
-    html = viewer.static_html()
-    html = html.replace("<title>MeshCat</title>", f"<title>{title} | {legend}</title>", 1)
-    box = (
-        '<div id="campaign-legend" style="position:absolute; left:8px; bottom:8px; '
-        "padding:4px 8px; font:13px sans-serif; color:#eee; background:rgba(0,0,0,0.6); "
-        f'pointer-events:none;">{title}<br>{legend}</div>'
-    )
-    # meshcat's python API cannot move the orbit target; the page can (three.js y-up axes).
-    aim = (
-        f"<script>viewer.controls.target.set(0.0, {PAGE_TARGET_Z}, 0.0); "
-        "viewer.controls.update(); viewer.set_dirty();</script>"
-    )
-    return html.replace("</body>", box + "\n" + aim + "\n    </body>", 1)
+    from viz.static_page import annotate_page
+
+    return annotate_page(viewer.static_html(), title=f"{title} | {legend}", lines=(title, legend),
+                         box_id="campaign-legend", target=(0.0, 0.0, PAGE_TARGET_Z))
 
 
 def write_campaign_html(
@@ -507,11 +498,6 @@ def view_campaign(
 
 def serve_forever(viewer: viz.SceneViewer, sleep: Callable[[float], None] = time.sleep) -> None:
     """Keep a live viewer's server up until Ctrl-C (or any exception, such as the
-    :class:`~identification.outputs.atomic_output.Terminated` of SIGTERM or SIGHUP), then close it."""
-    try:
-        while True:
-            sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        viewer.close()
+    :class:`~identification.outputs.atomic_output.Terminated` of SIGTERM or SIGHUP), then close it
+    (:func:`viz.serve_forever`, which every view shares)."""
+    viz.serve_forever(viewer, sleep)

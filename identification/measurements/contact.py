@@ -13,7 +13,14 @@ from typing import Any
 
 import numpy as np
 
-from identification.measurements.measurement import Measurement, Residual, TableReader, point_on_frame
+from identification.measurements.measurement import (
+    Measurement,
+    Residual,
+    RowDrawing,
+    TableReader,
+    TargetShape,
+    point_on_frame,
+)
 
 __all__ = ["ContactMeasurement"]
 
@@ -78,3 +85,14 @@ class ContactMeasurement(Measurement):
             gap[:, None], np.einsum("i,pik->pk", n, dp)[:, None], np.einsum("i,pik->pk", n, da)[:, None],
             p, p - gap[:, None] * n,
         )
+
+    def drawing(self, frames, observed, offset: float = 0.0) -> RowDrawing:
+        """The modelled point is the tip; the reading puts it on the plane (at the trigger height
+        above it): ``tip - r n``."""
+        residual = self.residuals(frames, observed)
+        value = residual.value + offset
+        tip = residual.origin
+        return RowDrawing(value, frames.position.copy(), tip, tip - value[:, :1] * self.plane_normal)
+
+    def target_shapes(self) -> tuple[TargetShape, ...]:
+        return (TargetShape(self.plane_point.copy(), self.plane_normal.copy()),)

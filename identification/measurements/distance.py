@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from identification.measurements.measurement import Measurement, Residual, TableReader, turned
+from identification.measurements.measurement import Measurement, Residual, TableReader, TargetShape, turned
 
 __all__ = ["DistanceMeasurement", "laser_rays", "rays_to_planes"]
 
@@ -104,3 +104,10 @@ class DistanceMeasurement(Measurement):
     def residuals(self, frames, observed) -> Residual:
         t, dt_p, dt_a, o, u = self.rays(frames)
         return Residual((t - observed[:, 0])[:, None], dt_p[:, None], dt_a[:, None], o, o + t[:, None] * u)
+
+    def error_directions(self, frames, observed, residual) -> np.ndarray:
+        """Along the ray: a longer modelled distance is a larger residual."""
+        return -frames.rotation[:, :, 2]
+
+    def target_shapes(self) -> tuple[TargetShape, ...]:
+        return (TargetShape(self.plane_point.copy(), self.plane_normal.copy()),)

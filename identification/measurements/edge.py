@@ -26,7 +26,7 @@ import numpy as np
 
 from identification.errors import InputFileError
 from identification.measurements.distance import laser_rays, rays_to_planes
-from identification.measurements.measurement import Measurement, Residual, TableReader
+from identification.measurements.measurement import Measurement, Residual, TableReader, TargetShape
 
 __all__ = ["EdgeMeasurement", "RimTarget"]
 
@@ -147,6 +147,15 @@ class EdgeMeasurement(Measurement):
 
     def _reading_offset(self, observed: np.ndarray) -> np.ndarray:
         return np.zeros(1)
+
+    def error_directions(self, frames, observed, residual) -> np.ndarray:
+        """Away from the cylinder's axis, in its top face: a spot modelled farther out is a larger residual."""
+        offset = residual.hit - self._centers[np.asarray(observed[:, 0], dtype=int)]
+        norm = np.linalg.norm(offset, axis=1)[:, None]
+        return np.divide(offset, norm, out=np.zeros_like(offset), where=norm > 0.0)
+
+    def target_shapes(self) -> tuple[TargetShape, ...]:
+        return tuple(TargetShape(c.copy(), a.copy(), float(r)) for c, a, r in zip(self._centers, self._axes, self._radii))
 
 
 def _spots(o: np.ndarray, u: np.ndarray, tau: np.ndarray, centers: np.ndarray) -> tuple[np.ndarray, ...]:

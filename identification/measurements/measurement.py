@@ -32,6 +32,8 @@ __all__ = [
     "NOISE_ESTIMATE",
     "Measurement",
     "Residual",
+    "RowDrawing",
+    "TargetShape",
     "TableReader",
     "one",
     "point_on_frame",
@@ -101,6 +103,46 @@ class Residual:
             self.value[index], self.d_parameters[index], self.d_actuated[index],
             self.origin[index], self.hit[index],
         )
+
+
+@dataclass(frozen=True)
+class RowDrawing:
+    """Where the model and the readings put a batch of rows, for a viewer, in the observer's frame.
+
+    The error a row shows is ``measured - predicted``: a reading exactly as the model predicts it
+    has ``measured == predicted``.
+
+    Attributes:
+        residual: (P, rows) model minus observation, SI, the reading offset included.
+        origin: (P, 3) the measuring frame's origin [m] (where a laser ray starts).
+        predicted: (P, 3) the modelled point [m]: the target, the frame's origin, the laser spot,
+            the probe tip.
+        measured: (P, 3) where the reading puts that point [m].
+        predicted_rotation: (P, 3, 3) the modelled orientation, for kinds that read one, else None.
+        measured_rotation: (P, 3, 3) the orientation read, else None.
+    """
+
+    residual: np.ndarray
+    origin: np.ndarray
+    predicted: np.ndarray
+    measured: np.ndarray
+    predicted_rotation: np.ndarray | None = None
+    measured_rotation: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class TargetShape:
+    """A fixed target a kind measures against, in the observer's frame, for a viewer.
+
+    Attributes:
+        point: A point of the plane, or the centre of a cylinder's top face [m] (3,).
+        normal: The plane's unit normal, or the cylinder's unit axis (3,).
+        radius: The cylinder's radius [m], or None for a plane.
+    """
+
+    point: np.ndarray
+    normal: np.ndarray
+    radius: float | None = None
 
 
 def skew(u: np.ndarray) -> np.ndarray:
@@ -330,6 +372,37 @@ class Measurement(ABC):
     def _reading_offset(self, observed: np.ndarray) -> np.ndarray:
         """What turns a residual of ``observed`` into a reading: the observation itself."""
         return np.zeros(self.rows) if not len(self.columns) else np.asarray(observed, dtype=float)
+
+    # ---------------------------------------------------------------- drawing
+    def drawing(self, frames: FrameDerivativesBatch, observed: np.ndarray, offset: float = 0.0) -> RowDrawing:
+        """Where the model and the readings put each row, for a viewer (in the observer's frame).
+
+        The modelled point is the residual's ``hit``. A kind whose first three residual
+        components are a position in mm (``point``, ``pose``) puts the reading at ``hit - r[:3]``;
+        a one-row kind at ``hit - r d``, with ``d`` the direction in which its modelled point
+        moves the residual up (:meth:`error_directions`).
+
+        Args:
+            frames: The measured frame solved at each row (:meth:`frames_at`).
+            observed: (P, k) the rows' own values, SI.
+            offset: What the kind's reading offset adds to every residual (its ``bias_key``), SI.
+        """
+        residual = self.residuals(frames, observed)
+        value = residual.value + offset
+        if self.rows >= 3 and tuple(self.units[:3]) == ("mm", "mm", "mm"):
+            shift = value[:, :3]
+        else:
+            shift = value[:, :1] * self.error_directions(frames, observed, residual)
+        return RowDrawing(value, residual.origin, residual.hit, residual.hit - shift)
+
+    def error_directions(self, frames: FrameDerivativesBatch, observed: np.ndarray, residual: Residual) -> np.ndarray:
+        """(P, 3) unit vectors along which a one-row kind's residual grows with its modelled
+        point; zero where there is none (the reading is then drawn on the modelled point)."""
+        return np.zeros_like(residual.hit)
+
+    def target_shapes(self) -> tuple[TargetShape, ...]:
+        """The fixed targets the kind measures against (planes, cylinders), for a viewer."""
+        return ()
 
     # ---------------------------------------------------------------- the project file's table
     @classmethod

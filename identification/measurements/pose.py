@@ -8,10 +8,12 @@ with the measured rotation ``R_measured = Rz(yaw) Ry(pitch) Rx(roll)``. A world 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pinocchio as pin
 
-from identification.measurements.measurement import Measurement, Residual
+from identification.measurements.measurement import Measurement, Residual, RowDrawing
 
 __all__ = ["PoseMeasurement"]
 
@@ -43,6 +45,12 @@ class PoseMeasurement(Measurement):
         dp = np.concatenate([frames.d_position_d_parameters, jlog @ frames.d_rotation_d_parameters], axis=1)
         da = np.concatenate([frames.d_position_d_actuated, jlog @ frames.d_rotation_d_actuated], axis=1)
         return Residual(value, dp, da, frames.position.copy(), frames.position.copy())
+
+    def drawing(self, frames, observed, offset: float = 0.0) -> RowDrawing:
+        """The position as for every kind, with the modelled and the read orientations."""
+        drawn = super().drawing(frames, observed, offset)
+        measured = np.array([pin.rpy.rpyToMatrix(*map(float, rpy)) for rpy in observed[:, 3:6]]).reshape(-1, 3, 3)
+        return replace(drawn, predicted_rotation=frames.rotation.copy(), measured_rotation=measured)
 
     def reading(self, kinematics, observed=None) -> np.ndarray:
         frame = self.frame_at_last_solve(kinematics, ())

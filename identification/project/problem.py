@@ -72,11 +72,14 @@ class EvaluationState:
         evaluation: Evaluation count, from 1.
         x: Current estimate, SI.
         cost: Sum of squared weighted residuals.
+        keys: The keys of ``x``, in order (the keys fitted: those dropped as unobservable are
+            held at 0).
     """
 
     evaluation: int
     x: np.ndarray
     cost: float
+    keys: tuple[str, ...] = ()
 
 
 class CalibrationProblem:
@@ -152,6 +155,11 @@ class CalibrationProblem:
             sigma[c.entry][:, list(c.columns)] *= self.noise_scale[c.key]
         self._sigma = sigma
         self.__dict__.pop("_memo", None)
+
+    @property
+    def sigma(self) -> tuple[np.ndarray, ...]:
+        """The noise in use of every residual component, SI: one (N, rows) array per file (copies)."""
+        return tuple(np.array(s) for s in self._sigma)
 
     def used_noise(self, component) -> float:
         """The noise in use of a component, in its unit (mm or deg)."""
@@ -388,7 +396,7 @@ class CalibrationProblem:
             r, j = self.evaluate(x, keys)
             if keys is None and callback is not None:
                 count[0] += 1
-                callback(EvaluationState(count[0], np.array(x), float(r @ r)))
+                callback(EvaluationState(count[0], np.array(x), float(r @ r), self.keys))
             return r, j
 
         blocks = self.component_rows()

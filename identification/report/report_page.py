@@ -523,7 +523,19 @@ def project_report_data(solution, project=None, *, title: str | None = None, sel
         warnings=tuple(w for w in solution.warnings if w not in unobservable), facts=facts,
         noise=tuple(noise), held_out=tuple(held_out),
         selection=None if selection is None else selection.to_dict(),
+        scene_html=_project_scene(solution),
     )
+
+
+def _project_scene(solution) -> str | None:
+    """The solution's 3D scene page (:func:`identification.view.drawing.solution_scene_html`), or None
+    without the viewer's optional dependency (meshcat)."""
+    try:
+        from identification.view.drawing import solution_scene_html
+
+        return solution_scene_html(solution)
+    except ImportError:  # viz.MissingDependencyError is one
+        return None
 
 
 def project_report(solution, project=None, selection=None) -> str:
