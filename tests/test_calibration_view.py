@@ -255,7 +255,7 @@ def test_view_dispatches_on_the_file(delta, tmp_path, capsys) -> None:
     assert "calibration-legend" in project_page and "campaign-legend" not in project_page
     capsys.readouterr()
     assert main(["view", str(delta / "calibration.toml"), "--plane", "plane.csv"]) == 2
-    assert "--plane and --edges are a Delta 4 campaign's" in capsys.readouterr().err
+    assert "--plane and --edges are a campaign set-up's options" in capsys.readouterr().err
     assert main(["view", str(delta / "calibration.toml"), "--html", str(delta / "distance.csv")]) == 2
     assert "an output never replaces an input" in capsys.readouterr().err
     assert main(["view", str(tmp_path / "setup.toml"), "--magnify", "10"]) == 2

@@ -85,14 +85,14 @@ def register(sub, outputs: Sequence[SolutionOutput] | None = None) -> None:
     p.add_argument("--threads", type=count(1), metavar="N",
                    help="BLAS threads of the fit's linear algebra (default: [fit] threads of the project, else 1; "
                    "the fit's matrices are small, more threads only pay on a large campaign)")
-    for output in outputs:
-        for option in output.options:
-            option.add_to(p)
     p.add_argument("--view", action="store_true",
                    help="watch the fit live in the browser: the robot and every row at each evaluation's estimate, "
                    "beside the nominal robot (needs the viz extra)")
     p.add_argument("--keep-open", action="store_true", help="with --view: keep the viewer up after the fit, until Ctrl-C")
     p.add_argument("--host", default="127.0.0.1", help="with --view: address the viewer listens on (default %(default)s)")
+    for output in outputs:
+        for option in output.options:
+            option.add_to(p)
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(run=run, outputs=outputs)
 

@@ -3,8 +3,8 @@
 The project's rows are drawn under the nominal model and, with ``--result``, under the calibrated
 one (the ``parameters`` of a ``result.json``, its noise in use and its outliers): the robot's own
 meshes at every pose, each row modelled and read, the errors magnified
-(:mod:`identification.view.drawing`). ``view`` is the Delta 4 campaign's command too: a file
-without ``[[measurements]]`` (a ``setup.toml``) is its campaign (:func:`is_project_file`).
+(:mod:`identification.view.drawing`). The parser is a client's: the command takes a client's own
+set-up file too, and hands a project here (:func:`is_project_file` tells them apart).
 """
 
 from __future__ import annotations
@@ -12,15 +12,14 @@ from __future__ import annotations
 import argparse
 import tomllib
 from os import PathLike
-from pathlib import Path
 
 __all__ = ["is_project_file", "run_view"]
 
 
 def is_project_file(path: str | PathLike[str]) -> bool:
-    """Whether a file is a ``calibration.toml`` (it has ``[[measurements]]`` or ``[parameters]``)
-    rather than a Delta 4 campaign's ``setup.toml``; a file that is not TOML is a project unless
-    it is named ``setup.toml`` (its reader then says what is wrong).
+    """Whether a file is a ``calibration.toml``: it has ``[[measurements]]`` or ``[parameters]`` (a
+    client's set-up file has neither); a file that is not TOML counts as one, so that the
+    project's reader says what is wrong with it.
 
     Raises:
         InputFileError: The file is missing, not a regular file, too large or not UTF-8.
@@ -31,7 +30,7 @@ def is_project_file(path: str | PathLike[str]) -> bool:
     try:
         document = tomllib.loads(text)
     except tomllib.TOMLDecodeError:
-        return Path(path).name != "setup.toml"
+        return True
     return "measurements" in document or "parameters" in document
 
 
@@ -44,8 +43,8 @@ def run_view(args: argparse.Namespace) -> int:
     from identification.errors import UsageError
 
     if getattr(args, "plane", None) or getattr(args, "edges", None):
-        raise UsageError(f"{args.file}: --plane and --edges are a Delta 4 campaign's (a setup.toml); a "
-                         "calibration.toml names its own measurement files")
+        raise UsageError(f"{args.file}: --plane and --edges are a campaign set-up's options; a calibration.toml "
+                         "names its own measurement files")
     inputs = list(project_inputs(args.file))
     if args.result:
         inputs.append((args.result, "the result"))
