@@ -624,13 +624,26 @@ def _cmd_view(args) -> int:
     return 0
 
 
-#: The files each study writes into its ``--out`` folder (identification/delta4/studies/runner.py).
+#: The files each study writes into its ``--out`` folder (identification/delta4/studies/).
 _STUDY_FILES = {
+    "edge-sensor-location": ("edge-sensor-location.csv", "edge-sensor-location.png", "summary.txt"),
+    "first-order": ("first_order_study.csv", "first_order_study.png", "summary.txt"),
+    "grid-size": ("grid-size.csv", "grid-size.png", "summary.txt"),
+    "noise": ("noise.csv", "noise.png", "summary.txt"),
+    "noise-readings": ("noise-readings.csv", "noise-readings.png", "summary.txt"),
+    "paper": ("paper.md", "paper"),
+    "reference-campaign": ("reference-campaign.csv", "reference-campaign.png", "summary.txt"),
+    "sensor": ("sensor_study.csv", "sensor_study.png", "summary.txt"),
     "sensor-location": ("sensor-location.csv", "sensor-location.png", "summary.txt"),
-    "grid-size": ("grid-size.csv", "grid-size.png"),
-    "noise": ("noise.csv", "noise.png"),
+    "table-causes": ("table-causes.csv", "table-noise.csv", "table-causes.png", "summary.txt"),
     "tables": ("tables.csv", "tables.png", "tables.txt"),
 }
+#: The studies of section 6, run by default at its setting (h_u = -530 mm); the others at the
+#: experiment's (h_u = -520 mm, a 40 mm stand-off).
+_SECTION6_STUDIES = ("edge-sensor-location", "grid-size", "noise", "noise-readings", "sensor-location")
+#: Trials per point when --trials is not given: the paper page runs every study in minutes.
+_DEFAULT_TRIALS = 50
+_PAPER_TRIALS = 10
 
 
 def _cmd_study(args) -> int:
@@ -645,7 +658,11 @@ def _cmd_study(args) -> int:
         raise UsageError("--dask starts a local cluster and --scheduler names one: give one of them")
     if args.scheduler and args.workers is not None:
         raise UsageError("--workers sets the local pool or --dask cluster; a --scheduler cluster has its own workers")
-    setup = load_setup(args.setup) if args.setup else paper_setup()
+    from identification.delta4.setup import section6_setup
+
+    default = section6_setup() if args.name in _SECTION6_STUDIES else paper_setup()
+    setup = load_setup(args.setup) if args.setup else default
+    trials = args.trials if args.trials is not None else (_PAPER_TRIALS if args.name == "paper" else _DEFAULT_TRIALS)
     folder = Path(args.out)
     if folder.is_dir():     # a folder made by the study holds no input
         from identification.commands.command_files import claim_outputs
@@ -675,7 +692,7 @@ def _cmd_study(args) -> int:
                 from identification.delta4.studies.runner import dask_executor
 
                 executor = stack.enter_context(dask_executor(args.scheduler, args.workers))
-            path = run_study(args.name, setup, folder, trials=args.trials, seed=args.seed, workers=args.workers,
+            path = run_study(args.name, setup, folder, trials=trials, seed=args.seed, workers=args.workers,
                              executor=executor, progress=progress)
     finally:
         if state["bar"] is not None:
@@ -808,13 +825,15 @@ def register(sub) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address the viewer listens on (default 127.0.0.1)")
     p.set_defaults(run=_cmd_view)
 
-    p = sub.add_parser("study", help="the paper's simulation studies (CSV and PNG)")
-    p.add_argument("name", choices=("sensor-location", "grid-size", "noise", "tables"), help="which study")
-    p.add_argument("--setup", help="setup.toml of the campaign to study (default: the paper's)")
+    p = sub.add_parser("study", help="the paper's simulation studies (CSV, PNG and a summary), or the whole paper (paper)")
+    p.add_argument("name", choices=tuple(_STUDY_FILES), help="which study; paper: every study and docs/paper.md")
+    p.add_argument("--setup", help="setup.toml of the campaign to study (default: the paper's, at h_u = -530 mm "
+                                   "for the section-6 studies)")
     p.add_argument("--project", help="with noise: a calibration.toml of any robot, simulated on its own poses with its stated noise "
                    "(default: none, the Delta campaign)")
     p.add_argument("--out", required=True, help="folder for the study's CSV, PNG and text files")
-    p.add_argument("--trials", type=count(2), default=50, help="Monte Carlo trials per point (default %(default)s)")
+    p.add_argument("--trials", type=count(2), default=None,
+                   help=f"Monte Carlo trials per point (default {_DEFAULT_TRIALS}, {_PAPER_TRIALS} for paper)")
     p.add_argument("--seed", type=seed, default=0, help="base seed (default %(default)s)")
     p.add_argument("--workers", type=count(1), help="worker processes, of the local pool or with --dask (default: one per CPU)")
     p.add_argument("--scheduler", metavar="ADDRESS",

@@ -7,6 +7,7 @@ to the last bit, and ``-650.0`` mm is the same float as ``-0.65`` m.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import dataclass, field
@@ -28,6 +29,7 @@ __all__ = [
     "load_setup",
     "paper_setup",
     "render_setup",
+    "section6_setup",
     "write_setup",
 ]
 
@@ -206,6 +208,21 @@ def paper_setup() -> CampaignSetup:
         grid=GridPlan(height=-0.52, size=(0.2, 0.2), knots=(10, 10)),
         sweep=SweepPlan(radius=0.2, height=-0.48),
         source="paper_setup()",
+    )
+
+
+def section6_setup() -> CampaignSetup:
+    """The set-up of the paper's section 6 as it gives it: the grid at ``h_u = -530`` mm.
+
+    With the sensor 90 mm below the plate and the plane at -650 mm that is a 30 mm stand-off,
+    the near end of the LB-12's 30-50 mm range: the section-6 tilts (1 and -1.5 deg over the
+    200 mm grid) bring part of the grid to 26.5 mm, so the sensor's range is lifted (0-200 mm),
+    as a simulation without a range has it. :func:`paper_setup` keeps the experiment's 40 mm
+    stand-off (section 7b), ``h_u = -520`` mm.
+    """
+    setup = paper_setup()
+    return dataclasses.replace(
+        setup, sensor_range=(0.0, 0.2), grid=dataclasses.replace(setup.grid, height=-0.53), source="section6_setup()"
     )
 
 

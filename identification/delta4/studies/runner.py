@@ -70,11 +70,13 @@ from identification.outputs.atomic_output import OutputSet, made_folder
 
 __all__ = [
     "DEFAULT_TRIALS",
+    "PAPER_ITEMS",
     "PAPER_NOISE",
     "PAPER_TABLE_1",
     "PAPER_TABLE_2",
     "PAPER_TRUTH_MM_DEG",
     "STUDIES",
+    "collect_study",
     "dask_executor",
     "edge_trial",
     "plane_trial",
@@ -355,6 +357,31 @@ def _write_text(path: Path, text: str) -> None:
     _OUTPUTS.get().add_text(path, text)
 
 
+class _Collected:
+    """Outputs kept in memory by file name, for a study run inside another (the paper page)."""
+
+    def __init__(self) -> None:
+        self.files: dict[str, bytes] = {}
+
+    def add_text(self, path: Path, text: str) -> None:
+        self.add_bytes(path, text.encode("utf-8"))
+
+    def add_bytes(self, path: Path, data: bytes) -> None:
+        self.files[Path(path).name] = bytes(data)
+
+
+def collect_study(name: str, setup: CampaignSetup, trials: int, seed: int, executor: Executor | None,
+                  workers: int | None, progress: Progress | None) -> dict[str, bytes]:
+    """Run one study and return its files by name, in memory (nothing is written)."""
+    collected = _Collected()
+    token = _OUTPUTS.set(collected)
+    try:
+        STUDIES[name](setup, Path("."), int(trials), int(seed), executor, workers, progress)
+    finally:
+        _OUTPUTS.reset(token)
+    return collected.files
+
+
 def _figure(rows: int, cols: int, title: str):
     import matplotlib
 
@@ -596,7 +623,31 @@ def _grid_size(setup, out_dir, trials, seed, executor, workers, progress):
         ax.grid(alpha=0.3, which="both")
     axes[0][0].legend(fontsize=7)
     _save(figure, out_dir / "grid-size.png")
+    _write_text(out_dir / "summary.txt", _grid_summary(stats, sizes, trials))
     return csv_path
+
+
+def _ratio_line(pairs: Sequence[tuple[float, float]], trials: int) -> str:
+    """Monte Carlo std over bound across a study's rows, with the Monte Carlo error of one ratio."""
+    ratios = [a / b for a, b in pairs if b > 0 and math.isfinite(a)]
+    return (f"Monte Carlo std / Cramer-Rao bound over {len(ratios)} rows: {min(ratios):.2f} to {max(ratios):.2f}, "
+            f"mean {float(np.mean(ratios)):.2f} ({trials} trials: Monte Carlo error of one ratio "
+            f"{1 / math.sqrt(2 * (trials - 1)):.2f})")
+
+
+def _grid_summary(stats, sizes, trials: int) -> str:
+    m = [n * n for n in sizes]
+    lines = ["Grid-size study (the paper's section 6b: 'not really sensitive to the number of measurements', "
+             "64 and 100 knots 'more accurate'), noise +-0.1 mm per reading.", "",
+             _ratio_line(list(stats.values()), trials), ""]
+    for key in PLANE_KEYS:
+        bound = [stats[(n, key)][1] for n in sizes]
+        slope = float(np.polyfit(np.log(m), np.log(bound), 1)[0])
+        lines.append(f"{key}: std {stats[(sizes[0], key)][0]:.3f} at M = {m[0]} to {stats[(sizes[-1], key)][0]:.3f} "
+                     f"at M = {m[-1]}; bound slope {slope:+.2f} in log-log (-0.5: 1/sqrt(M))")
+    lines += ["", "Finding: the spread falls as 1/sqrt(M), with no optimum at 64 or 100 knots: the paper's "
+              "insensitivity is not reproduced (study noise-readings tries both readings of its noise)."]
+    return "\n".join(lines) + "\n"
 
 
 # ---- noise (Fig. 6) -------------------------------------------------------------------------
@@ -646,7 +697,22 @@ def _noise(setup, out_dir, trials, seed, executor, workers, progress):
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
     _save(figure, out_dir / "noise.png")
+    _write_text(out_dir / "summary.txt", _noise_summary(stats, trials))
     return csv_path
+
+
+def _noise_summary(stats, trials: int) -> str:
+    pairs = [(v[1], v[2]) for v in stats.values()]
+    lines = ["Noise study (the paper's Fig. 6 and section 6c: 'random errors should be less than 0.3 mm to have "
+             "the parameters accuracy about +-0.1 mm ... and +-0.1 deg'; section 6d: robust below +-0.25 deg on "
+             "the joints).", "", _ratio_line(pairs, trials), ""]
+    for key in ("delta_x_deg", "d_z_mm", "theta1_off_deg"):
+        lines.append(f"stage 1 at +-0.3 mm per reading: {key} std {stats[('plane', 0.3, key)][1]:.3f} "
+                     f"(bound {stats[('plane', 0.3, key)][2]:.3f})")
+    for key in EDGE_KEYS:
+        lines.append(f"stage 2 at +-0.2 deg per joint: {key} std {stats[('edges', 0.2, key)][1]:.3f} "
+                     f"(bound {stats[('edges', 0.2, key)][2]:.3f})")
+    return "\n".join(lines) + "\n"
 
 
 # ---- tables 1 and 2 -------------------------------------------------------------------------
@@ -737,11 +803,75 @@ def _tables(setup, out_dir, trials, seed, executor, workers, progress):
     return csv_path
 
 
+def _edge_sensor_location(*args):
+    from identification.delta4.studies.edge_sensor_location import run_edge_sensor_location
+
+    return run_edge_sensor_location(*args)
+
+
+def _reference_campaign(*args):
+    from identification.delta4.studies.reference_campaign_study import run_reference_campaign
+
+    return run_reference_campaign(*args)
+
+
+def _noise_readings(*args):
+    from identification.delta4.studies.noise_readings import run_noise_readings
+
+    return run_noise_readings(*args)
+
+
+def _table_causes(*args):
+    from identification.delta4.studies.table_analysis import run_table_causes
+
+    return run_table_causes(*args)
+
+
+def _first_order(setup, out_dir, trials, seed, executor, workers, progress):
+    from identification.delta4.studies.first_order_study import first_order_outputs
+
+    return first_order_outputs(setup, out_dir, trials, seed, executor, workers, progress)
+
+
+def _sensor(setup, out_dir, trials, seed, executor, workers, progress):
+    from identification.delta4.studies.sensor_studies import sensor_study_outputs
+
+    return sensor_study_outputs(setup, out_dir, trials, seed, executor, workers, progress)
+
+
+def _paper(setup, out_dir, trials, seed, executor, workers, progress):
+    from identification.delta4.studies.paper_page import paper_outputs
+
+    return paper_outputs(setup, out_dir, trials, seed, executor, workers, progress)
+
+
+#: Each study: its function, and the paper's figure or section it answers.
 STUDIES = {
+    "edge-sensor-location": _edge_sensor_location,
+    "first-order": _first_order,
     "grid-size": _grid_size,
     "noise": _noise,
+    "noise-readings": _noise_readings,
+    "paper": _paper,
+    "reference-campaign": _reference_campaign,
+    "sensor": _sensor,
     "sensor-location": _sensor_location,
+    "table-causes": _table_causes,
     "tables": _tables,
+}
+#: The paper's figure or section each study answers (named in its summary).
+PAPER_ITEMS = {
+    "edge-sensor-location": "section 6d (stage 2's sensor location)",
+    "first-order": "sections 4.1 and 6 (the first-order model d_i = Z - h_P, 'validate modeling approximations')",
+    "grid-size": "section 6b (number of measurements M)",
+    "noise": "Fig. 6 and section 6c (measurement noise), section 6d (joint noise at the edges)",
+    "noise-readings": "section 6b and Fig. 6 under both readings of the noise",
+    "paper": "the whole paper, figure by figure (paper.md)",
+    "reference-campaign": "section 7c (the reference campaign)",
+    "sensor": "sections 6c and 7a (the surface state, the LB-12 sensor)",
+    "sensor-location": "Fig. 5 and section 6a (sensor location), section 5 (theta4 and theta4 + pi)",
+    "table-causes": "Tables 1 and 2 (their noise, Table 1's theta3 bias)",
+    "tables": "Tables 1 and 2 (experimental results)",
 }
 
 
@@ -759,7 +889,7 @@ def run_study(
     """Run one study by Monte Carlo and write its CSV and PNG (and text summaries) into a folder.
 
     Args:
-        name: "sensor-location", "grid-size", "noise" or "tables".
+        name: A key of :data:`STUDIES` (its paper item: :data:`PAPER_ITEMS`).
         setup: The campaign (plane, cylinders, grid and sweep plans).
         out_dir: Output folder, created if needed. Every file of the study is written at the
             end, all together (:class:`~identification.outputs.atomic_output.OutputSet`): a failed or
