@@ -681,6 +681,7 @@ def _cmd_study(args) -> int:
             return
         if state["bar"] is None:
             state["bar"] = tqdm(total=total, desc=args.name, unit=" trial", file=sys.stderr)
+        state["bar"].total = total      # the paper's studies run one after another
         state["bar"].n = done
         state["bar"].refresh()
 
@@ -697,6 +698,12 @@ def _cmd_study(args) -> int:
     finally:
         if state["bar"] is not None:
             state["bar"].close()
+    if args.name == "paper":
+        page = path.read_text().splitlines()
+        count = sum(1 for p in (folder / "paper").iterdir() if p.is_file())
+        print(f"wrote {path} and {count} files to {folder / 'paper'}")
+        print("\n".join(line for line in page if line.startswith("| ") and "](#" in line))
+        return 0
     written = sorted(p for p in folder.iterdir() if p.is_file() and before.get(p) != p.stat().st_mtime_ns)
     print(f"wrote {len(written)} files to {folder}: {', '.join(p.name for p in written)}")
     for line in _study_summary(path, written):

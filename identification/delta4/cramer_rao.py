@@ -204,21 +204,28 @@ def plane_stage_design(
     combine: str = "paper",
     knots: np.ndarray | None = None,
     keys: Sequence[str] = PLANE_KEYS,
+    kinematics: ClosedChainKinematics | None = None,
+    planner: DeltaCommandPlanner | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Jacobian (SI) of stage 1's combined knot readings and each row's error std [m].
 
     The readings of a visit average ``samples`` values of std ``noise_std``; a knot's visits
     are combined with the stage's weights (equal here, all visits having the same std), so
     the row ``i`` is ``sum_k w_ik dt_ik/dp`` with variance ``sum_k w_ik^2 noise_std^2 / K``.
+
+    Args:
+        kinematics: The robot with every calibration parameter, and ``planner`` its nominal
+            controller, for a robot other than the set-up's (default: the set-up's).
     """
     if setup.grid is None:
         raise IdentificationError(f"{setup.source}: no [grid] section to plan stage 1")
-    kinematics = model_kinematics(setup)
+    kinematics = model_kinematics(setup) if kinematics is None else kinematics
     sensor = LaserSensor(range=tuple(setup.sensor_range))
     truth = {k: v for k, v in truth_si.items() if k in kinematics.parameters}
     kinematics.set_parameters(truth)
     samples = setup.grid.samples
-    planned = plane_visits(setup.grid, nominal_planner(setup), setup.base_position[:2], knots)
+    planned = plane_visits(setup.grid, nominal_planner(setup) if planner is None else planner,
+                           setup.base_position[:2], knots)
     commands = np.array([visit.commands for visit in planned], dtype=float).reshape(len(planned), -1)
     distances = plane_distances(kinematics, sensor, setup.plane_height, commands, ())[0]
     visits = [PlaneVisitData(visit.knot, visit.commands, float(distance), 1.0, samples)

@@ -140,6 +140,8 @@ def _single_runs(per_trial) -> dict:
 
 
 def _slope(values_m: list[float], values: list[float]) -> float:
+    if len(set(values_m)) < 2:
+        return math.nan
     return float(np.polyfit(np.log(values_m), np.log(values), 1)[0])
 
 

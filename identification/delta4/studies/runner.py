@@ -82,6 +82,7 @@ __all__ = [
     "plane_trial",
     "run_study",
     "two_stage_trial",
+    "worker_pool",
 ]
 
 DEFAULT_TRIALS = 20
@@ -243,6 +244,21 @@ def _run(tasks: Sequence[_Task], executor: Executor | None, workers: int | None,
         if own:
             executor.shutdown(cancel_futures=True)
     return results
+
+
+@contextlib.contextmanager
+def worker_pool(workers: int | None = None) -> Iterator[Executor]:
+    """A process pool of ``workers`` (default ``os.cpu_count()``) whose workers die with this
+    process, for several studies in a row; stopped at once on an error or an interrupt."""
+    executor = ProcessPoolExecutor(max_workers=workers or os.cpu_count(), initializer=_die_with_parent,
+                                   initargs=(os.getpid(),))
+    try:
+        yield executor
+    except BaseException:
+        _stop_workers(executor)
+        raise
+    finally:
+        executor.shutdown(cancel_futures=True)
 
 
 def run_trials(function: Callable, arguments: Sequence[tuple], executor: Executor | None = None,

@@ -238,7 +238,7 @@ def run_table_causes(setup, out_dir, trials, seed, executor, workers, progress):
             truth = robot if on_plane else values
             tasks.append(_Task(len(tasks), table_row_trial, (design, truth, noise, plane if on_plane else None,
                                                                (seed, r, 0))))
-    draws = max(int(trials), 2)
+    draws = max(int(trials), SURFACE_DRAWS)
     rng = np.random.default_rng([seed, 99])
     for d in range(draws):
         surface = NoiseModel(surface=SURFACE_STD).realise(rng).surface
@@ -252,14 +252,17 @@ def run_table_causes(setup, out_dir, trials, seed, executor, workers, progress):
     for c, name in enumerate(causes):
         chunk = results[c * rows_count:(c + 1) * rows_count]
         theta[name] = _offset_errors(chunk, cases, on_plane=causes[name][1])
-    surface_means = []
+    surface_means, groups = [], []
     start = len(causes) * rows_count
+    knots = np.array([design.grid.knots[0] * design.grid.knots[1] for design, _ in cases])
     for d in range(draws):
         chunk = results[start + d * rows_count:start + (d + 1) * rows_count]
         errors = _offset_errors(chunk, cases, on_plane=False)
         if not np.any(np.isnan(errors)):
             surface_means.append(errors.mean(axis=0))
+            groups.append([errors[knots == m].mean(axis=0) for m in sorted(set(knots))])
     surface_means = np.array(surface_means)
+    groups = np.array(groups)
     theta["offset prior in the fit"] = _prior_bias(setup)
     paper_offsets = paper_errors[:, [paper_keys.index(k) for k in _OFFSETS]]
     theta["robot's own offsets"] = np.tile(paper_offsets.mean(axis=0), (rows_count, 1))
@@ -284,7 +287,9 @@ def run_table_causes(setup, out_dir, trials, seed, executor, workers, progress):
     _write_csv(out_dir / "table-noise.csv", ["table", "parameter", "mean_error", "scatter",
                                              "crb_at_unit_noise", "noise_per_key", "noise_pooled",
                                              "noise_pooled_no_bias"], noise_rows)
-    _write_text(out_dir / "summary.txt", _summary(theta, surface_means, paper_offsets, noise1, noise2))
+    paper_groups = np.array([paper_offsets[knots == m].mean(axis=0) for m in sorted(set(knots))])
+    _write_text(out_dir / "summary.txt", _summary(theta, surface_means, paper_offsets, noise1, noise2, groups,
+                                                  paper_groups, sorted(set(knots))))
     figure, axes = _figure(1, 3, "Table 1's offsets: the paper's errors, and the mean theta3 error each candidate "
                                  "cause gives (paper +0.19 deg)")
     ax = axes[0][0]
@@ -332,7 +337,7 @@ def _offset_errors(chunk, cases, on_plane: bool) -> np.ndarray:
     return np.array(out)
 
 
-def _summary(theta, surface_means, paper_offsets, noise1, noise2) -> str:
+def _summary(theta, surface_means, paper_offsets, noise1, noise2, groups, paper_groups, sizes) -> str:
     from identification.delta4.studies.runner import PAPER_NOISE, TABLE_JOINT_NOISE
 
     rows = len(paper_offsets)
@@ -366,14 +371,23 @@ def _summary(theta, surface_means, paper_offsets, noise1, noise2) -> str:
         lines.append(f"  surface state {SURFACE_STD * 1e6:g} um: mean theta3 over rows scatters by {spread:.3f} deg over "
                      f"{len(surface_means)} drawn surfaces ({share:.0%} at +0.19 - s.e. or above); a typical "
                      f"+0.19 needs a surface of about {needed:.0f} um std, and it would also move theta1, theta2 "
-                     "by as much, differently for the 49- and 121-knot grids")
+                     "by as much")
+    if len(groups) > 2 and len(sizes) == 2:
+        r = float(np.corrcoef(groups[:, 0, 2], groups[:, 1, 2])[0, 1])
+        gap = float(np.sqrt(np.mean((groups[:, 0, 2] - groups[:, 1, 2]) ** 2)))
+        lines.append(f"  the {sizes[0]}- and {sizes[1]}-knot grids under one surface: their mean theta3 errors correlate "
+                     f"at r = {r:+.2f} over the draws, rms difference {gap:.3f} deg; Table 1's: "
+                     + " and ".join(f"{v:+.3f}" for v in paper_groups[:, 2])
+                     + " (theta1: " + " and ".join(f"{v:+.3f}" for v in paper_groups[:, 0])
+                     + ", theta2: " + " and ".join(f"{v:+.3f}" for v in paper_groups[:, 1]) + ")")
     lines += [
         "",
         "Findings:",
         "- Gain error and the plane-to-base transform move the offsets by thousandths of a degree: no.",
         "- A zero-mean offset prior shrinks introduced offsets only (rows 7-8); rows 1-6 keep 0: no.",
-        "- A surface state shared by all rows can give a constant offset error of this size only if rougher than "
-        "the 10 um tested; it is a draw, its sign as likely negative.",
+        "- A surface state shared by all rows gives a constant offset error of this size only if rougher than the "
+        "10 um tested (about the std quoted above), its sign a draw; and the two grids, which share few spots, would "
+        "then err apart, where Table 1's agree.",
         "- The robot's own offsets, not counted out by a reference campaign that registers only the plane and "
         "cylinders (section 7c), give exactly a constant in every row, whatever M and the introduced offsets: the "
         "one candidate consistent with all eight rows (theta3 in rows 1-6 and 7-8 alike).",
