@@ -29,7 +29,9 @@ def _csv(path):
 
 
 def _small(setup):
-    return with_grid(setup, knots=(4, 4), samples=4)
+    # 30 readings a visit as in the paper: with a handful, the paper's 1/s weights (s each visit's
+    # sample std) scatter enough to spread the estimates beyond the bound
+    return with_grid(setup, knots=(4, 4), samples=30)
 
 
 def _ratio_line(summary: str) -> str:
@@ -63,8 +65,7 @@ def test_edge_sensor_location_summary_against_its_bound_and_the_spot_offset(tmp_
     assert max(abs(v) for v in pair.values()) < 0.05      # cancelled to first order
 
 
-def test_noise_readings_summary_against_its_bound_and_per_distance_is_sqrt_2k_times_per_reading(tmp_path,
-                                                                                                monkeypatch):
+def test_noise_readings_summary_against_its_bound_and_per_distance_is_sqrt_2k_times_per_reading(tmp_path, monkeypatch):
     monkeypatch.setattr(noise_readings, "GRID_SIDES", (4,))
     monkeypatch.setattr(noise_readings, "NOISE_LEVELS_MM", (0.3,))
     monkeypatch.setattr(noise_readings, "_single_runs", lambda per_trial: {
@@ -76,11 +77,11 @@ def test_noise_readings_summary_against_its_bound_and_per_distance_is_sqrt_2k_ti
     rows = _csv(tmp_path / "noise-readings.csv")
     for row in rows:
         assert abs(float(row["std_over_crb"]) - 1.0) < TOLERANCE, row
-    # the same knots: per reading, d_i averages 2 visits x K = 4 readings, so per distance its
-    # variance is 8 times more and every bound sqrt(8) times
+    # the same knots: per reading, d_i averages 2 visits x K = 30 readings, so per distance its
+    # variance is 60 times more and every bound sqrt(60) times
     bound = {(r["reading"], r["parameter"]): float(r["crb_std"]) for r in rows if r["sweep"] == "noise"}
     for key in ("delta_x_deg", "theta1_off_deg"):
-        assert bound[("per distance", key)] / bound[("per reading", key)] == pytest.approx(math.sqrt(8.0), rel=1e-6)
+        assert bound[("per distance", key)] / bound[("per reading", key)] == pytest.approx(math.sqrt(60.0), rel=1e-6)
     # and the per-reading bound is the one of 0.3 mm uniform on each of the 4 readings
     direct = plane_stage_bound(setup, to_si({k: v for k, v in PAPER_TRUTH_MM_DEG.items()}), NoiseModel(3e-4))
     assert bound[("per reading", "delta_x_deg")] == pytest.approx(direct.std["delta_x_deg"], rel=1e-3)
@@ -148,3 +149,48 @@ def test_a_sensor_gain_moves_d_z_by_the_gain_times_the_stand_off():
     stand_off_mm = (setup.grid.height + setup.sensor_offset[2] - setup.plane_height) * 1e3
     assert gained["d_z_mm"] - plain["d_z_mm"] == pytest.approx(gain * stand_off_mm, rel=1e-3)
     assert abs(gained["theta3_off_deg"] - plain["theta3_off_deg"]) < 1e-6
+
+
+def test_noise_study_summary_names_fig6_and_its_spread_is_the_bound(tmp_path, monkeypatch):
+    from identification.delta4.studies import runner
+
+    monkeypatch.setattr(runner, "_PLANE_NOISE_MM", (0.3,))
+    monkeypatch.setattr(runner, "_JOINT_NOISE_DEG", (0.2,))
+    run_study("noise", _small(section6_setup()), tmp_path, trials=TRIALS, workers=2)
+    summary = (tmp_path / "summary.txt").read_text()
+    assert "Fig. 6" in summary and "section 6d" in summary
+    for row in _csv(tmp_path / "noise.csv"):
+        assert abs(float(row["std"]) / float(row["crb_std"]) - 1.0) < TOLERANCE, row
+
+
+def test_sensor_study_summary_names_its_sections_and_its_spread_is_the_prediction(tmp_path, monkeypatch):
+    from identification.delta4.studies import sensor_studies
+
+    setup = _small(paper_setup())
+    truth = dict(sensor_studies.SENSOR_STUDY_TRUTH)
+
+    def points(_setup):
+        return [("surface", s_um, setup, truth, NoiseModel.lb12(1e-4, surface=s_um * 1e-6)) for s_um in (0.0, 10.0)]
+
+    monkeypatch.setattr(sensor_studies, "_points", points)
+    run_study("sensor", setup, tmp_path, trials=TRIALS, workers=2)
+    summary = (tmp_path / "summary.txt").read_text()
+    assert "sections 6c" in summary and "7a" in summary
+    for row in _csv(tmp_path / "sensor_study.csv"):
+        # the prediction: the bound with the surface state as per-knot noise and the gain in d_z
+        assert abs(float(row["std"]) / float(row["predicted_std"]) - 1.0) < TOLERANCE, row
+
+
+def test_every_study_names_its_paper_item_and_is_documented():
+    from pathlib import Path
+
+    from identification.delta4.studies.paper_page import PAPER_STUDIES
+    from identification.delta4.studies.runner import PAPER_ITEMS, STUDIES
+
+    assert set(PAPER_ITEMS) == set(STUDIES)
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    table = (docs / "command_line.md").read_text()
+    for name in STUDIES:
+        assert f"| `{name}` |" in table, name
+    # the page runs every study but the two its own sweeps contain (grid-size: noise-readings)
+    assert {name for name, _ in PAPER_STUDIES} == set(STUDIES) - {"paper", "grid-size"}

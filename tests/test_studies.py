@@ -37,5 +37,7 @@ def test_theta4_alone_sends_the_lateral_error_times_the_tilt_into_d_z():
 
 
 def test_unknown_study_lists_the_valid_ones(tmp_path):
-    with pytest.raises(IdentificationError, match="valid: grid-size, noise, sensor-location, tables"):
+    with pytest.raises(IdentificationError, match="valid: edge-sensor-location, first-order, grid-size, noise, "
+                                                  "noise-readings, paper, reference-campaign, sensor, sensor-location, "
+                                                  "table-causes, tables"):
         run_study("nope", paper_setup(), tmp_path)

@@ -631,7 +631,7 @@ _STUDY_FILES = {
     "grid-size": ("grid-size.csv", "grid-size.png", "summary.txt"),
     "noise": ("noise.csv", "noise.png", "summary.txt"),
     "noise-readings": ("noise-readings.csv", "noise-readings.png", "summary.txt"),
-    "paper": ("paper.md", "paper"),
+    "paper": ("paper.md",),         # and the folder paper/, replaced whole
     "reference-campaign": ("reference-campaign.csv", "reference-campaign.png", "summary.txt"),
     "sensor": ("sensor_study.csv", "sensor_study.png", "summary.txt"),
     "sensor-location": ("sensor-location.csv", "sensor-location.png", "summary.txt"),

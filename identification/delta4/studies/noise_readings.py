@@ -156,7 +156,7 @@ def _summary(stats, single, trials: int, setup) -> str:
         f"Monte Carlo std / Cramer-Rao bound over {len(ratios)} rows: {min(ratios):.2f} to {max(ratios):.2f}, mean "
         f"{float(np.mean(ratios)):.2f} (Monte Carlo error of one ratio {1 / math.sqrt(2 * (trials - 1)):.2f})",
         "",
-        "Section 6b, std from M = 9 to M = 256 (log-log slope of the bound; -0.5 is 1/sqrt(M)):",
+        "Section 6b, std from M = 9 to M = 256 (log-log slope of the bound; -0.5 would be 1/sqrt(M)):",
     ]
     for reading in READINGS:
         for key in _SHOWN:
@@ -175,13 +175,18 @@ def _summary(stats, single, trials: int, setup) -> str:
         cells = ", ".join(f"{key} {stats[('noise', reading, level_m, 0.3, key)][1]:.3f} "
                           f"(CRB {stats[('noise', reading, level_m, 0.3, key)][2]:.3f})" for key in _SHOWN)
         lines.append(f"  {reading:<12} {cells}")
+    readings = setup.grid.samples * len(setup.grid.theta4)
+    bounds = [stats[("noise", "per reading", level_m, 0.3, key)][2] / 0.1 for key in _SHOWN]
     lines += [
         "",
         "Findings:",
-        "- Under either reading the spread falls as 1/sqrt(M): independent errors on M knots of a grid of fixed "
-        "extent give an information matrix M times one knot's. No reading of the noise gives the paper's "
-        "insensitivity to M; a single run per M often hides the trend.",
-        "- Per distance, every spread is sqrt(60) = 7.7 times the per-reading one: the paper's 0.1 deg at 0.3 mm "
-        "is far out of reach; per reading it is 1.6-3.5 times below the project's.",
+        "- Under either reading the spread falls steadily with M: independent errors on the M knots of a grid of "
+        "fixed extent +-L add up their information, a tilt's as sum x^2 = M L^2 (n + 1) / (3 (n - 1)) for n x n "
+        "knots, so the std falls as M^-0.4 here (4.0 times from 3 x 3 to 16 x 16 by this sum, 3.9 by the bound; "
+        "a coarse grid has its knots at the edges). No reading of the noise gives the paper's insensitivity to M; "
+        "a single run per M often hides the trend.",
+        f"- Per distance, every spread is sqrt({readings}) = {math.sqrt(readings):.1f} times the per-reading one: "
+        f"the paper's 0.1 at 0.3 mm is far out of reach; per reading the bound is {min(bounds):.1f}-"
+        f"{max(bounds):.1f} times the paper's figure.",
     ]
     return "\n".join(lines) + "\n"

@@ -42,6 +42,11 @@ def _f(value: str) -> float:
     return float(value)
 
 
+def _tiny(value: float) -> str:
+    """A shift in the page: ``< 1e-12`` for round-off (an exact cancellation), else two digits."""
+    return "< 1e-12" if abs(value) < 1e-12 else f"{value:.1e}"
+
+
 def _mc_error(trials: int) -> float:
     """Relative Monte Carlo error of a standard deviation from ``trials`` draws."""
     return 1.0 / math.sqrt(2.0 * (trials - 1))
@@ -235,12 +240,13 @@ def _fig5(results, trials) -> dict:
                  "and the offsets; the sensor's z error goes into d_z ('not compensated').",
         "command": "delta-calib study sensor-location --out DIR",
         "paper": "robust; d_z not compensated",
-        "project": f"tilts/offsets move <= {worst('theta4+pi', 'sensor_d_x_mm', tilts):.1e} deg; d_zc = 2 mm moves "
+        "project": f"tilts/offsets move {_tiny(worst('theta4+pi', 'sensor_d_x_mm', tilts))} deg; d_zc = 2 mm moves "
                    f"d_z {dzc:.2f} mm",
         "verdict": "reproduced",
         "body": [f"Largest noise-free shift of the tilts and offsets for d_xc up to 5 mm: "
-                 f"{worst('theta4+pi', 'sensor_d_x_mm', tilts):.1e} deg with the pair, "
-                 f"{worst('theta4', 'sensor_d_x_mm', tilts):.1e} deg at theta4 alone; for delta_xc up to 3 deg: "
+                 f"{_tiny(worst('theta4+pi', 'sensor_d_x_mm', tilts))} deg with the pair (the two lever arms cancel "
+                 f"exactly), {_tiny(worst('theta4', 'sensor_d_x_mm', tilts))} deg at theta4 alone; for delta_xc up to "
+                 "3 deg: "
                  f"{worst('theta4+pi', 'sensor_delta_x_deg', tilts):.1e} deg. d_zc goes into d_z whole "
                  f"({dzc:.3f} mm for 2 mm). Monte Carlo std over the bound: {min(ratios):.2f} to {max(ratios):.2f} "
                  f"(one ratio's Monte Carlo error {_mc_error(trials):.2f}).",
@@ -299,25 +305,28 @@ def _grid_size(results, trials) -> dict:
                  "measurements', grids of 64 and 100 knots 'seem to be more accurate'.",
         "command": "delta-calib study noise-readings --out DIR (also study grid-size)",
         "paper": "insensitive to M, best at 64-100",
-        "project": f"theta1_off {std('per reading', ms[0], key):.2f} -> {std('per reading', ms[-1], key):.2f} deg "
-                   "(1/sqrt(M)), no optimum",
+        "project": f"theta1_off bound {std('per reading', ms[0], key, 'crb_std'):.2f} -> "
+                   f"{std('per reading', ms[-1], key, 'crb_std'):.2f} deg (Monte Carlo {std('per reading', ms[0], key):.2f}"
+                   f" -> {std('per reading', ms[-1], key):.2f} +- {_mc_error(trials):.0%}), about M^-0.4, no optimum",
         "verdict": "differs",
         "body": [f"theta1_off's spread from M = {ms[0]} to {ms[-1]}: per reading {std('per reading', ms[0], key):.3f} -> "
                  f"{std('per reading', ms[-1], key):.3f} deg (bound {std('per reading', ms[0], key, 'crb_std'):.3f} -> "
                  f"{std('per reading', ms[-1], key, 'crb_std'):.3f}); per distance {std('per distance', ms[0], key):.3f} "
-                 f"-> {std('per distance', ms[-1], key):.3f} deg. Both fall as 1/sqrt(M) (the bound's log-log slope "
-                 "-0.4 to -0.5); no reading of the noise gives an optimum.",
+                 f"-> {std('per distance', ms[-1], key):.3f} deg. Both fall steadily, about as M^-0.4 (the bound's "
+                 "log-log slope); no reading of the noise gives an optimum.",
                  "",
                  "Single runs (each trial read as one run per M, as a figure of one simulation would show): "
                  "fraction of runs where M = 256 is no better than M = 9, and where the best M is 64 or 100 "
                  "(2/7 = 0.29 by chance):", "", "```text", *single, "```"],
-        "why": "Independent errors on M knots spread over the same 200 mm grid carry M times one knot's "
-               "information: the spread must fall as 1/sqrt(M) whatever the noise's reading or level and whatever "
-               "the geometry (item 17: nine geometries, all about 1/sqrt(M)). No setting tried (both readings, h_u -530 "
-               "or -520, the geometries) gives the paper's insensitivity; a "
-               "single run per M (the paper does not say it averaged runs) can hide the trend, and the 'optimum' at "
-               "64-100 is then a draw. Only an error that does not average over the knots (a bias: the first-order "
-               "model's d_z, a shared surface state) would flatten the curve.",
+        "why": "Independent errors on M knots spread over the same 200 mm grid add up their information: a tilt's "
+               "grows as sum x^2 = M L^2 (n + 1) / (3 (n - 1)) on n x n knots over +-L, so the std falls as about "
+               "M^-0.4 (4.0 times from 3 x 3 to 16 x 16 by this sum, 3.9 by the bound: a coarse grid has its knots "
+               "at the edges), whatever the noise's reading or level and whatever the geometry (item 17: nine "
+               "geometries, 3.7-3.9 times each). No setting tried (both readings, h_u -530 or -520, the "
+               "geometries) gives the paper's insensitivity; a single run per M (the paper does not say it "
+               "averaged runs) can hide the trend, and the 'optimum' at 64-100 is then a draw. Only an error that "
+               "does not average over the knots (a bias: the first-order model's d_z, a surface state shared by "
+               "the grids) would flatten the curve.",
         "figures": [_figure("noise-readings", "noise-readings.png")],
     }
 
@@ -332,14 +341,16 @@ def _fig6(results, trials, geometry) -> dict:
     keys = ("delta_x_deg", "d_z_mm", "theta1_off_deg")
     per_reading = [_f(at("per reading", k)["std"]) for k in keys]
     per_distance = [_f(at("per distance", k)["std"]) for k in keys]
-    low, high = min(v / 0.1 for v in per_reading), max(v / 0.1 for v in per_reading)
+    bound_reading = [_f(at("per reading", k)["crb_std"]) for k in keys]
+    bound_distance = [_f(at("per distance", k)["crb_std"]) for k in keys]
+    low, high = min(v / 0.1 for v in bound_reading), max(v / 0.1 for v in bound_reading)
     usable = [g for g in geometry if "error" not in g]
     best = min(usable, key=lambda g: max(g["at_0.3"][k] for k in keys))
     best_label = best["geometry"]
     best_cells = ", ".join(f"{k} {best['at_0.3'][k]:.2f}" for k in keys)
     grid = section6_setup().grid
     readings = grid.samples * len(grid.theta4)
-    cells = ", ".join(f"{k} {v:.2f}" for k, v in zip(keys, per_reading))
+    cells = ", ".join(f"{k} {v:.2f}" for k, v in zip(keys, bound_reading))
     return {
         "title": "Measurement noise (Fig. 6)",
         "where": "Fig. 6, section 6c",
@@ -347,15 +358,17 @@ def _fig6(results, trials, geometry) -> dict:
                  "the d_z error and +-0.1 deg for the orientation and the offsets errors'.",
         "command": "delta-calib study noise-readings --out DIR (also study noise)",
         "paper": "~0.1 mm / 0.1 deg at 0.3 mm",
-        "project": f"{cells} per reading ({low:.1f}-{high:.1f}x); {min(per_distance) / 0.1:.0f}-"
-                   f"{max(per_distance) / 0.1:.0f}x per distance",
+        "project": f"bound {cells} per reading ({low:.1f}-{high:.1f}x); {min(bound_distance) / 0.1:.0f}-"
+                   f"{max(bound_distance) / 0.1:.0f}x per distance",
         "verdict": "differs",
         "body": ["| at +-0.3 mm | delta_x (deg) | d_z (mm) | theta1_off (deg) |", "|---|---|---|---|",
                  "| paper (Fig. 6) | ~0.1 | ~0.1 | ~0.1 |",
-                 f"| project, per reading ({readings} readings a knot) | " + " | ".join(
-                     f"{v:.3f} +- {v * _mc_error(trials):.3f}" for v in per_reading) + " |",
-                 "| project, per distance (d_i itself) | " + " | ".join(
-                     f"{v:.3f} +- {v * _mc_error(trials):.3f}" for v in per_distance) + " |",
+                 f"| project, per reading ({readings} readings a knot): bound (Monte Carlo) | " + " | ".join(
+                     f"{b:.3f} ({v:.3f} +- {v * _mc_error(trials):.3f})" for b, v in zip(bound_reading, per_reading))
+                 + " |",
+                 "| project, per distance (d_i itself): bound (Monte Carlo) | " + " | ".join(
+                     f"{b:.3f} ({v:.3f} +- {v * _mc_error(trials):.3f})" for b, v in zip(bound_distance, per_distance))
+                 + " |",
                  "",
                  f"The project follows the per-reading reading (section 7d's protocol: {readings} readings a knot, "
                  f"each with the noise); the per-distance reading puts the noise on the knot's d_i, sqrt({readings}) = "
@@ -373,21 +386,24 @@ def _fig6(results, trials, geometry) -> dict:
 def _joint_noise(results, trials) -> dict:
     rows = _rows(results["noise"], "noise.csv")
     edges = [r for r in rows if r["stage"] == "edges" and _f(r["noise_amplitude"]) in (0.2, 0.3)]
-    cells = {(r["parameter"], _f(r["noise_amplitude"])): _f(r["std"]) for r in edges}
+    cells = {(r["parameter"], _f(r["noise_amplitude"])): _f(r["crb_std"]) for r in edges}
+    mc = {(r["parameter"], _f(r["noise_amplitude"])): _f(r["std"]) for r in edges}
     return {
         "title": "Joint noise at the edges (section 6d)",
         "where": "section 6d",
         "claim": "stage 2 is robust if the random errors on theta1..3 at the edge detections are below +-0.25 deg.",
         "command": "delta-calib study noise --out DIR",
         "paper": "robust below +-0.25 deg",
-        "project": f"at +-0.2 / 0.3 deg: d_x {cells[('d_x_mm', 0.2)]:.2f} / {cells[('d_x_mm', 0.3)]:.2f} mm, delta_z "
-                   f"{cells[('delta_z_deg', 0.2)]:.3f} / {cells[('delta_z_deg', 0.3)]:.3f} deg",
+        "project": f"bound at +-0.2 / 0.3 deg: d_x {cells[('d_x_mm', 0.2)]:.2f} / {cells[('d_x_mm', 0.3)]:.2f} mm, "
+                   f"delta_z {cells[('delta_z_deg', 0.2)]:.3f} / {cells[('delta_z_deg', 0.3)]:.3f} deg",
         "verdict": "reproduced",
         "body": [f"Stage 2 with stage 1 known, joint noise +-a on each motor at each detection ({trials} trials): the "
-                 "spreads grow linearly with a (" + ", ".join(
+                 "bounds grow linearly with a (" + ", ".join(
                      f"{k} {cells[(k, 0.2)]:.3f} at 0.2, {cells[(k, 0.3)]:.3f} at 0.3" for k in ("d_x_mm", "d_y_mm",
                                                                                               "delta_z_deg"))
-                 + "); the paper gives no number to compare."],
+                 + "; Monte Carlo " + ", ".join(
+                     f"{mc[(k, 0.2)]:.3f} and {mc[(k, 0.3)]:.3f}" for k in ("d_x_mm", "d_y_mm", "delta_z_deg"))
+                 + f", +- {_mc_error(trials):.0%}); the paper gives no number to compare."],
         "why": "The paper's statement has no figure; the project's spreads at its bound are small.",
         "figures": [_figure("noise", "noise.png")],
     }
@@ -531,6 +547,7 @@ def _table1(results, trials) -> dict:
     summary = results["table-causes"]["summary.txt"].decode()
     along = next(x.strip() for x in summary.splitlines() if "principal directions" in x)
     best = [float(v) for v in along.split(":")[1].split("mm")[0].split(",")[:2]]
+    tilt_scatter = max(_f(r["scatter"]) for r in noise if r["parameter"].startswith("delta"))
     low = min(_f(r["noise_per_key"]) for r in noise) / 0.1
     high = max(_f(r["noise_per_key"]) for r in noise) / 0.1
     rms_paper = float(np.sqrt(np.mean(paper**2)))
@@ -553,9 +570,9 @@ def _table1(results, trials) -> dict:
                  f"per key {per_key} mm per reading, against the 0.1 assumed; {along}."],
         "why": f"Per key the table's scatter needs {low:.1f}-{high:.1f} times the assumed noise; but along the two "
                f"combinations the grid determines best (mostly the two tilts) it needs {best[0]:.0f} and {best[1]:.0f} "
-               "mm: those errors are not reading noise. "
-               "The nominal tilts are the turntable's settings, and any setting or registration error of the plane "
-               "(a few hundredths of a degree) enters there directly; the offsets carry a constant bias (item 14).",
+               f"mm: those errors are not reading noise. The nominal tilts are the turntable's settings, and a "
+               f"setting or registration error of the plane (the tilts' errors scatter by {tilt_scatter:.2f} deg) "
+               "enters there directly, not through the readings' noise; the offsets carry a constant bias (item 14).",
         "figures": [_figure("tables", "tables.png")],
     }
 
@@ -677,6 +694,6 @@ def _geometry(geometry: list[dict]) -> dict:
                  "robot.",
                  "", *table],
         "why": "Unknown. The absolute accuracies (items 6, 13, 15) move by up to several times with the geometry; the "
-               "shapes do not: every geometry's bound falls with M as about 1/sqrt(M) (section 6b's insensitivity "
-               "is no geometry's), and the cancellations and biases of items 2-4 and 9 are the same.",
+               "shapes do not: every geometry's bound falls with M as about M^-0.4 (section 6b's insensitivity is no "
+               "geometry's), and the cancellations and biases of items 2-4 and 9 are the same.",
     }

@@ -153,6 +153,7 @@ def run_reference_campaign(setup, out_dir, trials, seed, executor, workers, prog
     _write_text(out_dir / "summary.txt", _summary(table, len(noisy)))
     figure, axes = _figure(1, 1, f"Reference campaign (paper section 7c): recovered - true robot errors, "
                                  f"{len(noisy)} trials, MC mean +- std; registered band: sqrt(2) x CRB")
+    figure.set_size_inches(10.0, 4.8)
     ax = axes[0][0]
     x = np.arange(len(NINE_KEYS))
     for m, (mode, colour) in enumerate(zip(REFERENCE_MODES, ("tab:red", "tab:orange", "tab:blue"))):

@@ -660,8 +660,9 @@ def _grid_summary(stats, sizes, trials: int) -> str:
         bound = [stats[(n, key)][1] for n in sizes]
         slope = float(np.polyfit(np.log(m), np.log(bound), 1)[0])
         lines.append(f"{key}: std {stats[(sizes[0], key)][0]:.3f} at M = {m[0]} to {stats[(sizes[-1], key)][0]:.3f} "
-                     f"at M = {m[-1]}; bound slope {slope:+.2f} in log-log (-0.5: 1/sqrt(M))")
-    lines += ["", "Finding: the spread falls as 1/sqrt(M), with no optimum at 64 or 100 knots: the paper's "
+                     f"at M = {m[-1]}; bound slope {slope:+.2f} in log-log (-0.5 would be 1/sqrt(M))")
+    lines += ["", "Finding: the spread falls steadily with M (a tilt's information is sum x^2 = M L^2 (n + 1) / "
+              "(3 (n - 1)) on n x n knots over +-L: about M^-0.4), with no optimum at 64 or 100 knots: the paper's "
               "insensitivity is not reproduced (study noise-readings tries both readings of its noise)."]
     return "\n".join(lines) + "\n"
 

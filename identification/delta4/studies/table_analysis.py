@@ -308,8 +308,7 @@ def run_table_causes(setup, out_dir, trials, seed, executor, workers, progress):
     spread = float(np.std(surface_means[:, 2], ddof=1)) if len(surface_means) > 1 else math.nan
     ax.errorbar([float(np.mean(surface_means[:, 2]))], [len(names)], xerr=[spread], fmt="s", color="tab:purple",
                 capsize=3)
-    ax.set_yticks(range(len(names) + 1), [*names, f"surface {SURFACE_STD * 1e6:g} um (mean +- std of draws)"],
-                  fontsize=7)
+    ax.set_yticks(range(len(names) + 1), [*names, f"surface {SURFACE_STD * 1e6:g} um (draws)"], fontsize=7)
     se = noise1["scatter"]["theta3_off_deg"] / math.sqrt(rows_count)
     ax.axvspan(0.19 - se, 0.19 + se, color="tab:red", alpha=0.2)
     ax.axvline(0.19, color="tab:red", label="paper +0.19 +- s.e.")
@@ -320,7 +319,7 @@ def run_table_causes(setup, out_dir, trials, seed, executor, workers, progress):
     if len(surface_means):
         ax.hist(surface_means[:, 2], bins=8, color="tab:purple", alpha=0.7)
     ax.axvline(0.19, color="tab:red")
-    ax.set_xlabel(f"mean theta3 error, one {SURFACE_STD * 1e6:g} um surface per draw (deg)")
+    ax.set_xlabel(f"mean theta3 error per {SURFACE_STD * 1e6:g} um surface (deg)")
     ax.set_ylabel("draws")
     ax.grid(alpha=0.3)
     _save(figure, out_dir / "table-causes.png")
