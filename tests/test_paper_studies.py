@@ -194,3 +194,26 @@ def test_every_study_names_its_paper_item_and_is_documented():
         assert f"| `{name}` |" in table, name
     # the page runs every study but the two its own sweeps contain (grid-size: noise-readings)
     assert {name for name, _ in PAPER_STUDIES} == set(STUDIES) - {"paper", "grid-size"}
+
+
+def test_grid_size_summary_names_section_6b_and_its_spread_is_the_bound(tmp_path, monkeypatch):
+    from identification.delta4.studies import runner
+
+    monkeypatch.setattr(runner, "_GRID_SIDES", (3, 4))
+    run_study("grid-size", _small(section6_setup()), tmp_path, trials=TRIALS, workers=2)
+    assert "section 6b" in (tmp_path / "summary.txt").read_text()
+    for row in _csv(tmp_path / "grid-size.csv"):
+        assert abs(float(row["std_over_crb"]) - 1.0) < TOLERANCE, row
+
+
+def test_sensor_location_summary_names_fig5_and_its_spread_is_the_bound(tmp_path, monkeypatch):
+    from identification.delta4.studies import runner
+
+    monkeypatch.setattr(runner, "_SENSOR_ERRORS", (("sensor_d_x_mm", (0.0, 5.0)), ("sensor_delta_x_deg", (0.0,)),
+                                                   ("sensor_d_z_mm", (0.0,))))
+    run_study("sensor-location", _small(section6_setup()), tmp_path, trials=TRIALS, workers=2)
+    assert "Fig. 5" in (tmp_path / "summary.txt").read_text()
+    for row in _csv(tmp_path / "sensor-location.csv"):
+        if row["error_key"] == "sensor_d_x_mm" and float(row["error_value"]) == 5.0 and row["theta4_mode"] == "theta4+pi":
+            continue    # the paper's 1/s weights spoil the cancellation there (the summary's inflation line)
+        assert abs(float(row["std"]) / float(row["crb_std"]) - 1.0) < TOLERANCE, row

@@ -388,6 +388,7 @@ def _joint_noise(results, trials) -> dict:
     edges = [r for r in rows if r["stage"] == "edges" and _f(r["noise_amplitude"]) in (0.2, 0.3)]
     cells = {(r["parameter"], _f(r["noise_amplitude"])): _f(r["crb_std"]) for r in edges}
     mc = {(r["parameter"], _f(r["noise_amplitude"])): _f(r["std"]) for r in edges}
+    ratios = [_f(r["std"]) / _f(r["crb_std"]) for r in rows if _f(r["crb_std"]) > 0]
     return {
         "title": "Joint noise at the edges (section 6d)",
         "where": "section 6d",
@@ -403,8 +404,10 @@ def _joint_noise(results, trials) -> dict:
                                                                                               "delta_z_deg"))
                  + "; Monte Carlo " + ", ".join(
                      f"{mc[(k, 0.2)]:.3f} and {mc[(k, 0.3)]:.3f}" for k in ("d_x_mm", "d_y_mm", "delta_z_deg"))
-                 + f", +- {_mc_error(trials):.0%}); the paper gives no number to compare."],
-        "why": "The paper's statement has no figure; the project's spreads at its bound are small.",
+                 + f", +- {_mc_error(trials):.0%}); the paper gives no number to compare. Monte Carlo std over the "
+                 f"bound, every row of the noise study: {min(ratios):.2f} to {max(ratios):.2f}."],
+        "why": "The paper's statement has no figure; at its +-0.25 deg the project's stage 2 holds d_x, d_y to about "
+               "0.2 mm and delta_z to 0.04 deg, robust in the paper's sense.",
         "figures": [_figure("noise", "noise.png")],
     }
 

@@ -606,9 +606,13 @@ def _inflation(table, error_key: str, value: float) -> float:
 # ---- grid size ------------------------------------------------------------------------------
 
 
+#: Knots per side of the grid-size study: M = 9 ... 256.
+_GRID_SIDES = tuple(range(3, 17))
+
+
 def _grid_size(setup, out_dir, trials, seed, executor, workers, progress):
     truth = _plane_truth(PAPER_TRUTH_MM_DEG)
-    sizes = tuple(range(3, 17))
+    sizes = _GRID_SIDES
     tasks = []
     for p, n in enumerate(sizes):
         design = with_grid(setup, knots=(n, n))
