@@ -159,9 +159,10 @@ def test_the_study_files_the_command_claims_are_the_ones_the_studies_write():
 
     from identification.delta4.commands import _STUDY_FILES
 
-    source = (ROOT / "identification/delta4/studies/runner.py").read_text()
+    source = "".join(p.read_text() for p in sorted((ROOT / "identification/delta4/studies").glob("*.py")))
     written = set(re.findall(r'out_dir / "([^"]+)"', source))
-    assert written == {name for names in _STUDY_FILES.values() for name in names}
+    # and the paper page's folder paper/, replaced whole rather than claimed as a file
+    assert written == {name for names in _STUDY_FILES.values() for name in names} | {"paper"}
 
 
 @pytest.mark.parametrize("argv", [["calibrate", "{fifo}"], ["plan", "--project", "{fifo}"],

@@ -76,6 +76,7 @@ def first_order_trial(setup: CampaignSetup, truth_mm_deg: Mapping[str, float]) -
     """
     truth = to_si(truth_mm_deg)
     kinematics = model_kinematics(setup)
+    kinematics.forget_solutions()       # no warm start from the worker's previous trial
     kinematics.set_parameters(truth)
     sensor = LaserSensor(range=tuple(setup.sensor_range))
     rng = np.random.default_rng(0)
@@ -150,12 +151,12 @@ def first_order_outputs(setup, out_dir, trials, seed, executor, workers, progres
     from identification.delta4.studies.runner import _OUTPUTS, _write_csv, _write_text
 
     markdown, png, rows = _study(setup, trials, seed, workers, executor, progress)
-    csv_path = Path(out_dir) / "first_order_study.csv"
+    csv_path = out_dir / "first_order_study.csv"
     _write_csv(csv_path, ["sweep", "point", "parameter", "truth", "exact_error", "first_order_error",
                           "closed_form_error", "crb_std"], rows)
-    _write_text(Path(out_dir) / "summary.txt", markdown.replace("![first-order errors against the scale of the truth]"
+    _write_text(out_dir / "summary.txt", markdown.replace("![first-order errors against the scale of the truth]"
                                                                 "(first_order_study.png)", ""))
-    _OUTPUTS.get().add_bytes(Path(out_dir) / "first_order_study.png", png)
+    _OUTPUTS.get().add_bytes(out_dir / "first_order_study.png", png)
     return csv_path
 
 

@@ -186,7 +186,7 @@ def _procedure() -> dict:
         "claim": "stage 1 identifies delta_x, delta_y, d_z and the three offsets from distances to a plane on a grid "
                  "of knots; stage 2 identifies d_x, d_y, delta_z from the joint angles at the cylinders' edges, "
                  "stage 1's values held; the offsets may be identified again in stage 2 as a check.",
-        "command": "delta-calib demo (and identify --offsets-in-edges for the check)",
+        "command": "delta-calib demo; delta-calib identify --setup S --plane P --edges E --offsets-in-edges",
         "paper": "procedure", "project": f"noise-free recovery to {worst:.0e} mm/deg",
         "verdict": "reproduced",
         "body": [f"The section-6 errors and Table 2's row 4, simulated without noise and identified by both stages: "
@@ -303,7 +303,7 @@ def _grid_size(results, trials) -> dict:
         "where": "section 6b",
         "claim": "M = 9 ... 256: 'the accuracy of the simulated parameters is not really sensitive to the number of "
                  "measurements', grids of 64 and 100 knots 'seem to be more accurate'.",
-        "command": "delta-calib study noise-readings --out DIR (also study grid-size)",
+        "command": "delta-calib study noise-readings --out DIR; delta-calib study grid-size --out DIR",
         "paper": "insensitive to M, best at 64-100",
         "project": f"theta1_off bound {std('per reading', ms[0], key, 'crb_std'):.2f} -> "
                    f"{std('per reading', ms[-1], key, 'crb_std'):.2f} deg (Monte Carlo {std('per reading', ms[0], key):.2f}"
@@ -356,7 +356,7 @@ def _fig6(results, trials, geometry) -> dict:
         "where": "Fig. 6, section 6c",
         "claim": "the random errors on d_i should be below 0.3 mm 'to have the parameters accuracy about +-0.1 mm for "
                  "the d_z error and +-0.1 deg for the orientation and the offsets errors'.",
-        "command": "delta-calib study noise-readings --out DIR (also study noise)",
+        "command": "delta-calib study noise-readings --out DIR; delta-calib study noise --out DIR",
         "paper": "~0.1 mm / 0.1 deg at 0.3 mm",
         "project": f"bound {cells} per reading ({low:.1f}-{high:.1f}x); {min(bound_distance) / 0.1:.0f}-"
                    f"{max(bound_distance) / 0.1:.0f}x per distance",
@@ -475,12 +475,11 @@ def _weights(results) -> dict:
         "where": "section 7d",
         "claim": "each knot's d_i = sigma_1 sigma_2 / (sigma_1 + sigma_2) (m_1 / sigma_1 + m_2 / sigma_2), from 2 x 30 "
                  "readings.",
-        "command": "delta-calib identify --combine paper (default; also inverse-variance, separate)",
+        "command": "delta-calib identify --setup S --plane P --edges E --combine paper",
         "paper": "1/sigma weights", "project": "implemented; sample-std scatter costs the cancellation",
         "verdict": "reproduced",
-        "body": ["`--combine paper` is the paper's formula. Beyond the paper: the weights use each visit's sample "
-                 "std, which scatters about 13 % at 30 readings, so the two visits are not weighted equally and the "
-                 "theta4 cancellation of item 2 is only as good as the weights are equal. " + line.lstrip("- ")],
+        "body": ["`--combine paper` (the default) is the paper's formula; `inverse-variance` and `separate` are the "
+                 "alternatives. Beyond the paper (sensor-location study): " + line.lstrip("- ")],
         "why": "The formula is the paper's; `--combine separate` keeps the cancellation exact.",
     }
 
@@ -523,7 +522,7 @@ def _durations() -> dict:
         "title": "Campaign times (sections 7d, 7e)",
         "where": "sections 7d, 7e",
         "claim": "stage 1 'is carried out in less than 8 minutes'; stage 2 'is run in less than 15 mn'.",
-        "command": "delta-calib demo (prints the campaign time); delta-calib simulate",
+        "command": "delta-calib demo",
         "paper": "< 8 min, < 15 min", "project": f"{plane:.1f} min (121 knots), {edges:.1f} min (8 cylinders)",
         "verdict": "reproduced",
         "body": [f"With an assumed pace (plate 0.2 m/s and 1 m/s^2, theta4's half turn in 1 s, 0.3 s dwell, 50 Hz "
@@ -650,7 +649,7 @@ def _setting() -> dict:
         "title": "Section 6's setting, h_u = -530 mm",
         "where": "section 6a",
         "claim": "h_P = -650 mm, M = 100 (200 x 200 mm), h_u = -530 mm, Z_c = -90 mm.",
-        "command": "delta-calib study sensor-location --out DIR (section-6 studies default to it)",
+        "command": "delta-calib study sensor-location --out DIR",
         "paper": "h_u = -530 mm", "project": "-530 in the section-6 studies; -520 in the demo and the experiment",
         "verdict": "reproduced",
         "body": [f"h_u = -530 mm with Z_c = -90 mm puts the sensor 30 mm above the plane, the near end of the LB-12's "
@@ -683,14 +682,14 @@ def _geometry(geometry: list[dict]) -> dict:
         "where": "sections 2-3",
         "claim": "the model of Pierrot [18] (a thesis, Montpellier 1991); mechanism specifications in [4], [5]. The "
                  "paper gives no dimension.",
-        "command": "docs/parameters.md (the nominal robot); the table below: delta-calib study paper",
+        "command": "delta-calib study paper --out DIR",
         "paper": "not given", "project": "assumed: R 200, arms 300, forearms 700 mm",
         "verdict": "differs",
         "body": ["No dimension of Pierrot's Delta 4 could be found in the sources searched for this page (the thesis "
                  "[18] and Clavel's papers [4]-[6] are not available here): the project's geometry (base radius 200 "
                  "mm, arms 300 mm, forearms 700 mm, plate radius 50 mm) is an assumption, and every accuracy above "
                  f"depends on it (condition number {assumed.get('condition_number', math.nan):.0f} of stage 1 at "
-                 "section 6's setting).",
+                 "section 6's setting). [parameters.md](parameters.md) says so where the nominal robot is described.",
                  "",
                  "Beyond the paper, by the Cramer-Rao bound alone (no Monte Carlo, section 6's grid and truth): one "
                  "dimension changed at a time about the assumed robot (geometry.csv). None of these is the paper's "

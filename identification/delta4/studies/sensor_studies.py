@@ -61,6 +61,8 @@ def sensor_plane_trial(
     truth_si = to_si(truth_mm_deg)
     try:
         kinematics = model_kinematics(setup)
+        # no warm start from the worker's previous trial: the numbers do not depend on the pool
+        kinematics.forget_solutions()
         kinematics.set_parameters({k: v for k, v in truth_si.items() if v != 0.0})
         sensor = LaserSensor(range=tuple(setup.sensor_range))
         readings = simulate_plane(kinematics, setup, nominal_planner(setup),
@@ -160,10 +162,10 @@ def sensor_study_outputs(setup, out_dir, trials, seed, executor, workers, progre
     from identification.delta4.studies.runner import _OUTPUTS, _write_text
 
     text, png, summary = _study(setup, trials, seed, workers, progress, executor)
-    csv_path = Path(out_dir) / "sensor_study.csv"
+    csv_path = out_dir / "sensor_study.csv"
     _write_text(csv_path, text)
-    _OUTPUTS.get().add_bytes(Path(out_dir) / "sensor_study.png", png)
-    _write_text(Path(out_dir) / "summary.txt", summary.replace("![Stage 1 read by the LB-12 as specified]"
+    _OUTPUTS.get().add_bytes(out_dir / "sensor_study.png", png)
+    _write_text(out_dir / "summary.txt", summary.replace("![Stage 1 read by the LB-12 as specified]"
                                                                "(sensor_study.png)", ""))
     return csv_path
 
