@@ -18,6 +18,7 @@ Values are SI inside (m, rad); keys end in ``_mm`` or ``_deg`` and :func:`to_si`
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -120,13 +121,19 @@ class CalibrationParameter:
     def effects_raw(self) -> tuple[tuple[str, str, tuple[float, ...]], ...]:
         return ((self.target_kind, self.target_name, tuple(self.coefficients)), *self.more)
 
-    @property
+    @functools.cached_property
     def effects(self) -> tuple[tuple[str, str, np.ndarray], ...]:
-        """Every ``(target_kind, target_name, coefficients)`` with nine coefficients."""
-        return tuple(
-            (kind, name, np.pad(np.asarray(c, dtype=float), (0, 9 - len(c))))
-            for kind, name, c in self.effects_raw
-        )
+        """Every ``(target_kind, target_name, coefficients)`` with nine coefficients (read-only).
+
+        Computed once: a fit applies every parameter at every evaluation.
+        """
+        out = []
+        for kind, name, c in self.effects_raw:
+            coefficients = np.zeros(9)
+            coefficients[:len(c)] = c
+            coefficients.flags.writeable = False
+            out.append((kind, name, coefficients))
+        return tuple(out)
 
     @property
     def targets(self) -> tuple[tuple[str, str], ...]:

@@ -14,7 +14,7 @@ whose private state (loops, home, tolerances) the batch reads, and whose last so
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -72,10 +72,11 @@ class ChainBatch:
             self._tree_built = True
         return self._tree
 
-    def refresh(self) -> None:
-        """Read the model's placements again, after the parameters moved them."""
+    def refresh(self, joints: Sequence[int] | None = None, frames: Sequence[int] | None = None) -> None:
+        """Read the model's placements again, after the parameters moved them (only those of
+        ``joints`` and ``frames`` when given)."""
         if self._tree is not None:
-            self._tree.refresh()
+            self._tree.refresh(joints, frames)
 
     def forget(self) -> None:
         """Drop the stored solutions: the next batch starts from home."""

@@ -46,6 +46,7 @@ from .loop_assembly import (
     system_rank,
 )
 from .robot_model import RobotModel
+from .tree_batch import stacked_product
 
 __all__ = ["ClosedChainKinematics", "FrameDerivatives", "FrameDerivativesBatch", "RowError"]
 
@@ -54,6 +55,8 @@ _XYZ = np.arange(3)
 _EYE3 = np.eye(3)
 _NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])  # (w x d)_i = w_j d_k - w_k d_j
 _SMALLEST_STEP = 1.0 / 4096.0  # of the whole path: below, the loops cannot follow
+_ZERO9 = np.zeros(9)
+_ZERO9.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -221,6 +224,11 @@ class ClosedChainKinematics:
         self._base_nominal = np.asarray(base_position, dtype=float).reshape(3).copy()
         self._values: dict[str, float] = {}
         self._errors: dict[tuple[str, str], np.ndarray] = {}
+        # set_parameters' plans per key tuple, and the last errors it summed, stacked
+        self._error_plans: dict[tuple[str, ...], tuple] = {}
+        self._error_targets: tuple = ()
+        self._summed_errors = np.zeros((0, 9))
+        self._base_cache: tuple[np.ndarray, pin.SE3] | None = None
         self._base_q = pin.SE3ToXYZQUAT(self.base_placement())
         # whether Newton's buffers hold the loop Jacobian of the configuration in self.data
         self._fresh = False
@@ -282,6 +290,7 @@ class ClosedChainKinematics:
         self._rpy_jacobian_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._target_constants_cache: dict[tuple, tuple[np.ndarray, ...]] = {}
         self._pair_constants_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._screw_groups: dict[bytes, list[tuple[int, np.ndarray]]] = {}
         # many rows solved together: the tree evaluator and the latest batches' solutions
         self._batch = ChainBatch(model, self._passive_q is not None)
         self._build_constraints()  # sets _cmodels, _cdatas
@@ -315,42 +324,88 @@ class ClosedChainKinematics:
         checked = self.parameters.check(values)
         if checked == self._values:
             return
-        errors: dict[tuple[str, str], np.ndarray] = {}
-        for key, value in checked.items():
-            for kind, name, coefficients in self.parameters[key].effects:
-                target = (kind, name)
-                errors[target] = errors.get(target, np.zeros(9)) + value * coefficients
+        targets, key_of_effect, coefficients, starts = self._error_plan(tuple(checked))
+        values_si = np.fromiter(checked.values(), dtype=float, count=len(checked))
+        # each placement's error: its effects' value x coefficients summed in the keys' order
+        summed = np.add.reduceat(values_si[key_of_effect][:, None] * coefficients, starts, axis=0) if starts.size \
+            else np.zeros((0, 9))
+        errors = dict(zip(targets, summed))
         model = self.model
-        touched = set(self._errors) | set(errors)
+        zero = _ZERO9
+        # only the placements whose error changed are rebuilt (and read again by the batch evaluator)
+        previous = self._errors
+        if self._error_targets == targets:
+            moved = np.flatnonzero(np.any(summed != self._summed_errors, axis=1))
+            changed = [targets[i] for i in moved]
+        else:
+            changed = [t for t in set(previous) | set(errors)
+                       if not np.array_equal(errors.get(t, zero), previous.get(t, zero))]
+        self._error_targets, self._summed_errors = targets, summed
         anchors_moved = False
-        for kind, name in touched:
-            e = errors.get((kind, name), np.zeros(9))
+        joints, frames = [], []
+        for kind, name in changed:
+            e = errors.get((kind, name), zero)
             if kind == "joint":
                 jid = model.getJointId(name)
                 model.jointPlacements[jid] = _perturbed(self._nominal_joint[jid], e)
+                joints.append(jid)
             elif kind == "frame":
                 fid = model.getFrameId(name)
                 if fid not in self._declared_parent:
                     model.frames[fid].placement = _perturbed(self._nominal_frame[fid], e)
                     anchors_moved |= fid in self._anchor_frames
+                    frames.append(fid)
         for fid, parent, nominal in self._declared:
-            e = errors.get(("frame", model.frames[fid].name), np.zeros(9))
+            e = errors.get(("frame", model.frames[fid].name), zero)
             above = pin.SE3.Identity() if parent is None else model.frames[parent].placement
             model.frames[fid].placement = above * _perturbed(nominal, e)
+            frames.append(fid)
         self._values = checked
         self._errors = errors
         self._fresh = False
         self._target_constants_cache = {}
         self._pair_constants_cache = {}
-        self._batch.refresh()
-        self._base_q = pin.SE3ToXYZQUAT(self.base_placement())
+        self._batch.refresh(joints, frames)
+        if ("base", "") in changed:
+            self._base_q = pin.SE3ToXYZQUAT(self._base_placement())
         if anchors_moved:
             self._build_constraints()
 
+    def _error_plan(self, keys: tuple[str, ...]) -> tuple[tuple, np.ndarray, np.ndarray, np.ndarray]:
+        """How :meth:`set_parameters` sums the effects of ``keys`` (cached per key tuple).
+
+        Returns:
+            The placements moved, in order; per effect (sorted by placement, then key order) the
+            index of its key in ``keys`` and its nine coefficients; where each placement's effects
+            start.
+        """
+        plan = self._error_plans.get(keys)
+        if plan is None:
+            effects = [((kind, name), k, c) for k, key in enumerate(keys)
+                       for kind, name, c in self.parameters[key].effects]
+            targets = tuple(dict.fromkeys(target for target, _, _ in effects))
+            index = {t: i for i, t in enumerate(targets)}
+            effects.sort(key=lambda effect: index[effect[0]])  # stable: the keys' order within a placement
+            order = [index[t] for t, _, _ in effects]
+            starts = np.flatnonzero(np.diff([-1, *order]) != 0)
+            plan = (targets, np.array([k for _, k, _ in effects], dtype=int),
+                    np.array([c for _, _, c in effects]).reshape(-1, 9), starts)
+            if len(self._error_plans) > 16:
+                self._error_plans.clear()
+            self._error_plans[keys] = plan
+        return plan
+
     def base_placement(self) -> pin.SE3:
-        """World placement of the base under the current parameters."""
-        e = self._errors.get(("base", ""), np.zeros(9))
-        return _perturbed(pin.SE3(np.eye(3), self._base_nominal), e)
+        """World placement of the base under the current parameters (a copy)."""
+        return pin.SE3(self._base_placement())
+
+    def _base_placement(self) -> pin.SE3:
+        """The base placement, computed once per value of the base's error (not to be changed)."""
+        e = self._errors.get(("base", ""), _ZERO9)
+        cached = self._base_cache
+        if cached is None or not np.array_equal(cached[0], e):
+            cached = self._base_cache = (e.copy(), _perturbed(pin.SE3(np.eye(3), self._base_nominal), e))
+        return cached[1]
 
     def _build_constraints(self) -> None:
         models = [pin.ConstraintModel(loop.constraint_model(self.model)) for loop in self.robot.loops]
@@ -810,7 +865,7 @@ class ClosedChainKinematics:
             axes = np.broadcast_to(_EYE3, (count, 3, 3)).copy()
             for t, (kind, name, a, _) in enumerate(targets):
                 if kind == "base":
-                    placement = self.base_placement()
+                    placement = self._base_placement()
                 elif kind == "joint":
                     placement = model.jointPlacements[a]
                 else:
@@ -901,6 +956,23 @@ class ClosedChainKinematics:
         return self._stacked_derivatives(
             tuple(np.array([s[k] for s in snapshots]) for k in range(6)), fids, keys, affected)
 
+    def _screws(self, parent_rotation: np.ndarray, pair_target: np.ndarray, constants: np.ndarray) -> np.ndarray:
+        """``parent_rotation[:, pair_target] @ constants`` with the pairs' axis after the rows,
+        (P, 3, pairs, 2): one BLAS product per placement for the pairs it carries, not one per row
+        and pair."""
+        groups = self._screw_groups.get(pair_target.tobytes())
+        if groups is None:
+            groups = [(int(t), np.flatnonzero(pair_target == t)) for t in np.unique(pair_target)]
+            if len(self._screw_groups) > 64:
+                self._screw_groups.clear()
+            self._screw_groups[pair_target.tobytes()] = groups
+        size = parent_rotation.shape[0]
+        screws = np.empty((size, 3, len(pair_target), 2))
+        for target, pairs in groups:
+            block = constants[pairs].transpose(1, 0, 2).reshape(3, 2 * pairs.size)
+            screws[:, :, pairs] = stacked_product(parent_rotation[:, target], block).reshape(size, 3, pairs.size, 2)
+        return screws
+
     def _stacked_derivatives(self, stacked: tuple[np.ndarray, ...], fids, keys, affected) -> FrameDerivativesBatch:
         """Derivatives of the measured frame for stacked snapshots (one per solve), at once.
 
@@ -918,21 +990,22 @@ class ClosedChainKinematics:
             pair_target, constants = self._pair_constants(fids, keys, affected)
             # per moving (frame, effect) pair, the motion about the parent joint's origin o:
             # v + w x (p - o), with [v | w] = R_parent [c_d - g x t_rel | g] (_pair_constants)
-            screws = parent_rotation[:, pair_target] @ constants
+            # (rows, 3, pairs): the components before the pairs, as the columns they go to
+            screws = self._screws(parent_rotation, pair_target, constants)
             w = screws[..., 1]
-            d = points[:, pair_frame] - parent_translation[:, pair_target]
+            d = (points[:, pair_frame] - parent_translation[:, pair_target]).transpose(0, 2, 1)
             # w x d by rolled components (one product each way; np.cross costs more)
-            moves = screws[..., 0] + w[..., _NEXT] * d[..., _AFTER] - w[..., _AFTER] * d[..., _NEXT]
+            moves = screws[..., 0] + w[:, _NEXT] * d[:, _AFTER] - w[:, _AFTER] * d[:, _NEXT]
             frames = len(fids)
             if gather.ndim == 1:
                 dps = np.zeros((size, 3, frames * n))
                 dws = np.zeros((size, 3, frames * n))
-                dps[..., gather] = moves.transpose(0, 2, 1)
-                dws[..., gather] = w.transpose(0, 2, 1)
+                dps[..., gather] = moves
+                dws[..., gather] = w
             else:
                 # several placements carry one key (a combined key): their effects add
-                dps = moves.transpose(0, 2, 1) @ gather
-                dws = w.transpose(0, 2, 1) @ gather
+                dps = moves @ gather
+                dws = w @ gather
             dps = dps.reshape(size, 3, frames, n).transpose(0, 2, 1, 3)
             dws = dws.reshape(size, 3, frames, n).transpose(0, 2, 1, 3)
         else:

@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 import scipy.linalg
 
-__all__ = ["TreeBatch", "log3_many", "pivot_ratios"]
+__all__ = ["TreeBatch", "log3_many", "pivot_ratios", "stacked_product"]
 
 _ALIGNED = {
     "JointModelRX": ("R", 0), "JointModelRY": ("R", 1), "JointModelRZ": ("R", 2),
@@ -35,6 +35,16 @@ _EYE = np.eye(3)
 _EYE.flags.writeable = False
 _EYE_BYTES = _EYE.tobytes()
 _SMALL_LU = 16  # up to this size the batched pivots are computed here, above by LAPACK
+
+
+def stacked_product(stack: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """``stack @ matrix`` for a stack of matrices ``(..., n, m)`` and one matrix ``(m, k)`` or vector
+    ``(m,)``, as one BLAS product of the stacked rows: numpy's matmul calls BLAS once per matrix of
+    the stack, which costs more than the arithmetic for 3 x 3 rotations."""
+    if stack.ndim <= 2:
+        return stack @ matrix
+    product = np.ascontiguousarray(stack).reshape(-1, stack.shape[-1]) @ matrix
+    return product.reshape(*stack.shape[:-1], *matrix.shape[1:])
 
 
 def _skew(u: np.ndarray) -> np.ndarray:
@@ -64,18 +74,27 @@ class TreeBatch:
         self._support_cache: dict[tuple[int, ...], tuple] = {}
         self.refresh()
 
-    def refresh(self) -> None:
-        """Read the model's joint and frame placements again (after they changed)."""
+    def refresh(self, joints: Sequence[int] | None = None, frames: Sequence[int] | None = None) -> None:
+        """Read the model's joint and frame placements again (after they changed).
+
+        Args:
+            joints: The joints whose placements changed (default: every joint).
+            frames: The frames whose placements changed (default: every frame).
+        """
         model = self.model
-        joints = []
-        for j in range(model.njoints):
+        self._root = None
+        if joints is None or frames is None:
+            self._joints = [None] * model.njoints
+            self._frames = [None] * model.nframes
+            joints, frames = range(model.njoints), range(model.nframes)
+        for j in joints:
             placement = model.jointPlacements[j]
             rotation = np.array(placement.rotation)
-            joints.append((placement, rotation, np.array(placement.translation),
-                           rotation.tobytes() == _EYE_BYTES))
-        self._joints = joints
-        self._frames = [(f.parentJoint, np.array(f.placement.rotation), np.array(f.placement.translation))
-                        for f in model.frames]
+            self._joints[j] = (placement, rotation, np.array(placement.translation), rotation.tobytes() == _EYE_BYTES)
+        for f in frames:
+            frame = model.frames[f]
+            placement = frame.placement
+            self._frames[f] = (frame.parentJoint, np.array(placement.rotation), np.array(placement.translation))
 
     @classmethod
     def build(cls, model: pin.Model) -> TreeBatch | None:
@@ -115,14 +134,21 @@ class TreeBatch:
             parent = self._parents[j]
             placement, local_r, local_t, identity = self._joints[j]
             if kind == "root":
-                base = pin.XYZQUATToSE3(q[0, self._idx_q[j]:self._idx_q[j] + 7]) if rows else pin.SE3.Identity()
-                world = pin.SE3(rotations[parent], origins[parent]) * placement * base
-                rotations.append(world.rotation.copy())
-                origins.append(world.translation.copy())
+                held = q[0, self._idx_q[j]:self._idx_q[j] + 7] if rows else None
+                token = (j, None if held is None else held.tobytes())
+                if self._root is None or self._root[0] != token:
+                    # the held base is the same for every row and changes only with the base keys
+                    base = pin.XYZQUATToSE3(held) if rows else pin.SE3.Identity()
+                    world = pin.SE3(rotations[parent], origins[parent]) * placement * base
+                    rotation, translation = world.rotation.copy(), world.translation.copy()
+                    rotation.flags.writeable = translation.flags.writeable = False
+                    self._root = (token, rotation, translation)
+                rotations.append(self._root[1])
+                origins.append(self._root[2])
                 continue
             above_r, above_t = rotations[parent], origins[parent]
-            a = above_r if identity else above_r @ local_r
-            t = above_t + above_r @ local_t
+            a = above_r if identity else stacked_product(above_r, local_r)
+            t = above_t + stacked_product(above_r, local_t)
             x = q[:, self._idx_q[j]]
             if kind == "R":
                 c, s = np.cos(x), np.sin(x)
@@ -135,12 +161,12 @@ class TreeBatch:
                     r[:, :, w] = aw * c[:, None] - au * s[:, None]
                 else:
                     k = _skew(unit)
-                    ak = a @ k
-                    r = a + s[:, None, None] * ak + (1.0 - c)[:, None, None] * (ak @ k)
+                    ak = stacked_product(a, k)
+                    r = a + s[:, None, None] * ak + (1.0 - c)[:, None, None] * stacked_product(ak, k)
                 rotations.append(r)
                 origins.append(np.broadcast_to(t, (rows, 3)) if t.ndim == 1 else t)
             else:
-                direction = a[..., :, axis] if axis is not None else a @ unit
+                direction = a[..., :, axis] if axis is not None else stacked_product(a, unit)
                 rotations.append(np.broadcast_to(a, (rows, 3, 3)) if a.ndim == 2 else a)
                 origins.append(t + direction * x[:, None])
         return rotations, origins, rows
@@ -151,14 +177,14 @@ class TreeBatch:
         out = np.empty((rows, len(fids), 3))
         for k, f in enumerate(fids):
             i, _, translation = self._frames[f]
-            out[:, k] = origins[i] + rotations[i] @ translation
+            out[:, k] = origins[i] + stacked_product(rotations[i], translation)
         return out
 
     def frame_rotation(self, placements: tuple[list, list, int], fid: int) -> np.ndarray:
         """World rotation (R, 3, 3) of frame ``fid``."""
         rotations, _, rows = placements
         i, rotation, _ = self._frames[fid]
-        return np.broadcast_to(rotations[i] @ rotation, (rows, 3, 3))
+        return np.broadcast_to(stacked_product(rotations[i], rotation), (rows, 3, 3))
 
     def frame_rotations(self, placements: tuple[list, list, int], fids: Sequence[int]) -> np.ndarray:
         """World rotations (R, F, 3, 3) of frames ``fids``."""
@@ -166,7 +192,7 @@ class TreeBatch:
         out = np.empty((rows, len(fids), 3, 3))
         for k, f in enumerate(fids):
             i, rotation, _ = self._frames[f]
-            out[:, k] = rotations[i] @ rotation
+            out[:, k] = stacked_product(rotations[i], rotation)
         return out
 
     def _supports(self, fids: tuple[int, ...]) -> tuple:
@@ -189,7 +215,7 @@ class TreeBatch:
         for j in self._moving:
             _, axis, unit = self._kinds[j]
             r = rotations[j]
-            axes[:, j] = r[..., :, axis] if axis is not None else r @ unit
+            axes[:, j] = r[..., :, axis] if axis is not None else stacked_product(r, unit)
             where[:, j] = origins[j]
         return axes, where
 

@@ -114,7 +114,8 @@ def analyse_observability(
     scaled = np.asarray(jacobian, dtype=float) * scales
     norms = np.linalg.norm(scaled, axis=0)
     largest = float(norms.max()) if norms.size else 0.0
-    basis = np.zeros((scaled.shape[0], 0))
+    # the orthonormal basis of the kept columns, one row each (filled as they are kept)
+    rows = np.zeros((len(keys), scaled.shape[0]))
     kept: list[int] = []
     dropped: list[Combination] = []
     for k, key in enumerate(keys):
@@ -123,17 +124,17 @@ def analyse_observability(
             dropped.append(Combination(key))
             continue
         v = column / norms[k]
+        basis = rows[:len(kept)]
         for _ in range(2):  # Gram-Schmidt twice: orthogonal to rounding
-            v = v - basis @ (basis.T @ v)
+            v = v - (basis @ v) @ basis
         distance = float(np.linalg.norm(v))
         if distance <= tolerance:
             coefficients, *_ = np.linalg.lstsq(scaled[:, kept], column, rcond=None)
-            absorbed = {
-                keys[j]: float(c) for j, c in zip(kept, coefficients) if abs(c) > 1e-6 * np.abs(coefficients).max()
-            }
+            threshold = 1e-6 * np.abs(coefficients).max()
+            absorbed = {keys[j]: float(c) for j, c in zip(kept, coefficients) if abs(c) > threshold}
             dropped.append(Combination(key, absorbed))
             continue
-        basis = np.hstack([basis, (v / distance)[:, None]])
+        rows[len(kept)] = v / distance
         kept.append(k)
     singular = np.linalg.svd(scaled, compute_uv=False) if scaled.size else np.zeros(0)
     condition = float(singular[0] / singular[-1]) if singular.size and singular[-1] > 0 else float("inf")

@@ -27,6 +27,7 @@ import numpy as np
 
 from delta_pin import ClosedChainKinematics, RobotModel
 from delta_pin.closed_chain import FrameDerivatives, FrameDerivativesBatch
+from delta_pin.tree_batch import stacked_product
 
 __all__ = [
     "COMMON_KEYS",
@@ -179,7 +180,7 @@ def point_on_frame(
     Returns:
         ``p`` (P, 3), ``dp/dparameters`` (P, 3, n), ``dp/dactuated`` (P, 3, n_act).
     """
-    arm = frames.rotation @ point_in_frame
+    arm = stacked_product(frames.rotation, point_in_frame)
     p = frames.position + arm
     dp = frames.d_position_d_parameters + turned(frames.d_rotation_d_parameters, arm)
     da = frames.d_position_d_actuated + turned(frames.d_rotation_d_actuated, arm)

@@ -149,10 +149,15 @@ class CalibrationProblem:
     @property
     def compliance_keys(self) -> dict[str, int]:
         """The joints' compliance keys identified or held, by the index of their joint among the actuated ones."""
-        return {
-            k: self.kinematics.actuated_joints.index(compliance_joint(self.kinematics.robot, k))
-            for k in (*self.keys, *self.known) if is_compliance_key(k)
-        }
+        # read at every evaluation: kept until the keys or the held keys change
+        token = (self.keys, tuple(self.known))
+        cached = self.__dict__.get("_compliance_cache")
+        if cached is None or cached[0] != token:
+            cached = self._compliance_cache = (token, {
+                k: self.kinematics.actuated_joints.index(compliance_joint(self.kinematics.robot, k))
+                for k in (*self.keys, *self.known) if is_compliance_key(k)
+            })
+        return dict(cached[1])
 
     def _gravity(self, index: int) -> np.ndarray:
         """The generalized gravity at file ``index``'s readings under its payload, (N, n_act) SI, computed once."""
@@ -258,12 +263,27 @@ class CalibrationProblem:
         compliance = self.compliance_keys
         robot_keys = tuple(k for k in keys if k not in self.measurement_keys and k not in compliance)
         columns = [keys.index(k) for k in robot_keys]
+        every_column = columns == list(range(len(keys)))
         self.kinematics.set_parameters(self._robot_values(x))
         all_values = self.values(x)
-        blocks, jacobians, raw = [], [], []
+        # every block written straight into the stacked residuals and Jacobian: no copies of the
+        # Jacobian beyond the one kept (the memo) and the one returned
+        sizes = [len(d) * d.measurement.rows for d in self.data]
+        r = np.empty(sum(sizes) + len(self.prior))
+        j = np.empty((r.size, len(keys)))
+        raw, at = [], 0
         for index, (data, sigma) in enumerate(zip(self.data, self._sigma)):
             residual = data.measurement.residuals(self._frames(self._sagged(index, all_values), robot_keys), data.observed)
             value = residual.value + self._bias(data, all_values)
+            rows = slice(at, at + sizes[index])
+            at += sizes[index]
+            np.divide(value, sigma, out=r[rows].reshape(value.shape))
+            target = j[rows].reshape(*value.shape, len(keys))
+            if every_column:
+                np.divide(residual.d_parameters, sigma[:, :, None], out=target)
+                del residual
+                raw.append(value)
+                continue
             jacobian = np.zeros((*value.shape, len(keys)))
             jacobian[..., columns] = residual.d_parameters
             bias = data.measurement.bias_key
@@ -272,20 +292,20 @@ class CalibrationProblem:
             for key, joint in compliance.items():
                 if key in keys:
                     jacobian[..., keys.index(key)] = residual.d_actuated[..., joint] * -self._gravity(index)[:, None, joint]
+            del residual
             raw.append(value)
-            blocks.append((value / sigma).reshape(-1))
-            jacobians.append((jacobian / sigma[:, :, None]).reshape(-1, len(keys)))
+            np.divide(jacobian, sigma[:, :, None], out=target)
+            del jacobian
         values = dict(zip(self.keys, x))
-        for key, (value, std) in self.prior.items():
-            blocks.append(np.array([(values[key] - value) / std]))
-            row = np.zeros((1, len(keys)))
+        for row, (key, (value, std)) in enumerate(self.prior.items(), start=at):
+            r[row] = (values[key] - value) / std
+            j[row] = 0.0
             if key in keys:
-                row[0, keys.index(key)] = 1.0 / std
-            jacobians.append(row)
-        r, j = np.concatenate(blocks), np.vstack(jacobians)
+                j[row, keys.index(key)] = 1.0 / std
         if own:
             self._memo = (np.array(x, dtype=float), r, j, raw)
-        return r.copy(), j.copy()
+            return r.copy(), j.copy()
+        return r, j
 
     def observability(self, x: np.ndarray | None = None) -> ObservabilityReport:
         """What the data can separate at ``x`` (default: the nominal start)."""

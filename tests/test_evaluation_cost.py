@@ -1,0 +1,158 @@
+"""What the fit's evaluations keep between calls gives what a fresh computation gives.
+
+A fit evaluates the model at every iteration with new parameter values. The kinematics keeps the
+parameters' padded coefficients, rebuilds only the placements whose error changed, and its batch
+evaluator reads only those again; the problem writes every block straight into the stacked
+Jacobian. Each is checked here against the same quantity computed afresh (a new kinematics set
+to the final values, a new batch evaluator, plain Pinocchio, finite differences, a Jacobian with a
+planted dependence).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from delta_pin import ClosedChainKinematics, expand_keys, robot_parameter, robot_parameters
+from delta_pin.robots import load_robot
+from delta_pin.tree_batch import TreeBatch
+from identification.fit.observability import analyse_observability
+from identification.measurements import PointMeasurement
+from identification.project.measurement_files import MeasurementData
+from identification.project.problem import CalibrationProblem
+
+MARKER = np.array([0.05, 0.02, 0.10])  # [m] in tool0
+
+
+@pytest.fixture(scope="module")
+def ur5(ur5_urdf):
+    robot = load_robot(ur5_urdf)
+    keys = expand_keys(robot, ("base", "offsets", "geometry"))
+    return robot, keys
+
+
+def _values(keys, rng, scale=1e-3):
+    return {k: float(v) for k, v in zip(keys, rng.normal(0.0, scale, len(keys)))}
+
+
+def test_effects_are_padded_once_and_read_only(ur5):
+    robot, _ = ur5
+    parameter = robot_parameter(robot, "elbow_joint_off_deg")
+    effects = parameter.effects
+    assert effects is parameter.effects  # computed once
+    for (kind, name, coefficients), (raw_kind, raw_name, raw) in zip(effects, parameter.effects_raw):
+        assert (kind, name) == (raw_kind, raw_name)
+        assert coefficients.shape == (9,)
+        np.testing.assert_array_equal(coefficients, [*raw, *([0.0] * (9 - len(raw)))])
+        with pytest.raises(ValueError):
+            coefficients[0] = 1.0
+
+
+def test_placements_after_a_sequence_of_values_equal_a_fresh_kinematics(ur5):
+    robot, keys = ur5
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-np.pi, np.pi, (40, 6))
+    moved = ClosedChainKinematics(robot, robot_parameters(robot, keys))
+    first = _values(keys, rng)
+    second = dict(first, elbow_joint_px_mm=2e-3, d_z_mm=-1e-3)  # two placements move
+    third = {k: v for k, v in second.items() if not k.startswith("wrist_1")}  # one back to nominal
+    for values in (first, second, third):
+        moved.set_parameters(values)
+        got = moved.frame_derivatives_many("tool0", q, keys)
+    fresh = ClosedChainKinematics(robot, robot_parameters(robot, keys))
+    fresh.set_parameters(third)
+    want = fresh.frame_derivatives_many("tool0", q, keys)
+    for field in ("position", "rotation", "d_position_d_parameters", "d_rotation_d_parameters",
+                  "d_position_d_actuated", "d_rotation_d_actuated"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(want, field))
+    # the batch evaluator read what it had to again: it equals one built on the model now
+    rebuilt = TreeBatch.build(moved.model)
+    for (_, r1, t1, i1), (_, r2, t2, i2) in zip(moved._batch.tree()._joints, rebuilt._joints):
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(t1, t2)
+        assert i1 == i2
+    for (j1, r1, t1), (j2, r2, t2) in zip(moved._batch.tree()._frames, rebuilt._frames):
+        assert j1 == j2
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(t1, t2)
+    # and plain Pinocchio puts the tool where the batch does
+    data = moved.model.createData()
+    full = pin.neutral(moved.model)
+    full[:7] = pin.SE3ToXYZQUAT(moved.base_placement())
+    for row in (0, 17, 39):
+        full[moved._act_q] = q[row]
+        pin.framesForwardKinematics(moved.model, data, full)
+        np.testing.assert_allclose(got.position[row], data.oMf[robot.frame_id("tool0")].translation, atol=1e-14)
+
+
+def test_closed_chain_after_a_sequence_of_values_equals_a_fresh_kinematics(delta_robot):
+    keys = ("d_x_mm", "d_z_mm", "delta_y_deg", "theta1_off_deg", "theta3_off_deg")
+    rng = np.random.default_rng(4)
+    moved = ClosedChainKinematics(delta_robot, robot_parameters(delta_robot, keys))
+    readings = moved.home_readings + rng.uniform(-0.2, 0.2, (30, 4))
+    for values in (_values(keys, rng), _values(keys[:3], rng), {"theta1_off_deg": 2e-3}):
+        moved.set_parameters(values)
+        got = moved.frame_derivatives_many("laser", readings, keys)
+    fresh = ClosedChainKinematics(delta_robot, robot_parameters(delta_robot, keys))
+    fresh.set_parameters({"theta1_off_deg": 2e-3})
+    want = fresh.frame_derivatives_many("laser", readings, keys)
+    np.testing.assert_allclose(got.position, want.position, atol=1e-12)
+    np.testing.assert_allclose(got.d_position_d_parameters, want.d_position_d_parameters, atol=1e-9)
+
+
+def _problem(robot, keys, prior=None, rng=None):
+    rng = rng or np.random.default_rng(0)
+    q = rng.uniform(-np.pi, np.pi, (25, 6))
+    points = rng.normal(0.0, 0.5, (25, 3))
+    data = MeasurementData(PointMeasurement("tracker", "tool0", MARKER, noise_mm=0.02), q, points, "tracker.csv",
+                           tuple(range(2, 27)))
+    return CalibrationProblem(ClosedChainKinematics(robot, robot_parameters(robot, keys)), [data], keys, {},
+                              prior or {}, {})
+
+
+def test_evaluate_matches_finite_differences_and_hands_out_its_own_arrays(ur5):
+    robot, _ = ur5
+    keys = ("d_x_mm", "delta_y_deg", "shoulder_lift_joint_off_deg", "elbow_joint_py_mm", "wrist_2_joint_rx_deg")
+    problem = _problem(robot, keys, prior={"elbow_joint_py_mm": (1e-3, 2e-3)})
+    x = np.array([1e-3, 2e-3, -1e-3, 5e-4, 3e-3])
+    r, j = problem.evaluate(x)
+    assert r.shape == (25 * 3 + 1,) and j.shape == (76, 5)
+    step = 1e-7
+    for k in range(len(keys)):
+        up, down = x.copy(), x.copy()
+        up[k] += step
+        down[k] -= step
+        numeric = (problem.evaluate(up)[0] - problem.evaluate(down)[0]) / (2 * step)
+        np.testing.assert_allclose(j[:, k], numeric, rtol=1e-5, atol=1e-4)
+    # the prior's row, written in the test: (x - value) / std and 1 / std
+    assert r[-1] == pytest.approx((x[3] - 1e-3) / 2e-3)
+    np.testing.assert_array_equal(j[-1], [0.0, 0.0, 0.0, 1.0 / 2e-3, 0.0])
+    # what a caller does to the returned arrays does not reach the next evaluation at the same x
+    r_again, j_again = problem.evaluate(x)
+    r_again[:] = 0.0
+    j_again[:] = 0.0
+    r_third, j_third = problem.evaluate(x)
+    np.testing.assert_array_equal(r_third, r)
+    np.testing.assert_array_equal(j_third, j)
+
+
+def test_compliance_keys_follow_the_held_keys(ur5):
+    robot, _ = ur5
+    problem = _problem(robot, ("d_x_mm",))
+    assert problem.compliance_keys == {}
+    problem.known = {"elbow_joint_k_deg_per_Nm": 0.0}  # what the hold-out does to its problem
+    assert problem.compliance_keys == {"elbow_joint_k_deg_per_Nm": 2}
+
+
+def test_observability_finds_a_planted_combination():
+    rng = np.random.default_rng(7)
+    columns = rng.normal(size=(60, 4))
+    planted = 2.0 * columns[:, 0] - 0.5 * columns[:, 2]
+    jacobian = np.column_stack([columns[:, 0], columns[:, 1], columns[:, 2], planted, columns[:, 3]])
+    keys = ("a", "b", "c", "d", "e")  # unitless keys: scale 1
+    report = analyse_observability(jacobian, keys)
+    assert report.kept == ("a", "b", "c", "e")
+    (combination,) = report.dropped
+    assert combination.key == "d"
+    assert combination.absorbed_by == pytest.approx({"a": 2.0, "c": -0.5})
