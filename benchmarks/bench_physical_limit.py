@@ -67,8 +67,14 @@ def configurations(problem: CalibrationProblem) -> list[tuple[str, np.ndarray]]:
     kinematics.set_parameters(problem._robot_values(np.zeros(len(problem.keys))))
     out = []
     for data in problem.data:
-        kinematics.frame_placements_many(data.measurement.frame, data.actuated)
-        solved = kinematics._batch.solutions[kinematics._batch._solutions_of(data.actuated)[1]]
+        if kinematics._loop_frames:
+            kinematics.frame_placements_many(data.measurement.frame, data.actuated)
+            solved = kinematics._batch.solutions[kinematics._batch._solutions_of(data.actuated)[1]]
+        else:
+            solved = np.array(np.broadcast_to(kinematics.home, (len(data), kinematics.model.nq)))
+            if kinematics.robot.free_flyer:
+                solved[:, :7] = pin.SE3ToXYZQUAT(kinematics.base_placement())
+            solved[:, kinematics._act_q] = data.actuated
         out.append((data.measurement.frame, solved))
     return out
 

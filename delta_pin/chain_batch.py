@@ -435,7 +435,11 @@ class ChainBatch:
         tree = self.tree()
         if tree is None or not len(readings):
             return None
-        solutions, token, previous = self._solutions_of(readings)
+        if not k._loop_frames:
+            # a tree: nothing to solve, every row starts from home (its passive joints stay there)
+            solutions, token, previous = None, None, np.broadcast_to(k._home, (len(readings), k.model.nq))
+        else:
+            solutions, token, previous = self._solutions_of(readings)
         if previous is None and k._loop_frames and len(readings) < _BATCH_ROWS:
             return None
         if readings.ndim != 2 or readings.shape[1] != k._act_q.size or not np.all(np.isfinite(readings)):
@@ -469,5 +473,6 @@ class ChainBatch:
                 raise RowError(first + err.row, err.cause) from err.cause
             solved.append(q)
             blocks.append(stacked)
-        self._store(solutions, token, np.concatenate(solved))
+        if solutions is not None:
+            self._store(solutions, token, np.concatenate(solved))
         return blocks

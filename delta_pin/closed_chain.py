@@ -899,7 +899,9 @@ class ClosedChainKinematics:
             c = coefficients
             turn = ((relative_rotation @ local_jacobian)[target_of] @ c[:, 3:6, None]
                     + world_jacobian[target_of] @ c[:, 6:9, None])[..., 0]
-            shift = (axes[target_of] @ c[:, :3, None])[..., 0] - np.cross(turn, relative_translation[target_of])
+            t = relative_translation[target_of]
+            # g x t by rolled components, as np.cross computes them, without its overhead
+            shift = (axes[target_of] @ c[:, :3, None])[..., 0] - (turn[:, _NEXT] * t[:, _AFTER] - turn[:, _AFTER] * t[:, _NEXT])
             per_effect = np.stack([shift, turn], axis=2)
             entry = cache[(fids, keys)] = (target_of[pair_effect], per_effect[pair_effect])
         return entry
@@ -1145,12 +1147,23 @@ class ClosedChainKinematics:
         readings = np.asarray(readings, dtype=float)
         blocks = self._batch.solve_together(self, fids, affected[0], readings, derivatives=True)
         if blocks is not None:
-            parts = [self._stacked_derivatives(stacked, fids, keys, affected) for stacked in blocks]
-            if len(parts) == 1:
-                return parts[0]
-            return FrameDerivativesBatch(*(np.concatenate([getattr(p, field.name) for p in parts])
-                                           for field in dataclasses.fields(FrameDerivativesBatch)
-                                           if field.name != "keys"), keys=keys)
+            if len(blocks) == 1:
+                return self._stacked_derivatives(blocks[0], fids, keys, affected)
+            # block by block into the stacked arrays: one block's derivatives alive besides them
+            names = [f.name for f in dataclasses.fields(FrameDerivativesBatch) if f.name != "keys"]
+            out: dict[str, np.ndarray] = {}
+            at = 0
+            for index in range(len(blocks)):
+                part = self._stacked_derivatives(blocks[index], fids, keys, affected)
+                blocks[index] = None
+                for name in names:
+                    value = getattr(part, name)
+                    if name not in out:
+                        out[name] = np.empty((len(readings), *value.shape[1:]))
+                    out[name][at:at + len(part)] = value
+                at += len(part)
+                del part
+            return FrameDerivativesBatch(**out, keys=keys)
         snapshots = [self._snapshot(fids, affected[0], fresh=True)
                      for _ in self._batch.solve_one_by_one(self, readings)]
         if not snapshots:

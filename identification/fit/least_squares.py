@@ -26,6 +26,7 @@ from scipy.optimize import least_squares
 from delta_pin.calibration_parameters import unit_scale
 from identification.errors import SolverError, UnobservableError
 from identification.fit import LOSSES
+from identification.fit.large_jacobians import is_large, triangular_factor
 from identification.fit.observability import analyse_observability
 from identification.fit.statistics import ChiSquareTest, chi_square_test, least_squares_covariance
 
@@ -144,9 +145,41 @@ class _Cached:
 
     def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._x is None or not np.array_equal(x, self._x):
+            # the last Jacobian goes before the next is built: one fewer alive at once
+            self._x = self._value = None
             self._value = self._evaluate(np.array(x, dtype=float))
             self._x = np.array(x, dtype=float)
             self.count += 1
+        return self._value
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        return self(x)[0]
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        return self(x)[1]
+
+
+class _Reduced:
+    """The fit's residuals and Jacobian as Levenberg-Marquardt sees them, on n + 1 rows.
+
+    From the QR of ``[J | r]``: the residuals ``[Q^T r; |r - Q Q^T r|]`` and the Jacobian
+    ``[R; 0]``. Their sum of squares, ``J^T r`` and ``J^T J`` are the full problem's, so the solver
+    takes the same steps and stops by the same criteria (to rounding), and a Jacobian of hundreds of
+    MB is never copied by it (:mod:`~identification.fit.large_jacobians`).
+    """
+
+    def __init__(self, cached: _Cached) -> None:
+        self._cached = cached
+        self._x: np.ndarray | None = None
+        self._value: tuple[np.ndarray, np.ndarray] | None = None
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._x is None or not np.array_equal(x, self._x):
+            r, j = self._cached(x)
+            factor = triangular_factor(j, column=r)
+            n = j.shape[1]
+            self._value = (factor[:, n].copy(), np.vstack([factor[:n, :n], np.zeros((1, n))]))
+            self._x = np.array(x, dtype=float)
         return self._value
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
@@ -252,7 +285,10 @@ def _fit(evaluate, keys, x0, alias_jacobian, alias_keys, max_evaluations, noise_
         raise SolverError(
             f"least squares on {', '.join(keys)} did not converge: {solution.message}"
         )
-    _, singular, _ = np.linalg.svd(jacobian * scales, full_matrices=False)
+    if is_large(jacobian):
+        singular = np.linalg.svd(triangular_factor(jacobian, scales), compute_uv=False)
+    else:
+        _, singular, _ = np.linalg.svd(jacobian * scales, full_matrices=False)
     if singular[-1] <= singular[0] / RANK_DEFICIENT_CONDITION:
         _raise_rank_deficient(jacobian, keys)
     covariance = _covariance(jacobian, residuals, noise_known, loss)
@@ -306,7 +342,7 @@ def _check_start(cached: _Cached, x0: np.ndarray, keys: tuple[str, ...], scales:
             f"{m} residuals cannot identify {n} parameters ({', '.join(keys)}): more "
             "observations are needed"
         )
-    singular0 = np.linalg.svd(j0 * scales, compute_uv=False)
+    singular0 = np.linalg.svd(triangular_factor(j0, scales) if is_large(j0) else j0 * scales, compute_uv=False)
     if singular0[-1] <= singular0[0] / RANK_DEFICIENT_CONDITION:
         _raise_rank_deficient(j0, keys)
     if loss not in LOSSES:
@@ -323,8 +359,11 @@ def _solve(cached: _Cached, x0: np.ndarray, scales: np.ndarray, bounds, loss: st
         upper = np.full(n, np.inf) if bounds is None else np.asarray(bounds[1], dtype=float)
         options = {"method": "trf", "bounds": (lower, upper), "loss": loss, "f_scale": 1.0}
         x0 = np.clip(x0, lower, upper)
+    problem = cached
+    if options["method"] == "lm" and is_large(cached(x0)[1]):
+        problem = _Reduced(cached)  # the same steps on n + 1 rows: the solver copies no large Jacobian
     return least_squares(
-        cached.residuals, x0, jac=cached.jacobian, x_scale=scales,
+        problem.residuals, x0, jac=problem.jacobian, x_scale=scales,
         max_nfev=max_evaluations, **CRITERIA, **options,
     )
 
@@ -418,7 +457,8 @@ def _raise_rank_deficient(jacobian: np.ndarray, keys: Sequence[str]) -> None:
     report = analyse_observability(jacobian, keys)
     if report.separable:
         # dependent to the condition limit but not to the column test: name the weakest direction
-        scaled = jacobian * np.array([unit_scale(k) for k in keys])
+        scales = np.array([unit_scale(k) for k in keys])
+        scaled = triangular_factor(jacobian, scales) if is_large(jacobian) else jacobian * scales
         _, singular, vt = np.linalg.svd(scaled, full_matrices=False)
         raise SolverError(
             "rank-deficient identification: the data cannot separate "

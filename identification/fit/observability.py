@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from delta_pin.calibration_parameters import unit_scale
+from identification.fit.large_jacobians import is_large, triangular_factor
 
 __all__ = ["Combination", "ObservabilityReport", "analyse_observability"]
 
@@ -111,7 +112,10 @@ def analyse_observability(
     """
     keys = tuple(keys)
     scales = np.array([unit_scale(k) for k in keys])
-    scaled = np.asarray(jacobian, dtype=float) * scales
+    jacobian = np.asarray(jacobian, dtype=float)
+    # a large Jacobian through its triangular factor: the same norms, spans, coefficients and
+    # singular values, without a copy of it
+    scaled = triangular_factor(jacobian, scales) if is_large(jacobian) else jacobian * scales
     norms = np.linalg.norm(scaled, axis=0)
     largest = float(norms.max()) if norms.size else 0.0
     # the orthonormal basis of the kept columns, one row each (filled as they are kept)

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import chdtr, chdtrc
 
+from identification.fit.large_jacobians import is_large, leverages
+
 __all__ = ["NOISE_SIGNIFICANCE", "BlockVariance", "block_variances", "hat_diagonal"]
 
 #: A stated noise is rejected when the residuals' chi-square falls in either tail, 1 % in all.
@@ -54,8 +56,12 @@ class BlockVariance:
 
 
 def hat_diagonal(jacobian: np.ndarray) -> np.ndarray:
-    """The diagonal of ``J (J^T J)^-1 J^T`` (each row's leverage), from a thin QR of ``J`` (m, n)."""
-    q, _ = np.linalg.qr(np.asarray(jacobian, dtype=float))
+    """The diagonal of ``J (J^T J)^-1 J^T`` (each row's leverage), from a thin QR of ``J`` (m, n)
+    (of its triangular factor, block by block, when it is large: :mod:`~identification.fit.large_jacobians`)."""
+    jacobian = np.asarray(jacobian, dtype=float)
+    if is_large(jacobian):
+        return leverages(jacobian)
+    q, _ = np.linalg.qr(jacobian)
     return np.einsum("ij,ij->i", q, q)
 
 

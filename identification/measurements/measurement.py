@@ -182,8 +182,11 @@ def point_on_frame(
     """
     arm = stacked_product(frames.rotation, point_in_frame)
     p = frames.position + arm
-    dp = frames.d_position_d_parameters + turned(frames.d_rotation_d_parameters, arm)
-    da = frames.d_position_d_actuated + turned(frames.d_rotation_d_actuated, arm)
+    # summed into the turned parts, not into new arrays: one fewer Jacobian-sized array
+    dp = turned(frames.d_rotation_d_parameters, arm)
+    dp += frames.d_position_d_parameters
+    da = turned(frames.d_rotation_d_actuated, arm)
+    da += frames.d_position_d_actuated
     return p, dp, da
 
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from delta_pin import ClosedChainKinematics, DeltaPinError, robot_parameter, robot_parameters, unit_scale
 from delta_pin.calibration_parameters import PLACEMENT_SUFFIXES
+from identification.fit.large_jacobians import is_large, least_squares_via_factor, triangular_factor
 from identification.measurements.measurement import WORLD
 
 if TYPE_CHECKING:
@@ -163,12 +164,16 @@ def absorbed_setup_values(solution: CalibrationSolution) -> tuple[Absorption, ..
     jacobian, columns = _columns(problem, x)
     stds = {k: solution.fit.std[k] for k in keys}
     scales = np.array([unit_scale(k) for k in keys])
+    factor = triangular_factor(jacobian) if is_large(jacobian) else None
     out = []
     for entry, label, unit, column in columns:
         size = float(np.linalg.norm(column))
         if size == 0.0 or not math.isfinite(size):
             continue
-        shift, *_ = np.linalg.lstsq(jacobian, column, rcond=None)
+        if factor is not None:
+            shift = least_squares_via_factor(jacobian, factor, column)
+        else:
+            shift, *_ = np.linalg.lstsq(jacobian, column, rcond=None)
         leftover = float(np.linalg.norm(column - jacobian @ shift)) / size
         if leftover >= ABSORBED:
             continue

@@ -38,6 +38,7 @@ from delta_pin import ClosedChainKinematics, unit_scale
 from delta_pin.closed_chain import RowError
 from delta_pin.joint_compliance import compliance_joint, generalized_gravity, is_compliance_key
 from identification.errors import SolverError, UnobservableError
+from identification.fit.large_jacobians import LARGE_JACOBIAN_BYTES, is_large
 from identification.fit.least_squares import CRITERIA, FitResult, blas_threads, fit
 from identification.fit.observability import Combination, ObservabilityReport, analyse_observability
 from identification.fit.variance_components import block_variances
@@ -58,6 +59,8 @@ __all__ = [
 
 #: The variance components are refitted until every sigma moves less than this, relative.
 NOISE_TOLERANCE = 0.01
+#: Rows of a file evaluated together when its Jacobian is large (and the robot has no loops).
+_PART_ROWS = 4096
 #: Refits of the variance components at most (they settle in 2 to 5 on real data).
 _NOISE_ITERATIONS = 30
 #: Refits at most while bringing back keys the solution separates but the start did not.
@@ -213,6 +216,24 @@ class CalibrationProblem:
         except RowError as err:
             raise SolverError(f"{data.where(err.row)}: {err.cause}") from err
 
+    def _residual_parts(self, data: MeasurementData, keys: Sequence[str], columns: int):
+        """``(rows, residual)`` of a file: the whole file at once, or, when its Jacobian would be large
+        and the robot has no loops (nothing to warm-start row by row), blocks of rows, so that the
+        frames' derivatives of one block only are alive beside the stacked Jacobian."""
+        step = max(_PART_ROWS, 1)
+        if self.kinematics._loop_frames or len(data) * data.measurement.rows * columns * 8 <= LARGE_JACOBIAN_BYTES:
+            step = len(data)
+        for first in range(0, len(data), max(step, 1)):
+            part = slice(first, first + step)
+            readings = data.actuated[part]
+            try:
+                frames = data.measurement.frames_at(self.kinematics, readings, keys)
+            except RowError as err:
+                raise SolverError(f"{data.where(first + err.row)}: {err.cause}") from err
+            residual = data.measurement.residuals(frames, data.observed[part])
+            del frames
+            yield part, residual
+
     def _sigmas(self, data: MeasurementData) -> np.ndarray:
         if not data.measurement.noise_on_joints:
             constant = data.measurement.sigma(None, self.joint_units)
@@ -256,7 +277,7 @@ class CalibrationProblem:
     def evaluate(self, x: np.ndarray, keys: Sequence[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Weighted residuals and their Jacobian by ``keys`` (default: the identified ones)."""
         memo = self.__dict__.get("_memo")
-        if keys is None and memo is not None and np.array_equal(memo[0], x):
+        if keys is None and memo is not None and memo[2] is not None and np.array_equal(memo[0], x):
             return memo[1].copy(), memo[2].copy()
         own = keys is None
         keys = self.keys if keys is None else tuple(keys)
@@ -273,29 +294,31 @@ class CalibrationProblem:
         j = np.empty((r.size, len(keys)))
         raw, at = [], 0
         for index, (data, sigma) in enumerate(zip(self.data, self._sigma)):
-            residual = data.measurement.residuals(self._frames(self._sagged(index, all_values), robot_keys), data.observed)
-            value = residual.value + self._bias(data, all_values)
+            shape = (len(data), data.measurement.rows)
             rows = slice(at, at + sizes[index])
             at += sizes[index]
-            np.divide(value, sigma, out=r[rows].reshape(value.shape))
-            target = j[rows].reshape(*value.shape, len(keys))
-            if every_column:
-                np.divide(residual.d_parameters, sigma[:, :, None], out=target)
-                del residual
-                raw.append(value)
-                continue
-            jacobian = np.zeros((*value.shape, len(keys)))
-            jacobian[..., columns] = residual.d_parameters
-            bias = data.measurement.bias_key
-            if bias in keys:
-                jacobian[..., keys.index(bias)] = data.measurement.bias_sign
-            for key, joint in compliance.items():
-                if key in keys:
-                    jacobian[..., keys.index(key)] = residual.d_actuated[..., joint] * -self._gravity(index)[:, None, joint]
+            weighted, target = r[rows].reshape(shape), j[rows].reshape(*shape, len(keys))
+            value = np.empty(shape)
+            sagged = self._sagged(index, all_values)
+            for part, residual in self._residual_parts(sagged, robot_keys, len(keys)):
+                value[part] = residual.value + self._bias(data, all_values)
+                np.divide(value[part], sigma[part], out=weighted[part])
+                if every_column:
+                    np.divide(residual.d_parameters, sigma[part, :, None], out=target[part])
+                    continue
+                jacobian = np.zeros((*residual.value.shape, len(keys)))
+                jacobian[..., columns] = residual.d_parameters
+                bias = data.measurement.bias_key
+                if bias in keys:
+                    jacobian[..., keys.index(bias)] = data.measurement.bias_sign
+                for key, joint in compliance.items():
+                    if key in keys:
+                        jacobian[..., keys.index(key)] = (residual.d_actuated[..., joint]
+                                                          * -self._gravity(index)[part, None, joint])
+                np.divide(jacobian, sigma[part, :, None], out=target[part])
+                del jacobian
             del residual
             raw.append(value)
-            np.divide(jacobian, sigma[:, :, None], out=target)
-            del jacobian
         values = dict(zip(self.keys, x))
         for row, (key, (value, std)) in enumerate(self.prior.items(), start=at):
             r[row] = (values[key] - value) / std
@@ -303,6 +326,10 @@ class CalibrationProblem:
             if key in keys:
                 j[row, keys.index(key)] = 1.0 / std
         if own:
+            if is_large(j):
+                # not kept: a second copy of a large Jacobian costs more memory than its evaluation
+                self._memo = (np.array(x, dtype=float), r.copy(), None, raw)
+                return r, j
             self._memo = (np.array(x, dtype=float), r, j, raw)
             return r.copy(), j.copy()
         return r, j

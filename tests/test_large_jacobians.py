@@ -1,0 +1,126 @@
+"""A large Jacobian is worked on through its triangular factor: the same answers, a fraction of the memory.
+
+The functions of :mod:`identification.fit.large_jacobians` are checked against numpy's dense
+QR, least squares and hat matrix; a whole calibration solved with the large path forced (the
+size limit set to 0) against the same calibration solved densely; and the memory the solve
+allocates against the size of its Jacobian (tracemalloc: deterministic, no wall time).
+"""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from delta_pin import ClosedChainKinematics, expand_keys, robot_parameters, unit_scale
+from delta_pin.robots import load_robot
+from identification.fit import large_jacobians
+from identification.fit.observability import analyse_observability
+from identification.fit.variance_components import hat_diagonal
+from identification.measurements import PointMeasurement
+from identification.project import problem as problem_module
+from identification.project.measurement_files import MeasurementData
+from identification.project.problem import CalibrationProblem
+
+
+def _force_large(monkeypatch) -> None:
+    monkeypatch.setattr(large_jacobians, "LARGE_JACOBIAN_BYTES", 0)
+    monkeypatch.setattr(problem_module, "LARGE_JACOBIAN_BYTES", 0)
+    monkeypatch.setattr(problem_module, "_PART_ROWS", 64)
+
+
+def test_triangular_factor_leverages_and_least_squares_match_the_dense_ones(monkeypatch):
+    monkeypatch.setattr(large_jacobians, "_BLOCK_ROWS", 37)  # many blocks, the last one short
+    rng = np.random.default_rng(1)
+    jacobian = rng.normal(size=(500, 6)) * [1.0, 10.0, 0.1, 1.0, 3.0, 1e-3]
+    residuals = rng.normal(size=500)
+    scales = np.array([1e-3, 1.0, 2.0, 0.5, 1.0, 10.0])
+    factor = large_jacobians.triangular_factor(jacobian, scales)
+    scaled = jacobian * scales
+    np.testing.assert_allclose(factor.T @ factor, scaled.T @ scaled, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.svd(factor, compute_uv=False), np.linalg.svd(scaled, compute_uv=False),
+                               rtol=1e-12)
+    augmented = large_jacobians.triangular_factor(jacobian, column=residuals)
+    solution, *_ = np.linalg.lstsq(jacobian, residuals, rcond=None)
+    unexplained = np.linalg.norm(residuals - jacobian @ solution)
+    assert abs(augmented[6, 6]) == pytest.approx(unexplained, rel=1e-12)
+    assert np.linalg.norm(augmented[:, 6]) == pytest.approx(np.linalg.norm(residuals), rel=1e-12)
+    np.testing.assert_allclose(large_jacobians.leverages(jacobian), hat_diagonal(jacobian), rtol=1e-10, atol=1e-14)
+    via_factor = large_jacobians.least_squares_via_factor(jacobian, large_jacobians.triangular_factor(jacobian),
+                                                          residuals)
+    np.testing.assert_allclose(via_factor, solution, rtol=1e-10)
+
+
+def test_the_observability_of_a_large_jacobian_is_that_of_the_dense_one(monkeypatch):
+    rng = np.random.default_rng(2)
+    columns = rng.normal(size=(300, 4))
+    jacobian = np.column_stack([columns[:, 0], columns[:, 1], 3.0 * columns[:, 0] + columns[:, 1], columns[:, 2],
+                                np.zeros(300), columns[:, 3]])
+    keys = ("a_mm", "b_deg", "c_mm", "d", "e", "f_deg")
+    dense = analyse_observability(jacobian, keys)
+    monkeypatch.setattr(large_jacobians, "LARGE_JACOBIAN_BYTES", 0)
+    monkeypatch.setattr(large_jacobians, "_BLOCK_ROWS", 50)
+    large = analyse_observability(jacobian, keys)
+    assert large.kept == dense.kept == ("a_mm", "b_deg", "d", "f_deg")
+    assert [c.key for c in large.dropped] == ["c_mm", "e"]
+    for a, b in zip(large.dropped, dense.dropped):
+        assert a.absorbed_by == pytest.approx(b.absorbed_by, rel=1e-9)
+    np.testing.assert_allclose(large.singular_values[:4], dense.singular_values[:4], rtol=1e-10)
+
+
+def _arm_problem(poses: int, ur5_urdf) -> CalibrationProblem:
+    robot = load_robot(ur5_urdf)
+    keys = expand_keys(robot, ("base", "offsets", "geometry"))
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-np.pi, np.pi, (poses, 6))
+    points = ((0.05, 0.0, 0.1), (-0.04, 0.03, 0.08))
+    measurements = [PointMeasurement(f"tracker_{k}", "tool0", p, noise_mm=0.01) for k, p in enumerate(points)]
+    zero = np.zeros((poses, 3))
+    lines = tuple(range(2, poses + 2))
+    clean = [MeasurementData(m, q, zero, f"t{k}.csv", lines) for k, m in enumerate(measurements)]
+    kinematics = ClosedChainKinematics(robot, robot_parameters(robot, keys))
+    truth = np.array([rng.normal(0.0, 0.2) * unit_scale(k) for k in keys])
+    exact = CalibrationProblem(kinematics, clean, keys, {}, {}, {}).raw_residuals(truth)
+    data = [MeasurementData(m, q, p + rng.normal(0.0, 1e-5, p.shape), f"t{k}.csv", lines)
+            for k, (m, p) in enumerate(zip(measurements, exact))]
+    return CalibrationProblem(ClosedChainKinematics(robot, robot_parameters(robot, keys)), data, keys, {}, {}, {})
+
+
+def test_a_calibration_solved_the_large_way_is_the_dense_one(monkeypatch, ur5_urdf):
+    dense = _arm_problem(60, ur5_urdf).solve(drop_unobservable=True)
+    _force_large(monkeypatch)
+    large = _arm_problem(60, ur5_urdf).solve(drop_unobservable=True)
+    assert large.problem.keys == dense.problem.keys
+    assert [c.key for c in large.dropped] == [c.key for c in dense.dropped]
+    for key in dense.problem.keys:
+        std = dense.fit.std[key]
+        assert large.fit.estimates[key] == pytest.approx(dense.fit.estimates[key], abs=1e-4 * std)  # within the solver's own tolerance
+        assert large.fit.std[key] == pytest.approx(std, rel=1e-8)
+    assert large.fit.chi_square == pytest.approx(dense.fit.chi_square, rel=1e-8)
+    np.testing.assert_allclose(large.fit.singular_values, dense.fit.singular_values, rtol=1e-8)
+    for a, b in zip(large.noise, dense.noise):
+        assert a.dof == pytest.approx(b.dof, rel=1e-9)
+    assert [a.value for a in large.absorbed] == [a.value for a in dense.absorbed]
+
+
+def _solve_peak(problem: CalibrationProblem) -> tuple[int, int]:
+    tracemalloc.start()
+    try:
+        solution = problem.solve(drop_unobservable=True)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    return peak, solution.fit.jacobian.nbytes
+
+
+def test_a_large_solve_holds_few_jacobians_at_once(monkeypatch, ur5_urdf):
+    dense_peak, jacobian = _solve_peak(_arm_problem(800, ur5_urdf))
+    _force_large(monkeypatch)
+    monkeypatch.setattr(large_jacobians, "_BLOCK_ROWS", 64)
+    large_peak, _ = _solve_peak(_arm_problem(800, ur5_urdf))
+    # the full key set's Jacobian (48 keys against the 26 identified: 1.8 of the fit's), the fit's
+    # own, and what one block of rows needs (a larger share at this small size); the dense path
+    # holds the solver's copies too
+    assert large_peak < 5.0 * jacobian
+    assert dense_peak > 2.0 * large_peak
