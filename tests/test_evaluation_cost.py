@@ -156,3 +156,33 @@ def test_observability_finds_a_planted_combination():
     (combination,) = report.dropped
     assert combination.key == "d"
     assert combination.absorbed_by == pytest.approx({"a": 2.0, "c": -0.5})
+
+
+@pytest.mark.parametrize("observer", ["world", "wrist_1_link"])
+def test_placements_alone_are_the_placements_of_the_derivatives(ur5, observer):
+    robot, keys = ur5
+    kinematics = ClosedChainKinematics(robot, robot_parameters(robot, keys))
+    kinematics.set_parameters(_values(keys, np.random.default_rng(8)))
+    q = np.random.default_rng(9).uniform(-np.pi, np.pi, (30, 6))
+    measurement = PointMeasurement("tracker", "tool0", MARKER, observer=observer)
+    alone = measurement.placements_at(kinematics, q)
+    full = measurement.frames_at(kinematics, q, keys)
+    np.testing.assert_array_equal(alone.position, full.position)
+    np.testing.assert_array_equal(alone.rotation, full.rotation)
+    observed = np.zeros((30, 3))
+    np.testing.assert_array_equal(measurement.residuals(alone, observed).value,
+                                  measurement.residuals(full, observed).value)
+
+
+def test_closed_chain_placements_alone_are_those_of_the_derivatives(delta_robot):
+    keys = ("d_x_mm", "theta2_off_deg")
+    kinematics = ClosedChainKinematics(delta_robot, robot_parameters(delta_robot, keys))
+    kinematics.set_parameters({"d_x_mm": 1e-3, "theta2_off_deg": 2e-3})
+    readings = kinematics.home_readings + np.random.default_rng(10).uniform(-0.2, 0.2, (20, 4))
+    from identification.measurements import DistanceMeasurement
+
+    measurement = DistanceMeasurement("plane", "laser", plane_point=(0.0, 0.0, -0.65), plane_normal=(0.0, 0.0, 1.0))
+    full = measurement.frames_at(kinematics, readings, keys)
+    alone = measurement.placements_at(kinematics, readings)
+    np.testing.assert_allclose(alone.position, full.position, atol=1e-13)
+    np.testing.assert_allclose(alone.rotation, full.rotation, atol=1e-13)

@@ -278,6 +278,23 @@ class Measurement(ABC):
             return frames
         return frames.seen_from(kinematics.frame_derivatives_many(self.observer, readings, frames.keys))
 
+    def placements_at(self, kinematics: ClosedChainKinematics, readings: np.ndarray) -> FrameDerivativesBatch:
+        """The measured frame solved at every row, as the observer sees it, without derivatives: what
+        a residual's value needs (its derivative arrays have no parameter columns and zero readings'
+        derivatives), at the cost of the placements alone.
+
+        Raises:
+            RowError: A row the loops cannot be closed at.
+        """
+        def placements(frame: str) -> FrameDerivativesBatch:
+            positions, rotations = kinematics.frame_placements_many(frame, readings)
+            none = np.zeros((len(positions), 3, 0))
+            still = np.zeros((len(positions), 3, len(kinematics.actuated_joints)))
+            return FrameDerivativesBatch(positions, rotations, none, none, still, still, ())
+
+        frames = placements(self.frame)
+        return frames if self.observer == WORLD else frames.seen_from(placements(self.observer))
+
     def frame_at_last_solve(self, kinematics: ClosedChainKinematics, keys: Sequence[str]) -> FrameDerivativesBatch:
         """The measured frame at the kinematics' last solve, as the observer sees it (a batch of one)."""
         frames = one(kinematics.frame_derivatives(self.frame, keys))

@@ -142,7 +142,7 @@ def _columns(problem: CalibrationProblem, x: np.ndarray) -> tuple[np.ndarray, li
         setup = data.measurement.setup_values()
         if not setup:
             continue
-        frames = problem._frames(problem._sagged(index, values) if hasattr(problem, "_sagged") else data, ())
+        frames = problem._placements(problem._sagged(index, values))
         sigma = problem._sigma[index]
         for value in setup:
             up = value.moved(_STEP).residuals(frames, data.observed).value

@@ -216,6 +216,13 @@ class CalibrationProblem:
         except RowError as err:
             raise SolverError(f"{data.where(err.row)}: {err.cause}") from err
 
+    def _placements(self, data: MeasurementData):
+        """The measuring frame solved at every row of a file, without derivatives (for residual values)."""
+        try:
+            return data.measurement.placements_at(self.kinematics, data.actuated)
+        except RowError as err:
+            raise SolverError(f"{data.where(err.row)}: {err.cause}") from err
+
     def _residual_parts(self, data: MeasurementData, keys: Sequence[str], columns: int):
         """``(rows, residual)`` of a file: the whole file at once, or, when its Jacobian would be large
         and the robot has no loops (nothing to warm-start row by row), blocks of rows, so that the
@@ -250,7 +257,7 @@ class CalibrationProblem:
         self.kinematics.set_parameters(self._robot_values(x))
         values = self.values(x)
         return [
-            d.measurement.residuals(self._frames(self._sagged(i, values), ()), d.observed).value + self._bias(d, values)
+            d.measurement.residuals(self._placements(self._sagged(i, values)), d.observed).value + self._bias(d, values)
             for i, d in enumerate(self.data)
         ]
 
