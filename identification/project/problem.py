@@ -227,10 +227,10 @@ class CalibrationProblem:
         """``(rows, residual)`` of a file: the whole file at once, or, when its Jacobian would be large
         and the robot has no loops (nothing to warm-start row by row), blocks of rows, so that the
         frames' derivatives of one block only are alive beside the stacked Jacobian."""
-        step = max(_PART_ROWS, 1)
-        if self.kinematics._loop_frames or len(data) * data.measurement.rows * columns * 8 <= LARGE_JACOBIAN_BYTES:
-            step = len(data)
-        for first in range(0, len(data), max(step, 1)):
+        step = _PART_ROWS
+        if self.kinematics.robot.loops or len(data) * data.measurement.rows * columns * 8 <= LARGE_JACOBIAN_BYTES:
+            step = max(len(data), 1)
+        for first in range(0, len(data), step):
             part = slice(first, first + step)
             readings = data.actuated[part]
             try:
@@ -324,7 +324,6 @@ class CalibrationProblem:
                                                           * -self._gravity(index)[part, None, joint])
                 np.divide(jacobian, sigma[part, :, None], out=target[part])
                 del jacobian
-            del residual
             raw.append(value)
         values = dict(zip(self.keys, x))
         for row, (key, (value, std)) in enumerate(self.prior.items(), start=at):
