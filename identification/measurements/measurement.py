@@ -27,6 +27,7 @@ import numpy as np
 
 from delta_pin import ClosedChainKinematics, RobotModel
 from delta_pin.closed_chain import FrameDerivatives, FrameDerivativesBatch
+from delta_pin.tree_batch import stacked_product
 
 __all__ = [
     "COMMON_KEYS",
@@ -221,10 +222,13 @@ def point_on_frame(
     Returns:
         ``p`` (P, 3), ``dp/dparameters`` (P, 3, n), ``dp/dactuated`` (P, 3, n_act).
     """
-    arm = frames.rotation @ point_in_frame
+    arm = stacked_product(frames.rotation, point_in_frame)
     p = frames.position + arm
-    dp = frames.d_position_d_parameters + turned(frames.d_rotation_d_parameters, arm)
-    da = frames.d_position_d_actuated + turned(frames.d_rotation_d_actuated, arm)
+    # summed into the turned parts, not into new arrays: one fewer Jacobian-sized array
+    dp = turned(frames.d_rotation_d_parameters, arm)
+    dp += frames.d_position_d_parameters
+    da = turned(frames.d_rotation_d_actuated, arm)
+    da += frames.d_position_d_actuated
     return p, dp, da
 
 
@@ -318,6 +322,23 @@ class Measurement(ABC):
         if self.observer == WORLD:
             return frames
         return frames.seen_from(kinematics.frame_derivatives_many(self.observer, readings, frames.keys))
+
+    def placements_at(self, kinematics: ClosedChainKinematics, readings: np.ndarray) -> FrameDerivativesBatch:
+        """The measured frame solved at every row, as the observer sees it, without derivatives: what
+        a residual's value needs (its derivative arrays have no parameter columns and zero readings'
+        derivatives), at the cost of the placements alone.
+
+        Raises:
+            RowError: A row the loops cannot be closed at.
+        """
+        def placements(frame: str) -> FrameDerivativesBatch:
+            positions, rotations = kinematics.frame_placements_many(frame, readings)
+            none = np.zeros((len(positions), 3, 0))
+            still = np.zeros((len(positions), 3, len(kinematics.actuated_joints)))
+            return FrameDerivativesBatch(positions, rotations, none, none, still, still, ())
+
+        frames = placements(self.frame)
+        return frames if self.observer == WORLD else frames.seen_from(placements(self.observer))
 
     def frame_at_last_solve(self, kinematics: ClosedChainKinematics, keys: Sequence[str]) -> FrameDerivativesBatch:
         """The measured frame at the kinematics' last solve, as the observer sees it (a batch of one)."""
