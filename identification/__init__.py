@@ -31,7 +31,7 @@ _EXPORTS = {
     "identification.errors": (
         "IdentificationError", "InputFileError", "InvalidValueError", "SetupError", "SolverError", "UnobservableError",
     ),
-    "identification.fit.least_squares": ("LOSSES", "FitProblem", "FitResult", "fit", "fit_problem"),
+    "identification.fit.least_squares": ("LOSSES", "FitProblem", "FitResult", "fit_problem"),
     "identification.fit.observability": ("Combination", "ObservabilityReport", "analyse_observability"),
     "identification.measurements": (
         "MEASUREMENT_TYPES", "ContactMeasurement", "DistanceMeasurement", "EdgeMeasurement", "Measurement",
@@ -45,4 +45,7 @@ _EXPORTS = {
 
 export_lazily(__name__, _EXPORTS)
 
-__all__ = sorted({name for names in _EXPORTS.values() for name in names})
+# the subpackage, callable as the fit function (light: it imports nothing heavy until called)
+from identification import fit  # noqa: E402
+
+__all__ = sorted({name for names in _EXPORTS.values() for name in names} | {"fit"})

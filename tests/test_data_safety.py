@@ -510,3 +510,28 @@ def test_compare_refuses_results_of_different_robots(ur5, demo, tmp_path, capsys
     # one robot, two runs: compared as before
     assert main(["compare", str(ur5_result), str(ur5_result)]) == 0
     assert "all 14 keys agree" in capsys.readouterr().out
+
+
+def test_the_library_writer_follows_a_link_and_refuses_what_is_not_a_file(tmp_path):
+    # the writer every module uses, called directly (a script's own outputs): the link survives and
+    # its target holds the text; a FIFO, a folder or a device is refused and left as it was
+    from identification.errors import IdentificationError
+    from identification.outputs.text_files import write_text_atomic
+
+    target = tmp_path / "kept" / "result.json"
+    target.parent.mkdir()
+    target.write_text("old")
+    link = tmp_path / "result.json"
+    link.symlink_to(target)
+    write_text_atomic(link, "new")
+    assert link.is_symlink() and os.readlink(link) == str(target)
+    assert target.read_text() == "new"
+    write_text_atomic(tmp_path / "fresh.txt", "made")
+    assert (tmp_path / "fresh.txt").read_text() == "made"
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    for bad, kind in ((fifo, "a FIFO"), (tmp_path / "kept", "a folder"), (Path("/dev/null"), "a device")):
+        with pytest.raises(IdentificationError, match=f"cannot write {bad}: it is {kind}"):
+            write_text_atomic(bad, "x")
+    assert fifo.exists() and not fifo.is_symlink() and (tmp_path / "kept").is_dir()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fresh.txt", "kept", "pipe", "result.json"]

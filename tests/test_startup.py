@@ -37,6 +37,21 @@ def test_the_packages_load_their_names_when_used():
     assert "scipy" in _loaded(code)
 
 
+@pytest.mark.parametrize("first", ["", "from identification import fit\n", "import identification.fit.least_squares\n"])
+def test_the_fit_package_and_the_fit_function_are_one_name(first):
+    # ``identification.fit`` is the subpackage and the function at once: the dotted import of a
+    # module under it works whichever was imported first, and calling it fits (a line through two
+    # points, whose slope is their difference)
+    code = (f"{first}import identification.fit.observability as o\nimport identification, numpy as np\n"
+            "from identification.fit.least_squares import fit\n"
+            "ev = lambda x, keys=None: (np.array([x[0] - 1.0, x[0] - 3.0]), np.ones((2, 1)))\n"
+            "r = identification.fit(ev, ['a_mm'], np.zeros(1))\n"
+            "print(o.__name__, identification.fit.fit is fit, round(r.estimates['a_mm'] / 1000.0, 9))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["identification.fit.observability", "True", "2.0"]
+
+
 def _commands() -> list[str]:
     from identification.cli import _parser
 

@@ -1,5 +1,7 @@
 """The least-squares fit, its statistics and the observability analysis: what every problem is solved by."""
 
+import sys
+
 from delta_pin._moved import export_lazily
 
 #: Robust losses the solver offers (scipy's names); "linear" is plain least squares. Here, not in
@@ -17,5 +19,20 @@ _EXPORTS = {
 }
 
 export_lazily(__name__, _EXPORTS)
+
+
+class _CallablePackage(type(sys.modules[__name__])):
+    """This package, callable as the function :func:`~identification.fit.least_squares.fit`.
+
+    ``identification.fit`` is both this package and, from the package above, the fit itself:
+    one object, so that ``import identification.fit.observability`` and ``identification.fit(...)``
+    both work whatever was imported first.
+    """
+
+    def __call__(self, *args, **kwargs):
+        return self.fit(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallablePackage
 
 __all__ = sorted({name for names in _EXPORTS.values() for name in names} | {"LOSSES"})

@@ -125,8 +125,11 @@ def _check_regular(path: str | PathLike[str], info: os.stat_result) -> None:
 def write_text_atomic(path: str | PathLike[str], text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file in its folder and ``os.replace``.
 
+    A symbolic link is followed: its target is replaced and the link stays.
+
     Raises:
-        IdentificationError: The file cannot be written; the target is left as it was.
+        IdentificationError: The file cannot be written, or ``path`` is a folder, a device, a FIFO
+            or a socket; the target is left as it was.
     """
     write_bytes_atomic(path, text.encode("utf-8"))
 
@@ -134,18 +137,31 @@ def write_text_atomic(path: str | PathLike[str], text: str) -> None:
 def write_bytes_atomic(path: str | PathLike[str], data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file in its folder and ``os.replace``.
 
+    A symbolic link is followed: its target is replaced and the link stays.
+
     Raises:
-        IdentificationError: The file cannot be written; the target is left as it was.
+        IdentificationError: The file cannot be written, or ``path`` is a folder, a device, a FIFO
+            or a socket; the target is left as it was.
     """
-    path = Path(path)
+    named = Path(path)
+    # replacing the link itself would cut it from the file the user keeps elsewhere
+    path = Path(os.path.realpath(named)) if named.is_symlink() else named
     try:
-        mode = path.stat().st_mode & 0o777
-    except OSError:
-        mode = 0o666 & ~_UMASK
+        info = os.stat(path)
+    except FileNotFoundError:
+        info = None
+    except OSError as err:
+        raise IdentificationError(f"cannot write {named}: {err.strerror}") from err
+    if info is not None and not stat.S_ISREG(info.st_mode):
+        kind = ("a folder" if stat.S_ISDIR(info.st_mode) else "a FIFO" if stat.S_ISFIFO(info.st_mode)
+                else "a socket" if stat.S_ISSOCK(info.st_mode) else "a device"
+                if stat.S_ISCHR(info.st_mode) or stat.S_ISBLK(info.st_mode) else "a special file")
+        raise IdentificationError(f"cannot write {named}: it is {kind}; outputs are written to regular files only")
+    mode = info.st_mode & 0o777 if info is not None else 0o666 & ~_UMASK
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     except OSError as err:
-        raise IdentificationError(f"cannot write {path}: {err.strerror}") from err
+        raise IdentificationError(f"cannot write {named}: {err.strerror}") from err
     try:
         with os.fdopen(fd, "wb") as file:
             file.write(data)
@@ -157,7 +173,7 @@ def write_bytes_atomic(path: str | PathLike[str], data: bytes) -> None:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         if isinstance(err, OSError):
-            raise IdentificationError(f"cannot write {path}: {err.strerror}") from err
+            raise IdentificationError(f"cannot write {named}: {err.strerror}") from err
         raise
 
 
