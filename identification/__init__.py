@@ -46,6 +46,6 @@ _EXPORTS = {
 export_lazily(__name__, _EXPORTS)
 
 # the subpackage, callable as the fit function (light: it imports nothing heavy until called)
-from identification import fit  # noqa: E402
+from identification import fit as fit  # noqa: E402
 
 __all__ = sorted({name for names in _EXPORTS.values() for name in names} | {"fit"})
