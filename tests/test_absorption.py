@@ -157,3 +157,43 @@ def test_swapped_columns_are_named_where_the_data_cannot_tell_them_apart(ur5_exa
     assert status == 0
     assert other["chi_square"] == pytest.approx(result["chi_square"], rel=0.05)
     assert other["parameters"] != result["parameters"]
+
+
+@pytest.mark.parametrize("example", ["ur5", "printer"])
+def test_the_swap_screen_names_what_the_full_refits_name_at_a_fraction_of_their_evaluations(
+        example, ur5_example, tmp_path, monkeypatch):
+    """The swapped refits first get a few evaluations: a pair still far above the cost it must reach
+    is dropped there. The notes equal those of full refits of every pair (the screen off); on the
+    tracked UR5, whose 15 swaps all stay 1e8 times off, every refit stops at the screen."""
+    from identification.project import absorption
+    from identification.project.problem import CalibrationProblem
+    from identification.project.project_file import load_project
+
+    if example == "ur5":
+        project = load_project(ur5_example / "tracker.toml")
+    else:
+        shutil.copytree(ROOT / "examples" / "linear_delta_printer", tmp_path / "printer")
+        subprocess.run([sys.executable, str(tmp_path / "printer" / "generate_data.py"), "--out",
+                        str(tmp_path / "printer")], check=True, capture_output=True)
+        project = load_project(tmp_path / "printer" / "calibration.toml")
+    solution = project.problem().solve(drop_unobservable=True)
+    calls = [0]
+    evaluate = CalibrationProblem.evaluate
+
+    def counted(self, x, keys=None):
+        calls[0] += 1
+        return evaluate(self, x, keys)
+
+    monkeypatch.setattr(CalibrationProblem, "evaluate", counted)
+    screened, screened_calls = absorption.swapped_columns(solution), calls[0]
+    monkeypatch.setattr(absorption, "_SWAP_HOPELESS", np.inf)
+    calls[0] = 0
+    full, full_calls = absorption.swapped_columns(solution), calls[0]
+    assert screened == full
+    if example == "ur5":
+        assert screened == ()
+        assert screened_calls <= 15 * (absorption._SWAP_SCREEN + 2) < full_calls
+    else:
+        (note,) = screened
+        assert note.count(" and carriage_") == 3
+        assert screened_calls == full_calls  # every swap converges within the screen: nothing to cut

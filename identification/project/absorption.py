@@ -193,6 +193,12 @@ def absorbed_setup_values(solution: CalibrationSolution) -> tuple[Absorption, ..
 SWAP_TOLERANCE = 0.05
 #: Files with more rows than this are not refitted swapped (the check costs one fit per pair).
 _SWAP_ROWS = 5000
+#: A swapped refit first gets this many evaluations; if its cost is then still more than
+#: :data:`_SWAP_HOPELESS` times the bound it must reach, the pair is not followed further (a wrong
+#: order the data can tell converges nowhere near the solution's cost: on a tracked UR5 it stays
+#: at 1e8 times it for the 60 to 100 evaluations a full refit spends).
+_SWAP_SCREEN = 10
+_SWAP_HOPELESS = 10.0
 
 
 def swapped_columns(solution: CalibrationSolution) -> tuple[str, ...]:
@@ -204,7 +210,6 @@ def swapped_columns(solution: CalibrationSolution) -> tuple[str, ...]:
     towers seen by bed probes only: the mirrored printer fits the same heights), so a file written
     in the wrong order would calibrate to a wrong robot without a misfit. One line per file.
     """
-    from identification.errors import SolverError, UnobservableError
     from identification.project.measurement_files import joint_units
 
     problem = solution.problem
@@ -214,6 +219,7 @@ def swapped_columns(solution: CalibrationSolution) -> tuple[str, ...]:
     units = dict(zip(robot.actuated_joints, joint_units(robot)))
     columns = [robot.actuated_joints.index(j) for j in robot.read_joints]
     cost = float(solution.fit.residuals @ solution.fit.residuals)
+    bound = cost * (1.0 + SWAP_TOLERANCE) + 1.0
     # a kinematics of its own: the swapped rows' solutions must not warm-start the solution's
     kinematics = ClosedChainKinematics(robot, problem.kinematics.parameters,
                                        base_position=problem.kinematics.base_position)
@@ -232,18 +238,8 @@ def swapped_columns(solution: CalibrationSolution) -> tuple[str, ...]:
                 actuated.setflags(write=False)
                 swapped = [*problem.data]
                 swapped[index] = replace(data, actuated=actuated)
-                kinematics.forget_solutions()
-                try:
-                    trial = type(problem)(
-                        kinematics, swapped, problem.keys, problem.known, problem.prior, problem.bounds,
-                        problem.source, noise_scale=problem.noise_scale,
-                        max_evaluations=min(problem.budget, 30 * len(problem.keys) + 60), threads=None,
-                    )
-                    result = trial._fit(np.zeros(len(problem.keys)), "linear")
-                except (SolverError, UnobservableError, DeltaPinError):
-                    continue
-                other = float(result.residuals @ result.residuals)
-                if math.isfinite(other) and other <= cost * (1.0 + SWAP_TOLERANCE) + 1.0:
+                other = _swapped_cost(problem, kinematics, swapped, bound)
+                if other is not None and other <= bound:
                     pairs.append(f"{first}_{units[first]} and {second}_{units[second]}")
                     worst = max(worst, other)
         if pairs:
@@ -253,3 +249,45 @@ def swapped_columns(solution: CalibrationSolution) -> tuple[str, ...]:
                 "names each column as the robot's controller does"
             )
     return tuple(out)
+
+
+def _swapped_cost(problem, kinematics: ClosedChainKinematics, data: list, bound: float) -> float | None:
+    """The weighted cost of ``problem``'s keys fitted again on ``data`` from their nominal start.
+
+    None when the refit fails, or when after :data:`_SWAP_SCREEN` evaluations its cost is still
+    above :data:`_SWAP_HOPELESS` times ``bound`` (it will not come within it). A cost already
+    within ``bound`` when the screen's budget runs out is returned as it stands.
+    """
+    from identification.errors import SolverError, UnobservableError
+
+    full = min(problem.budget, 30 * len(problem.keys) + 60)
+    best = [math.inf]
+
+    def evaluate(x, keys=None):
+        r, j = trial.evaluate(x, keys)
+        if keys is None:
+            best[0] = min(best[0], float(r @ r))
+        return r, j
+
+    for budget in (min(full, _SWAP_SCREEN), full):
+        kinematics.forget_solutions()
+        try:
+            trial = type(problem)(
+                kinematics, data, problem.keys, problem.known, problem.prior, problem.bounds, problem.source,
+                noise_scale=problem.noise_scale, max_evaluations=budget, threads=None,
+            )
+            result = trial._fit(np.zeros(len(problem.keys)), "linear", evaluate=evaluate)
+        except SolverError as err:
+            if budget == full or "budget" not in str(err):
+                return None
+            if best[0] <= bound:
+                return best[0]
+            if not math.isfinite(best[0]) or best[0] > _SWAP_HOPELESS * bound:
+                return None
+            best[0] = math.inf
+            continue
+        except (UnobservableError, DeltaPinError):
+            return None
+        other = float(result.residuals @ result.residuals)
+        return other if math.isfinite(other) else None
+    return None
