@@ -535,3 +535,37 @@ def test_the_library_writer_follows_a_link_and_refuses_what_is_not_a_file(tmp_pa
             write_text_atomic(bad, "x")
     assert fifo.exists() and not fifo.is_symlink() and (tmp_path / "kept").is_dir()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fresh.txt", "kept", "pipe", "result.json"]
+
+
+def _typed_options():
+    """(command path, option) of every option of every command that converts its text."""
+    import argparse
+
+    from identification.cli import _parser
+
+    def walk(parser, path):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    yield from walk(sub, [*path, name])
+            elif action.type is not None and action.type not in (str,):
+                yield path, action
+
+    seen = {}
+    for path, action in walk(_parser(), []):
+        seen.setdefault((tuple(path), action.dest), (path, action))
+    return list(seen.values())
+
+
+@pytest.mark.parametrize(("path", "action"), _typed_options(),
+                         ids=[f"{' '.join(p)} {a.option_strings[0] if a.option_strings else a.dest}"
+                              for p, a in _typed_options()])
+def test_every_numeric_option_of_every_command_refuses_nan_and_words(path, action):
+    # a new command's new option gets the same checks as the old ones: no option takes nan or a word
+    import argparse
+
+    for text in ("nan", "inf", "three"):
+        with pytest.raises((argparse.ArgumentTypeError, ValueError, TypeError)):
+            value = action.type(text)
+            if action.choices is not None and value not in action.choices:
+                raise ValueError(value)
