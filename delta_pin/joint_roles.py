@@ -242,9 +242,13 @@ def select_joints(
     q = pin.neutral(model)
     for jid in ids:
         q[model.joints[jid].idx_q] = held[model.names[jid]]
-    reduced, visual = pin.buildReducedModel(model, robot.visual_model, ids, q)
+    reduced = pin.buildReducedModel(model, ids, q)
+    visuals = robot.visuals
+    # a geometry still unread (a URDF's meshes) is read reduced when first drawn
+    visuals = (visuals.held_at(model, ids, q) if hasattr(visuals, "held_at")
+               else pin.buildReducedModel(model, visuals, ids, q)[1])
     return replace(
-        selected, model=reduced, visual_model=visual,
+        selected, model=reduced, visuals=visuals,
         held=(*robot.held, *((model.names[j], held[model.names[j]]) for j in ids)),
         home=tuple((joint, value) for joint, value in robot.home if joint not in held),
     )

@@ -7,7 +7,7 @@ code, with keys of its own); the built-in robots themselves live in :mod:`delta_
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +18,50 @@ from .joint_roles import MimicJoint, follow_mimics, one_coordinate_urdf, parse_m
 from .loop_closure import LoopClosure, parse_robot_extensions
 from .sidecar_loops import apply_sidecar, read_sidecar
 
-__all__ = ["BuiltinRobot", "RobotModel", "load_robot", "load_robot_file"]
+__all__ = ["BuiltinRobot", "RobotModel", "UrdfVisuals", "load_robot", "load_robot_file"]
+
+
+@dataclass(frozen=True)
+class UrdfVisuals:
+    """A URDF's visual geometry, read when first drawn: its meshes cost more than the model
+    (half a second for a UR10), and calibration needs none of them.
+
+    Attributes:
+        model: The model the geometry hangs on (the URDF's, before any joint is held).
+        xml: The URDF text Pinocchio reads.
+        package_dirs: Folders ``package://`` mesh paths resolve under.
+        held: Joint ids locked out of ``model`` and the configuration they are held at, or None.
+    """
+
+    model: pin.Model
+    xml: str
+    package_dirs: tuple[str, ...] = ()
+    held: tuple[tuple[int, ...], Any] | None = None
+
+    def build(self) -> pin.GeometryModel:
+        """The geometry model; an empty one when the meshes cannot be found (a URDF copied
+        without its package: the viewer then draws the frames only)."""
+        try:
+            visual = (
+                pin.buildGeomFromUrdfString(
+                    self.model, self.xml, pin.GeometryType.VISUAL, package_dirs=list(self.package_dirs)
+                )
+                if self.package_dirs
+                else pin.buildGeomFromUrdfString(self.model, self.xml, pin.GeometryType.VISUAL)
+            )
+        except (RuntimeError, ValueError):
+            visual = pin.GeometryModel()
+        if self.held is not None:
+            ids, q = self.held
+            visual = pin.buildReducedModel(self.model, visual, list(ids), q)[1]
+        return visual
+
+    def held_at(self, model: pin.Model, ids: Sequence[int], q: Any) -> UrdfVisuals | pin.GeometryModel:
+        """This geometry with the joints ``ids`` of ``model`` locked at ``q``
+        (``pin.buildReducedModel``), still unread when it can be."""
+        if self.held is None:
+            return replace(self, held=(tuple(ids), q))
+        return pin.buildReducedModel(model, self.build(), list(ids), q)[1]
 
 
 @dataclass(frozen=True)
@@ -28,7 +71,8 @@ class RobotModel:
     Attributes:
         name: Robot name.
         model: The open tree; joint 1 is the free-flyer ``root_joint`` when ``free_flyer``.
-        visual_model: Visual geometry of the tree.
+        visuals: Its visual geometry: a ``pin.GeometryModel``, or a :class:`UrdfVisuals` read on
+            first use of :attr:`visual_model`.
         loops: The loop closures that make the tree a closed chain.
         actuated_joints: Joints the kinematics takes readings of: the read ones, then those
             that follow a read one (``mimics``); the others (root aside) are passive.
@@ -51,7 +95,7 @@ class RobotModel:
 
     name: str
     model: pin.Model
-    visual_model: pin.GeometryModel
+    visuals: Any = field(repr=False, compare=False)
     loops: tuple[LoopClosure, ...]
     actuated_joints: tuple[str, ...]
     free_flyer: bool
@@ -63,6 +107,15 @@ class RobotModel:
     declared_frames: tuple[Any, ...] = ()
     mimics: tuple[MimicJoint, ...] = ()
     held: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def visual_model(self) -> pin.GeometryModel:
+        """Visual geometry of the tree (read from the URDF's meshes the first time it is asked for)."""
+        built = self.__dict__.get("_visual_model")
+        if built is None:
+            built = self.visuals.build() if isinstance(self.visuals, UrdfVisuals) else self.visuals
+            object.__setattr__(self, "_visual_model", built)
+        return built
 
     def frame_id(self, name: str) -> int:
         """Index of a frame by name; raises :class:`UnknownNameError` listing the valid ones."""
@@ -135,22 +188,10 @@ def _build(xml: str, source: str, free_flyer: bool, package_dirs: list[str]) -> 
     except (RuntimeError, ValueError) as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise ModelFileError(f"{source}: cannot build the model: {first}") from err
-    try:
-        visual = (
-            pin.buildGeomFromUrdfString(
-                model, pin_xml, pin.GeometryType.VISUAL, package_dirs=package_dirs
-            )
-            if package_dirs
-            else pin.buildGeomFromUrdfString(model, pin_xml, pin.GeometryType.VISUAL)
-        )
-    except (RuntimeError, ValueError):
-        # meshes that cannot be found (a URDF copied without its package): kinematics and
-        # calibration need none; the viewer then draws the frames only
-        visual = pin.GeometryModel()
     robot = RobotModel(
         name=model.name,
         model=model,
-        visual_model=visual,
+        visuals=UrdfVisuals(model.copy(), pin_xml, tuple(package_dirs or ())),
         loops=loops,
         actuated_joints=actuated,
         free_flyer=free_flyer,

@@ -198,6 +198,35 @@ def test_panda_without_actuated_follows_its_mimic_finger(panda_urdf):
         {"panda_finger_joint1": 0.015, "panda_finger_joint2": 0.015})
 
 
+def test_the_visual_geometry_is_read_when_first_drawn_and_held_like_the_model(panda_urdf):
+    """The meshes are read on first use of ``visual_model`` only (calibration draws nothing); read
+    then, with the fingers held, they equal plain Pinocchio's reduced geometry: the same objects on
+    the same joints at the same placements."""
+    from delta_pin.robot_model import UrdfVisuals
+
+    robot = load_robot(panda_urdf)
+    held = select_joints(robot, actuated=list(PANDA_ARM), hold={"panda_finger_joint1": 0.02})
+    assert isinstance(held.visuals, UrdfVisuals) and "_visual_model" not in held.__dict__
+    model = pin.buildModelFromUrdf(str(panda_urdf))
+    geometry = pin.buildGeomFromUrdf(model, str(panda_urdf), pin.GeometryType.VISUAL,
+                                     package_dirs=[str(robots_share_path())])
+    fingers = [model.getJointId(f"panda_finger_joint{i}") for i in (1, 2)]
+    q = pin.neutral(model)
+    for joint in fingers:
+        q[model.joints[joint].idx_q] = 0.02
+    reduced, plain = pin.buildReducedModel(model, geometry, fingers, q)
+    ours = held.visual_model
+    assert ours is held.visual_model  # read once
+    assert ours.ngeoms == plain.ngeoms > 0
+    for mine, theirs in zip(ours.geometryObjects, plain.geometryObjects):
+        # ours hangs the tree on a free-flyer (the base placement) where plain Pinocchio has the universe
+        parent = held.model.names[mine.parentJoint]
+        assert (mine.name, "universe" if parent == "root_joint" else parent) == (
+            theirs.name, reduced.names[theirs.parentJoint])
+        assert np.allclose(mine.placement.homogeneous, theirs.placement.homogeneous, atol=1e-12)
+    assert robot.visual_model.ngeoms == geometry.ngeoms
+
+
 # ------------------------------------------------------------------ small robots written here
 SMALL = """<robot name="small">
   <link name="base"/><link name="l1"/><link name="l2"/><link name="l3"/><link name="tool"/>
