@@ -193,7 +193,8 @@ def absorbed_setup_values(solution: CalibrationSolution) -> tuple[Absorption, ..
 SWAP_TOLERANCE = 0.05
 #: Files with more rows than this are not refitted swapped (the check costs one fit per pair).
 _SWAP_ROWS = 5000
-#: A swapped refit first gets this many evaluations; if its cost is then still more than
+#: A swapped refit first gets this many evaluations (or as many as the solution's last fit took,
+#: if more); if its cost is then still more than
 #: :data:`_SWAP_HOPELESS` times the bound it must reach, the pair is not followed further (a wrong
 #: order the data can tell converges nowhere near the solution's cost: on a tracked UR5 it stays
 #: at 1e8 times it for the 60 to 100 evaluations a full refit spends).
@@ -220,6 +221,8 @@ def swapped_columns(solution: CalibrationSolution) -> tuple[str, ...]:
     columns = [robot.actuated_joints.index(j) for j in robot.read_joints]
     cost = float(solution.fit.residuals @ solution.fit.residuals)
     bound = cost * (1.0 + SWAP_TOLERANCE) + 1.0
+    # a swap that fits as well may need as many evaluations from the nominal start as the solution did
+    screen = max(_SWAP_SCREEN, int(solution.fit.evaluations))
     # a kinematics of its own: the swapped rows' solutions must not warm-start the solution's
     kinematics = ClosedChainKinematics(robot, problem.kinematics.parameters,
                                        base_position=problem.kinematics.base_position)
@@ -238,7 +241,7 @@ def swapped_columns(solution: CalibrationSolution) -> tuple[str, ...]:
                 actuated.setflags(write=False)
                 swapped = [*problem.data]
                 swapped[index] = replace(data, actuated=actuated)
-                other = _swapped_cost(problem, kinematics, swapped, bound)
+                other = _swapped_cost(problem, kinematics, swapped, bound, screen)
                 if other is not None and other <= bound:
                     pairs.append(f"{first}_{units[first]} and {second}_{units[second]}")
                     worst = max(worst, other)
@@ -251,12 +254,13 @@ def swapped_columns(solution: CalibrationSolution) -> tuple[str, ...]:
     return tuple(out)
 
 
-def _swapped_cost(problem, kinematics: ClosedChainKinematics, data: list, bound: float) -> float | None:
+def _swapped_cost(problem, kinematics: ClosedChainKinematics, data: list, bound: float,
+                  screen: int) -> float | None:
     """The weighted cost of ``problem``'s keys fitted again on ``data`` from their nominal start.
 
-    None when the refit fails, or when after :data:`_SWAP_SCREEN` evaluations its cost is still
-    above :data:`_SWAP_HOPELESS` times ``bound`` (it will not come within it). A cost already
-    within ``bound`` when the screen's budget runs out is returned as it stands.
+    None when the refit fails, or when after ``screen`` evaluations its cost is still above
+    :data:`_SWAP_HOPELESS` times ``bound`` (it will not come within it). A cost already within
+    ``bound`` when the screen's budget runs out is returned as it stands.
     """
     from identification.errors import SolverError, UnobservableError
 
@@ -269,7 +273,7 @@ def _swapped_cost(problem, kinematics: ClosedChainKinematics, data: list, bound:
             best[0] = min(best[0], float(r @ r))
         return r, j
 
-    for budget in (min(full, _SWAP_SCREEN), full):
+    for budget in (min(full, screen), full):
         kinematics.forget_solutions()
         try:
             trial = type(problem)(
