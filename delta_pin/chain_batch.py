@@ -29,6 +29,9 @@ if TYPE_CHECKING:
 
 __all__ = ["ChainBatch"]
 
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
+
 _BATCH_ITERATIONS = 8  # Newton iterations of a batch before its slow rows are solved one by one
 _BATCH_ROWS = 8  # rows from which a batch without warm starts is solved together
 _BATCH_BLOCK = 512  # rows solved together at most
@@ -363,15 +366,19 @@ class ChainBatch:
             return self._fallback(k, fids, targets, start, readings, q, usable, (points, rotation))
         jacobian = tree.point_jacobians(axes, points[:, :1], fids[:1], angular=True)[:, 0]
         rotations, origins, _ = placements
-        parent_rotation = np.empty((count, len(targets), 3, 3))
-        parent_translation = np.empty((count, len(targets), 3))
+        # placement-major underneath: each placement's rotations are one contiguous (R, 3, 3)
+        # block, which the derivatives multiply as they are (no copy)
+        by_target = np.empty((len(targets), count, 3, 3))
+        at_target = np.empty((len(targets), count, 3))
         for t, (kind, _, _, b) in enumerate(targets):
             if kind == "base":
-                parent_rotation[:, t] = np.eye(3)
-                parent_translation[:, t] = 0.0
+                by_target[t] = _EYE3
+                at_target[t] = 0.0
             else:
-                parent_rotation[:, t] = rotations[b]
-                parent_translation[:, t] = origins[b]
+                by_target[t] = rotations[b]
+                at_target[t] = origins[b]
+        parent_rotation = by_target.transpose(1, 0, 2, 3)
+        parent_translation = at_target.transpose(1, 0, 2)
         stacked = (points, rotation, parent_rotation, parent_translation, jacobian, loop_jacobian)
         return self._fallback(k, fids, targets, start, readings, q, usable, stacked)
 

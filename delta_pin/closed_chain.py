@@ -46,13 +46,13 @@ from .loop_assembly import (
     system_rank,
 )
 from .robot_model import RobotModel
-from .tree_batch import stacked_product
 
 __all__ = ["ClosedChainKinematics", "FrameDerivatives", "FrameDerivativesBatch", "RowError"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _XYZ = np.arange(3)
 _EYE3 = np.eye(3)
+_dot = np.dot  # the BLAS product of matmul (the same bits) with less dispatch around it
 _NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])  # (w x d)_i = w_j d_k - w_k d_j
 _SMALLEST_STEP = 1.0 / 4096.0  # of the whole path: below, the loops cannot follow
 _ZERO9 = np.zeros(9)
@@ -884,13 +884,14 @@ class ClosedChainKinematics:
             entry = cache[targets] = (rotation, translation, local, axes @ world, axes)
         return entry
 
-    def _pair_constants(self, fids, keys, affected) -> tuple[np.ndarray, np.ndarray]:
-        """Per moving (frame, effect) pair: its placement's index and the (3, 2) matrix
-        ``[c_d - g x t_rel | g]`` with ``g = R_rel J_local c_own + J_world c_parent``, which the
-        parent's world rotation ``R`` turns into the effect's motion about the parent's origin
-        ``o``: a point ``p`` moves by ``R (c_d - g x t_rel) + (R g) x (p - o)``, the same as
-        ``R c_d + (R g) x (p - c)`` about the placement's origin ``c = o + R t_rel`` (kept until the
-        parameters change)."""
+    def _pair_constants(self, fids, keys, affected) -> tuple[list[tuple[int, np.ndarray]], np.ndarray, np.ndarray]:
+        """Per placement carrying moving (frame, effect) pairs, the (3, 2 x its pairs) block of the
+        pairs' matrices ``[c_d - g x t_rel | g]`` with ``g = R_rel J_local c_own + J_world c_parent``,
+        which the parent's world rotation ``R`` turns into each effect's motion about the parent's
+        origin ``o``: a point ``p`` moves by ``R (c_d - g x t_rel) + (R g) x (p - o)``, the same as
+        ``R c_d + (R g) x (p - c)`` about the placement's origin ``c = o + R t_rel``; the order
+        that puts the products of the blocks, side by side, back in the pairs' order; and each
+        pair's placement (kept until the parameters change)."""
         cache = self._pair_constants_cache
         entry = cache.get((fids, keys))
         if entry is None:
@@ -903,8 +904,27 @@ class ClosedChainKinematics:
             # g x t by rolled components, as np.cross computes them, without its overhead
             shift = (axes[target_of] @ c[:, :3, None])[..., 0] - (turn[:, _NEXT] * t[:, _AFTER] - turn[:, _AFTER] * t[:, _NEXT])
             per_effect = np.stack([shift, turn], axis=2)
-            entry = cache[(fids, keys)] = (target_of[pair_effect], per_effect[pair_effect])
+            groups, order = self._screw_plan(target_of[pair_effect])
+            # (3, pairs, 2), the pairs of one placement side by side
+            by_target = per_effect[pair_effect][order].transpose(1, 0, 2)
+            blocks = [(target, by_target[:, first:last].reshape(3, 2 * (last - first)))
+                      for target, first, last in groups]
+            entry = cache[(fids, keys)] = (blocks, np.argsort(order), target_of[pair_effect])
         return entry
+
+    def _screw_plan(self, pair_target: np.ndarray) -> tuple[list[tuple[int, int, int]], np.ndarray]:
+        """The pairs grouped by placement: ``(placement, first, last)`` in the order ``order`` (stable)."""
+        plan = self._screw_groups.get(pair_target.tobytes())
+        if plan is None:
+            order = np.argsort(pair_target, kind="stable")
+            ordered = pair_target[order]
+            bounds = np.flatnonzero(np.diff(ordered)) + 1
+            edges = [0, *bounds.tolist(), len(ordered)]
+            groups = [(int(ordered[first]), first, last) for first, last in zip(edges[:-1], edges[1:]) if last > first]
+            if len(self._screw_groups) > 64:
+                self._screw_groups.clear()
+            plan = self._screw_groups[pair_target.tobytes()] = (groups, order)
+        return plan
 
     def _snapshot(self, fids: tuple[int, ...], targets, fresh: bool = False) -> tuple[np.ndarray, ...]:
         """What the derivatives need from the current solve, as arrays.
@@ -958,22 +978,15 @@ class ClosedChainKinematics:
         return self._stacked_derivatives(
             tuple(np.array([s[k] for s in snapshots]) for k in range(6)), fids, keys, affected)
 
-    def _screws(self, parent_rotation: np.ndarray, pair_target: np.ndarray, constants: np.ndarray) -> np.ndarray:
-        """``parent_rotation[:, pair_target] @ constants`` with the pairs' axis after the rows,
+    @staticmethod
+    def _screws(parent_rotation: np.ndarray, blocks: list[tuple[int, np.ndarray]], back: np.ndarray) -> np.ndarray:
+        """``parent_rotation[:, pair's placement] @ pair's matrix`` with the pairs' axis after the rows,
         (P, 3, pairs, 2): one BLAS product per placement for the pairs it carries, not one per row
-        and pair."""
-        groups = self._screw_groups.get(pair_target.tobytes())
-        if groups is None:
-            groups = [(int(t), np.flatnonzero(pair_target == t)) for t in np.unique(pair_target)]
-            if len(self._screw_groups) > 64:
-                self._screw_groups.clear()
-            self._screw_groups[pair_target.tobytes()] = groups
+        and pair (:meth:`_pair_constants`'s blocks, ``back`` their pairs' order)."""
         size = parent_rotation.shape[0]
-        screws = np.empty((size, 3, len(pair_target), 2))
-        for target, pairs in groups:
-            block = constants[pairs].transpose(1, 0, 2).reshape(3, 2 * pairs.size)
-            screws[:, :, pairs] = stacked_product(parent_rotation[:, target], block).reshape(size, 3, pairs.size, 2)
-        return screws
+        parts = [_dot(parent_rotation[:, target].reshape(-1, 3), block).reshape(size, 3, -1, 2)
+                 for target, block in blocks]
+        return (np.concatenate(parts, axis=2) if len(parts) > 1 else parts[0])[:, :, back]
 
     def _stacked_derivatives(self, stacked: tuple[np.ndarray, ...], fids, keys, affected) -> FrameDerivativesBatch:
         """Derivatives of the measured frame for stacked snapshots (one per solve), at once.
@@ -989,11 +1002,11 @@ class ClosedChainKinematics:
         points, rotation, parent_rotation, parent_translation, jacobian, loops = stacked
         n, size = len(keys), len(points)
         if targets:
-            pair_target, constants = self._pair_constants(fids, keys, affected)
+            blocks, back, pair_target = self._pair_constants(fids, keys, affected)
             # per moving (frame, effect) pair, the motion about the parent joint's origin o:
             # v + w x (p - o), with [v | w] = R_parent [c_d - g x t_rel | g] (_pair_constants)
             # (rows, 3, pairs): the components before the pairs, as the columns they go to
-            screws = self._screws(parent_rotation, pair_target, constants)
+            screws = self._screws(parent_rotation, blocks, back)
             w = screws[..., 1]
             d = (points[:, pair_frame] - parent_translation[:, pair_target]).transpose(0, 2, 1)
             # w x d by rolled components (one product each way; np.cross costs more)

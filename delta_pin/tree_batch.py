@@ -34,6 +34,9 @@ _OTHERS = ((1, 2), (2, 0), (0, 1))
 _EYE = np.eye(3)
 _EYE.flags.writeable = False
 _EYE_BYTES = _EYE.tobytes()
+_dot = np.dot
+_ZERO3 = np.zeros(3)
+_ZERO3.flags.writeable = False
 _SMALL_LU = 16  # up to this size the batched pivots are computed here, above by LAPACK
 
 
@@ -43,7 +46,8 @@ def stacked_product(stack: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     the stack, which costs more than the arithmetic for 3 x 3 rotations."""
     if stack.ndim <= 2:
         return stack @ matrix
-    product = np.ascontiguousarray(stack).reshape(-1, stack.shape[-1]) @ matrix
+    # np.dot: the same BLAS call as matmul (the same bits) with less of numpy's dispatch around it
+    product = _dot(stack.reshape(-1, stack.shape[-1]), matrix)
     return product.reshape(*stack.shape[:-1], *matrix.shape[1:])
 
 
@@ -71,6 +75,9 @@ class TreeBatch:
         for j in range(1, model.njoints):
             ancestors[j] = ancestors[self._parents[j]] + ([j] if kinds[j][0] in ("R", "P") else [])
         self._support = ancestors
+        revolute = [j for j in range(1, model.njoints) if kinds[j][0] == "R"]
+        self._revolute_q = np.array([self._idx_q[j] for j in revolute], dtype=int)
+        self._revolute_column = {j: k for k, j in enumerate(revolute)}
         self._support_cache: dict[tuple[int, ...], tuple] = {}
         self.refresh()
 
@@ -125,16 +132,23 @@ class TreeBatch:
             Two lists indexed by joint: rotations, each ``(R, 3, 3)`` or one ``(3, 3)`` for a
             joint that no coordinate moves, and origins, ``(R, 3)`` or ``(3,)``; then ``R``.
         """
-        model = self.model
         rows = q.shape[0]
         rotations: list = [_EYE]
-        origins: list = [np.zeros(3)]
-        for j in range(1, model.njoints):
-            kind, axis, unit = self._kinds[j]
-            parent = self._parents[j]
-            placement, local_r, local_t, identity = self._joints[j]
+        origins: list = [_ZERO3]
+        parents, joints, idx_q = self._parents, self._joints, self._idx_q
+        # every revolute joint's cosine and sine in one call each (rows, joints, 1)
+        angles = q[:, self._revolute_q]
+        cosines, sines = np.cos(angles)[..., None], np.sin(angles)[..., None]
+        # the arithmetic is a few hundred flops a joint: what costs is each numpy call, so
+        # there are as few as the formulas allow (the same operations in the same order as
+        # Pinocchio's composition, so every bit is the same as before)
+        for j, (kind, axis, unit) in enumerate(self._kinds):
+            if j == 0:
+                continue
+            parent = parents[j]
+            placement, local_r, local_t, identity = joints[j]
             if kind == "root":
-                held = q[0, self._idx_q[j]:self._idx_q[j] + 7] if rows else None
+                held = q[0, idx_q[j]:idx_q[j] + 7] if rows else None
                 token = (j, None if held is None else held.tobytes())
                 if self._root is None or self._root[0] != token:
                     # the held base is the same for every row and changes only with the base keys
@@ -147,28 +161,35 @@ class TreeBatch:
                 origins.append(self._root[2])
                 continue
             above_r, above_t = rotations[parent], origins[parent]
-            a = above_r if identity else stacked_product(above_r, local_r)
-            t = above_t + stacked_product(above_r, local_t)
-            x = q[:, self._idx_q[j]]
+            stacked = above_r.ndim == 3
+            if stacked:
+                flat = above_r.reshape(-1, 3)  # the rotations built here are contiguous
+                a = above_r if identity else _dot(flat, local_r).reshape(rows, 3, 3)
+                t = above_t + _dot(flat, local_t).reshape(rows, 3)
+            else:
+                a = above_r if identity else above_r @ local_r
+                t = above_t + above_r @ local_t
             if kind == "R":
-                c, s = np.cos(x), np.sin(x)
+                column = self._revolute_column[j]
                 if axis is not None:
+                    c, s = cosines[:, column], sines[:, column]
                     r = np.empty((rows, 3, 3))
-                    i, (u, w) = axis, _OTHERS[axis]
+                    u, w = _OTHERS[axis]
                     au, aw = a[..., :, u], a[..., :, w]
-                    r[:, :, i] = a[..., :, i]
-                    r[:, :, u] = au * c[:, None] + aw * s[:, None]
-                    r[:, :, w] = aw * c[:, None] - au * s[:, None]
+                    r[:, :, axis] = a[..., :, axis]
+                    r[:, :, u] = au * c + aw * s
+                    r[:, :, w] = aw * c - au * s
                 else:
+                    c, s = cosines[:, column, 0], sines[:, column, 0]
                     k = _skew(unit)
                     ak = stacked_product(a, k)
                     r = a + s[:, None, None] * ak + (1.0 - c)[:, None, None] * stacked_product(ak, k)
                 rotations.append(r)
-                origins.append(np.broadcast_to(t, (rows, 3)) if t.ndim == 1 else t)
+                origins.append(t if stacked else np.broadcast_to(t, (rows, 3)))
             else:
                 direction = a[..., :, axis] if axis is not None else stacked_product(a, unit)
-                rotations.append(np.broadcast_to(a, (rows, 3, 3)) if a.ndim == 2 else a)
-                origins.append(t + direction * x[:, None])
+                rotations.append(a if stacked else np.broadcast_to(a, (rows, 3, 3)))
+                origins.append(t + direction * q[:, idx_q[j], None])
         return rotations, origins, rows
 
     def frame_points(self, placements: tuple[list, list, int], fids: Sequence[int]) -> np.ndarray:
