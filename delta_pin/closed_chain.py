@@ -792,7 +792,8 @@ class ClosedChainKinematics:
             (key, placement) pair; ``pairs`` lists the (frame, effect) pairs in which the effect's
             placement carries the frame, and where each pair's motion goes: its column
             ``f * n + key`` when no two pairs share one, else a (pairs, F * n) matrix that adds
-            the motions of a combined key's placements.
+            the motions of a combined key's placements; then, when the pairs fill each of the
+            ``n`` columns once (one frame), the pair of each column (else None).
         """
         cache = self._affected_cache
         entry = cache.get((fids, keys))
@@ -840,7 +841,8 @@ class ClosedChainKinematics:
                 gather[np.arange(pair_frame.size), columns] = 1.0
             entry = (
                 tuple(targets), np.array(effect_target, dtype=int),
-                np.array(effect_coefficients).reshape(-1, 9), (pair_frame, pair_effect, gather),
+                np.array(effect_coefficients).reshape(-1, 9),
+                (pair_frame, pair_effect, gather, self._columns_of_pairs(gather, len(keys))),
             )
             cache[(fids, keys)] = entry
         return entry
@@ -895,7 +897,7 @@ class ClosedChainKinematics:
         cache = self._pair_constants_cache
         entry = cache.get((fids, keys))
         if entry is None:
-            targets, target_of, coefficients, (_, pair_effect, _) = affected
+            targets, target_of, coefficients, (_, pair_effect, _, _) = affected
             relative_rotation, relative_translation, local_jacobian, world_jacobian, axes = self._target_constants(targets)
             c = coefficients
             turn = ((relative_rotation @ local_jacobian)[target_of] @ c[:, 3:6, None]
@@ -986,7 +988,16 @@ class ClosedChainKinematics:
         size = parent_rotation.shape[0]
         parts = [_dot(parent_rotation[:, target].reshape(-1, 3), block).reshape(size, 3, -1, 2)
                  for target, block in blocks]
-        return (np.concatenate(parts, axis=2) if len(parts) > 1 else parts[0])[:, :, back]
+        # np.take, not fancy indexing: numpy's indexing is several times slower off the last axis
+        return np.take(np.concatenate(parts, axis=2) if len(parts) > 1 else parts[0], back, axis=2)
+
+    @staticmethod
+    def _columns_of_pairs(gather: np.ndarray, n: int) -> np.ndarray | None:
+        """For pairs that fill every one of ``n`` columns once, the pair of each column (else None)."""
+        if gather.ndim != 1 or gather.size != n:
+            return None
+        columns = np.argsort(gather)
+        return columns if np.array_equal(gather[columns], np.arange(n)) else None
 
     def _stacked_derivatives(self, stacked: tuple[np.ndarray, ...], fids, keys, affected) -> FrameDerivativesBatch:
         """Derivatives of the measured frame for stacked snapshots (one per solve), at once.
@@ -998,7 +1009,7 @@ class ClosedChainKinematics:
         loop-open derivative). The loops then add ``J_p dq_p/dpi`` with
         ``dq_p/dpi = -C_p^+ (dr/dpi)`` (implicit function theorem).
         """
-        targets, target_of, coefficients, (pair_frame, pair_effect, gather) = affected
+        targets, target_of, coefficients, (pair_frame, pair_effect, gather, columns) = affected
         points, rotation, parent_rotation, parent_translation, jacobian, loops = stacked
         n, size = len(keys), len(points)
         if targets:
@@ -1008,10 +1019,26 @@ class ClosedChainKinematics:
             # (rows, 3, pairs): the components before the pairs, as the columns they go to
             screws = self._screws(parent_rotation, blocks, back)
             w = screws[..., 1]
-            d = (points[:, pair_frame] - parent_translation[:, pair_target]).transpose(0, 2, 1)
+            d = (np.take(points, pair_frame, axis=1) - np.take(parent_translation, pair_target, axis=1)).transpose(0, 2, 1)
             # w x d by rolled components (one product each way; np.cross costs more)
-            moves = screws[..., 0] + w[:, _NEXT] * d[:, _AFTER] - w[:, _AFTER] * d[:, _NEXT]
+            moves = screws[..., 0] + np.take(w, _NEXT, axis=1) * np.take(d, _AFTER, axis=1) \
+                - np.take(w, _AFTER, axis=1) * np.take(d, _NEXT, axis=1)
             frames = len(fids)
+            if frames == 1 and gather.ndim == 1 and not self._loop_frames:
+                # a tree's measured frame: its six rows written straight where they go
+                by_parameters = np.empty((size, 6, n))
+                if columns is None:
+                    by_parameters[:] = 0.0
+                    by_parameters[:, :3, gather] = moves
+                    by_parameters[:, 3:, gather] = w
+                else:
+                    by_parameters[:, :3] = np.take(moves, columns, axis=2)
+                    by_parameters[:, 3:] = np.take(w, columns, axis=2)
+                return FrameDerivativesBatch(
+                    position=points[:, 0].copy(), rotation=rotation, d_position_d_parameters=by_parameters[:, :3],
+                    d_rotation_d_parameters=by_parameters[:, 3:], d_position_d_actuated=jacobian[:, :3, self._act_v],
+                    d_rotation_d_actuated=jacobian[:, 3:, self._act_v], keys=keys,
+                )
             if gather.ndim == 1:
                 dps = np.zeros((size, 3, frames * n))
                 dws = np.zeros((size, 3, frames * n))

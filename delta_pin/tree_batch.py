@@ -217,27 +217,32 @@ class TreeBatch:
         return out
 
     def _supports(self, fids: tuple[int, ...]) -> tuple:
+        """Per frame: the joints that carry it, their velocity columns and which of them are prismatic."""
         entry = self._support_cache.get(fids)
         if entry is None:
             model = self.model
-            entry = tuple(
-                (np.array(self._support[model.frames[f].parentJoint], dtype=int),
-                 np.array([self._idx_v[j] for j in self._support[model.frames[f].parentJoint]], dtype=int))
-                for f in fids
-            )
-            self._support_cache[fids] = entry
+            entry = []
+            for f in fids:
+                joints = self._support[model.frames[f].parentJoint]
+                prismatic = np.array([self._kinds[j][0] == "P" for j in joints], dtype=bool)
+                entry.append((np.array(joints, dtype=int), np.array([self._idx_v[j] for j in joints], dtype=int),
+                              prismatic if prismatic.any() else None))
+            entry = self._support_cache[fids] = tuple(entry)
         return entry
 
     def joint_axes(self, placements: tuple[list, list, int]) -> tuple[np.ndarray, np.ndarray]:
-        """World axes and origins of every joint, ``(R, njoints, 3)`` each (zero where none)."""
+        """World axes and origins of every joint, ``(3, njoints, R)`` each (zero where none).
+
+        Component first and rows last: the Jacobians' products then run over contiguous rows
+        (numpy is slow on a last axis of three)."""
         rotations, origins, rows = placements
-        axes = np.zeros((rows, self.model.njoints, 3))
-        where = np.zeros((rows, self.model.njoints, 3))
+        axes = np.zeros((3, self.model.njoints, rows))
+        where = np.zeros((3, self.model.njoints, rows))
         for j in self._moving:
             _, axis, unit = self._kinds[j]
             r = rotations[j]
-            axes[:, j] = r[..., :, axis] if axis is not None else stacked_product(r, unit)
-            where[:, j] = origins[j]
+            axes[:, j] = (r[..., :, axis] if axis is not None else stacked_product(r, unit)).T
+            where[:, j] = origins[j].T
         return axes, where
 
     def point_jacobians(
@@ -257,23 +262,24 @@ class TreeBatch:
         world_axes, world_origins = axes
         rows = points.shape[0]
         out = np.zeros((rows, len(fids), 6 if angular else 3, self.model.nv))
-        for k, (joints, columns) in enumerate(self._supports(fids)):
+        for k, (joints, columns, prismatic) in enumerate(self._supports(fids)):
             if not joints.size:
                 continue
-            a = world_axes[:, joints]
-            d = points[:, k, None, :] - world_origins[:, joints]
+            # np.take, not fancy indexing: numpy's indexing is several times slower off the last axis
+            a = np.take(world_axes, joints, axis=1)  # (3, joints, R)
+            d = points[:, k].T[:, None, :] - np.take(world_origins, joints, axis=1)
             linear = np.empty(a.shape)
-            linear[..., 0] = a[..., 1] * d[..., 2] - a[..., 2] * d[..., 1]
-            linear[..., 1] = a[..., 2] * d[..., 0] - a[..., 0] * d[..., 2]
-            linear[..., 2] = a[..., 0] * d[..., 1] - a[..., 1] * d[..., 0]
-            prismatic = np.array([self._kinds[j][0] == "P" for j in joints])
-            if prismatic.any():
+            linear[0] = a[1] * d[2] - a[2] * d[1]
+            linear[1] = a[2] * d[0] - a[0] * d[2]
+            linear[2] = a[0] * d[1] - a[1] * d[0]
+            if prismatic is not None:
                 linear[:, prismatic] = a[:, prismatic]
-            out[:, k, :3, columns] = linear.transpose(1, 0, 2)
+            out[:, k, :3, columns] = linear.transpose(1, 2, 0)
             if angular:
-                spin = a.copy()
-                spin[:, prismatic] = 0.0
-                out[:, k, 3:, columns] = spin.transpose(1, 0, 2)
+                if prismatic is not None:
+                    a = a.copy()
+                    a[:, prismatic] = 0.0
+                out[:, k, 3:, columns] = a.transpose(1, 2, 0)
         return out
 
 
