@@ -144,16 +144,25 @@ class FrameDerivativesBatch:
         )
 
 
+_rpy_to_matrix = pin.rpy.rpyToMatrix
+
+
 def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
     return pin.rpy.rpyToMatrix(float(rpy[0]), float(rpy[1]), float(rpy[2]))
 
 
 def _perturbed(nominal: pin.SE3, e: np.ndarray) -> pin.SE3:
     """``SE3(Rpy(e[6:9]) R0 Rpy(e[3:6]), t0 + e[:3])``: see :class:`CalibrationParameter`."""
-    rotation = nominal.rotation @ _rpy_matrix(e[3:6])
-    if e[6] or e[7] or e[8]:
-        rotation = _rpy_matrix(e[6:9]) @ rotation
-    return pin.SE3(rotation, nominal.translation + e[:3])
+    return _perturbed_arrays(nominal.rotation, nominal.translation, e)
+
+
+def _perturbed_arrays(rotation0: np.ndarray, translation0: np.ndarray, e: np.ndarray) -> pin.SE3:
+    """:func:`_perturbed` of a nominal placement given as its rotation and translation."""
+    angles = e[3:].tolist()
+    rotation = rotation0 @ _rpy_to_matrix(angles[0], angles[1], angles[2])
+    if angles[3] or angles[4] or angles[5]:
+        rotation = _rpy_to_matrix(angles[3], angles[4], angles[5]) @ rotation
+    return pin.SE3(rotation, translation0 + e[:3])
 
 
 class ClosedChainKinematics:
@@ -209,6 +218,7 @@ class ClosedChainKinematics:
                     robot.frame_id(name)
         self._nominal_joint = {j: pin.SE3(model.jointPlacements[j]) for j in range(model.njoints)}
         self._nominal_frame = {f: pin.SE3(model.frames[f].placement) for f in range(model.nframes)}
+        self._nominal_arrays: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # a joint's, as numpy, once
         # declared frames follow their parent frame: (frame, parent frame or None for the world,
         # nominal placement in the parent), each after its parent
         self._declared = tuple(
@@ -343,11 +353,14 @@ class ClosedChainKinematics:
         self._error_targets, self._summed_errors = targets, summed
         anchors_moved = False
         joints, frames = [], []
+        nominal = self._nominal_arrays
         for kind, name in changed:
             e = errors.get((kind, name), zero)
             if kind == "joint":
                 jid = model.getJointId(name)
-                model.jointPlacements[jid] = _perturbed(self._nominal_joint[jid], e)
+                if jid not in nominal:
+                    nominal[jid] = (self._nominal_joint[jid].rotation, self._nominal_joint[jid].translation)
+                model.jointPlacements[jid] = _perturbed_arrays(*nominal[jid], e)
                 joints.append(jid)
             elif kind == "frame":
                 fid = model.getFrameId(name)
@@ -865,19 +878,22 @@ class ClosedChainKinematics:
             # the axes a placement's errors are in, in its parent joint's frame: the joint's
             # own, or a declared frame's parent frame
             axes = np.broadcast_to(_EYE3, (count, 3, 3)).copy()
+            tree = self._batch._tree  # its copies of the placements, read at every change (or None)
             for t, (kind, name, a, _) in enumerate(targets):
                 if kind == "base":
                     placement = self._base_placement()
-                elif kind == "joint":
-                    placement = model.jointPlacements[a]
+                    rotation[t] = placement.rotation
+                    translation[t] = placement.translation
+                elif tree is not None:
+                    rotation[t], translation[t] = tree.placement_arrays(kind, a)
                 else:
-                    placement = model.frames[a].placement
-                rotation[t] = placement.rotation
-                translation[t] = placement.translation
+                    placement = model.jointPlacements[a] if kind == "joint" else model.frames[a].placement
+                    rotation[t] = placement.rotation
+                    translation[t] = placement.translation
                 e = self._errors.get((kind, name))
                 if e is None:
-                    local[t] = np.eye(3)
-                    world[t] = np.eye(3)
+                    local[t] = _EYE3
+                    world[t] = _EYE3
                 else:
                     local[t], world[t] = self._rpy_jacobians(kind, name, e)
                 parent = self._declared_parent.get(a) if kind == "frame" else None
@@ -906,16 +922,17 @@ class ClosedChainKinematics:
             # g x t by rolled components, as np.cross computes them, without its overhead
             shift = (axes[target_of] @ c[:, :3, None])[..., 0] - (turn[:, _NEXT] * t[:, _AFTER] - turn[:, _AFTER] * t[:, _NEXT])
             per_effect = np.stack([shift, turn], axis=2)
-            groups, order = self._screw_plan(target_of[pair_effect])
+            groups, order, back = self._screw_plan(target_of[pair_effect])
             # (3, pairs, 2), the pairs of one placement side by side
             by_target = per_effect[pair_effect][order].transpose(1, 0, 2)
             blocks = [(target, by_target[:, first:last].reshape(3, 2 * (last - first)))
                       for target, first, last in groups]
-            entry = cache[(fids, keys)] = (blocks, np.argsort(order), target_of[pair_effect])
+            entry = cache[(fids, keys)] = (blocks, back, target_of[pair_effect])
         return entry
 
-    def _screw_plan(self, pair_target: np.ndarray) -> tuple[list[tuple[int, int, int]], np.ndarray]:
-        """The pairs grouped by placement: ``(placement, first, last)`` in the order ``order`` (stable)."""
+    def _screw_plan(self, pair_target: np.ndarray) -> tuple[list[tuple[int, int, int]], np.ndarray, np.ndarray]:
+        """The pairs grouped by placement: ``(placement, first, last)`` in the order ``order`` (stable),
+        and the order back."""
         plan = self._screw_groups.get(pair_target.tobytes())
         if plan is None:
             order = np.argsort(pair_target, kind="stable")
@@ -925,7 +942,7 @@ class ClosedChainKinematics:
             groups = [(int(ordered[first]), first, last) for first, last in zip(edges[:-1], edges[1:]) if last > first]
             if len(self._screw_groups) > 64:
                 self._screw_groups.clear()
-            plan = self._screw_groups[pair_target.tobytes()] = (groups, order)
+            plan = self._screw_groups[pair_target.tobytes()] = (groups, order, np.argsort(order))
         return plan
 
     def _snapshot(self, fids: tuple[int, ...], targets, fresh: bool = False) -> tuple[np.ndarray, ...]:

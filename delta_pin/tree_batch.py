@@ -103,6 +103,12 @@ class TreeBatch:
             placement = frame.placement
             self._frames[f] = (frame.parentJoint, np.array(placement.rotation), np.array(placement.translation))
 
+    def placement_arrays(self, kind: str, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """The rotation and translation of joint (``kind`` "joint") or frame ``index``'s placement in
+        its parent, as last read (:meth:`refresh`); not to be changed."""
+        entry = self._joints[index] if kind == "joint" else self._frames[index]
+        return entry[1], entry[2]
+
     @classmethod
     def build(cls, model: pin.Model) -> TreeBatch | None:
         """The batch evaluator of ``model``, or None when it has a joint this one cannot do."""
