@@ -305,25 +305,28 @@ def pivot_ratios(matrices: np.ndarray) -> np.ndarray:
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = magnitude.min(axis=1) / magnitude.max(axis=1)
         return np.where(np.isfinite(ratio) & np.all(np.isfinite(magnitude), axis=1), ratio, 0.0)
-    pivots = np.empty((count, n))
+    # rows last, (n, n, R): every step's products run over contiguous rows (numpy is slow on a
+    # last axis of a few columns); the same operations on each element as row by row
+    u = np.ascontiguousarray(np.moveaxis(u, 0, -1))
+    pivots = np.empty((n, count))
     rows = np.arange(count)
     with np.errstate(divide="ignore", invalid="ignore"):
         for k in range(n):
-            p = k + np.abs(u[:, k:, k]).argmax(axis=1)
+            p = k + np.abs(u[k:, k]).argmax(axis=0)
             swap = p != k
             if swap.any():
                 r = rows[swap]
-                top = u[r, k].copy()
-                u[r, k] = u[r, p[swap]]
-                u[r, p[swap]] = top
-            pivot = u[:, k, k]
-            pivots[:, k] = pivot
+                top = u[k][:, r]
+                u[k][:, r] = u[p[swap], :, r].T
+                u[p[swap], :, r] = top.T
+            pivot = u[k, k]
+            pivots[k] = pivot
             if k + 1 < n:
-                factors = u[:, k + 1:, k] / pivot[:, None]
-                u[:, k + 1:, k + 1:] -= factors[:, :, None] * u[:, k, None, k + 1:]
+                factors = u[k + 1:, k] / pivot
+                u[k + 1:, k + 1:] -= factors[:, None, :] * u[k, None, k + 1:]
         magnitude = np.abs(pivots)
-        ratio = magnitude.min(axis=1) / magnitude.max(axis=1)
-    return np.where(np.isfinite(ratio) & np.all(np.isfinite(pivots), axis=1), ratio, 0.0)
+        ratio = magnitude.min(axis=0) / magnitude.max(axis=0)
+    return np.where(np.isfinite(ratio) & np.all(np.isfinite(pivots), axis=0), ratio, 0.0)
 
 
 def log3_many(rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
