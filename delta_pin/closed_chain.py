@@ -1003,6 +1003,8 @@ class ClosedChainKinematics:
         (P, 3, pairs, 2): one BLAS product per placement for the pairs it carries, not one per row
         and pair (:meth:`_pair_constants`'s blocks, ``back`` their pairs' order)."""
         size = parent_rotation.shape[0]
+        if not blocks:  # no pair: nothing the keys move carries the frames
+            return np.empty((size, 3, 0, 2))
         parts = [_dot(parent_rotation[:, target].reshape(-1, 3), block).reshape(size, 3, -1, 2)
                  for target, block in blocks]
         # np.take, not fancy indexing: numpy's indexing is several times slower off the last axis

@@ -14,7 +14,7 @@ import pinocchio as pin
 import pytest
 from scipy.linalg.lapack import dgetrf
 
-from delta_pin import ClosedChainKinematics, RowError, robot_parameters, to_si
+from delta_pin import ClosedChainKinematics, RowError, expand_keys, robot_parameters, to_si
 from delta_pin.robots import load_robot
 from delta_pin.tree_batch import TreeBatch, log3_many, pivot_ratios
 
@@ -252,3 +252,45 @@ def test_batched_newton_on_gepetto_robots_equals_one_solve_at_a_time(name):
         assert np.allclose(batch.d_position_d_actuated[row], single.d_position_d_actuated, atol=1e-8), row
         assert np.allclose(batch.d_position_d_parameters[row], single.d_position_d_parameters, atol=1e-8), row
         assert np.abs(reference.loop_residual(q)).max() < 1e-9
+
+
+@pytest.mark.parametrize("frame, keys", [
+    ("tool0", None),  # every key moves the frame: each column is one (placement, key) pair
+    ("upper_arm_link", None),  # the wrist's keys move nothing of it: their columns are zero
+    ("shoulder_link", ("wrist_3_joint_px_mm", "wrist_3_joint_rz_deg")),  # no key moves it
+])
+def test_serial_derivatives_by_every_key_match_finite_differences(ur5_urdf, frame, keys):
+    """A serial arm's frame derivatives by its full geometric model (no loops: the rows are
+    written straight into the derivatives), against central differences of the placements."""
+    robot = load_robot(ur5_urdf)
+    every = expand_keys(robot, ("base", "offsets", "geometry"))
+    keys = every if keys is None else keys
+    kinematics = ClosedChainKinematics(robot, robot_parameters(robot, every))
+    rng = np.random.default_rng(11)
+    values = dict(zip(every, rng.normal(size=len(every)) * 1e-2))
+    kinematics.set_parameters(values)
+    readings = rng.uniform(-2.0, 2.0, size=(12, len(robot.actuated_joints)))
+    batch = kinematics.frame_derivatives_many(frame, readings, keys)
+    assert batch.d_position_d_parameters.shape == (12, 3, len(keys))
+    step = 1e-6
+    for column, key in enumerate(keys):
+        moved = []
+        for sign in (1.0, -1.0):
+            kinematics.set_parameters({**values, key: values[key] + sign * step})
+            moved.append(kinematics.frame_placements_many(frame, readings))
+        kinematics.set_parameters(values)
+        position = (moved[0][0] - moved[1][0]) / (2 * step)
+        turn = np.array([pin.log3(up @ down.T) for up, down in zip(moved[0][1], moved[1][1])]) / (2 * step)
+        assert np.allclose(batch.d_position_d_parameters[:, :, column], position, atol=1e-7), key
+        assert np.allclose(batch.d_rotation_d_parameters[:, :, column], turn, atol=1e-7), key
+    # the readings' columns against plain Pinocchio's frame Jacobian
+    model, data = kinematics.model, kinematics.model.createData()
+    fid = model.getFrameId(frame)
+    for row, reading in enumerate(readings):
+        kinematics.solve(reading)
+        q = kinematics._last
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacement(model, data, fid)
+        jacobian = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, kinematics._act_v]
+        assert np.allclose(batch.d_position_d_actuated[row], jacobian[:3], atol=1e-12)
+        assert np.allclose(batch.d_rotation_d_actuated[row], jacobian[3:], atol=1e-12)
