@@ -145,6 +145,7 @@ class TreeBatch:
         # every revolute joint's cosine and sine in one call each (rows, joints, 1)
         angles = q[:, self._revolute_q]
         cosines, sines = np.cos(angles)[..., None], np.sin(angles)[..., None]
+        scratch = None
         # the arithmetic is a few hundred flops a joint: what costs is each numpy call, so
         # there are as few as the formulas allow (the same operations in the same order as
         # Pinocchio's composition, so every bit is the same as before)
@@ -183,8 +184,14 @@ class TreeBatch:
                     u, w = _OTHERS[axis]
                     au, aw = a[..., :, u], a[..., :, w]
                     r[:, :, axis] = a[..., :, axis]
-                    r[:, :, u] = au * c + aw * s
-                    r[:, :, w] = aw * c - au * s
+                    # a_u c + a_w s and a_w c - a_u s, each product written where it goes
+                    if scratch is None:
+                        scratch = np.empty((rows, 3))
+                    column_u, column_w = r[:, :, u], r[:, :, w]
+                    np.multiply(au, c, out=column_u)
+                    column_u += np.multiply(aw, s, out=scratch)
+                    np.multiply(aw, c, out=column_w)
+                    column_w -= np.multiply(au, s, out=scratch)
                 else:
                     c, s = cosines[:, column, 0], sines[:, column, 0]
                     k = _skew(unit)
