@@ -15,9 +15,9 @@ Two problems, their data simulated here:
   both models say the same thing: the marker positions each fitted model predicts, at the 80 poses
   and at 500 others.
 
-For each: the in-process solve (median of ``--repeat``; delta-pin's ``CalibrationProblem.solve``,
-which also runs the observability analysis at the start and at the solution and the absorption
-analysis; FIGAROH's ``scipy.optimize.least_squares(method="lm")`` on ``calc_updated_fkm`` with
+For each: the in-process solve (median of ``--repeat``, the two tools' solves interleaved;
+delta-pin's ``CalibrationProblem.solve``, which also runs the observability analysis at the start
+and at the solution and the absorption analysis; FIGAROH's ``scipy.optimize.least_squares(method="lm")`` on ``calc_updated_fkm`` with
 finite differences, as its ``BaseCalibration.solve_optimisation`` does, the parameter selection
 timed apart), and the whole process's CPU time (user + system, ``getrusage`` of the children;
 median of ``--processes`` fresh processes each): ``delta-calib calibrate`` on a project written
@@ -275,12 +275,16 @@ def main() -> None:
     q10, p10 = ur10_data(80)
     ratios = {}
 
-    # UR5: the same keys on both sides
-    mine = [ours(ur5_urdf(), q5, p5) for _ in range(args.repeat)]
+    # UR5: the same keys on both sides; the two tools' solves interleaved, so that the machine's
+    # load hits both alike
+    mine, theirs = [], []
+    for _ in range(args.repeat):
+        mine.append(ours(ur5_urdf(), q5, p5))
+        if have:
+            theirs.append(solve_figaroh(ur5_urdf(), q5, p5))
     my_solve = statistics.median(r[1] for r in mine)
     print(f"UR5, base + 5 offsets, 50 poses: delta-pin solve {my_solve * 1e3:.1f} ms ({mine[0][3]} evaluations)")
     if have:
-        theirs = [solve_figaroh(ur5_urdf(), q5, p5) for _ in range(args.repeat)]
         their_solve = statistics.median(r[1] for r in theirs)
         difference = max(abs(mine[0][0][k] - theirs[0][0][k]) for k in KEYS)
         print(f"  FIGAROH solve {their_solve * 1e3:.1f} ms ({theirs[0][3]} residual evaluations): "
@@ -289,14 +293,17 @@ def main() -> None:
 
     # UR10: the full geometric models, compared by their predictions
     fresh = np.random.default_rng(11).uniform(-np.pi, np.pi, (500, 6))
-    mine10 = [ours_ur10(q10, p10) for _ in range(args.repeat)]
+    mine10, theirs10 = [], []
+    for _ in range(args.repeat):
+        mine10.append(ours_ur10(q10, p10))
+        if have:
+            theirs10.append(solve_figaroh_ur10(q10, p10))
     my_solve10 = statistics.median(r[1] for r in mine10)
     solution = mine10[0][0]
     print(f"UR10, full geometric model, 80 poses: delta-pin solve {my_solve10 * 1e3:.1f} ms "
           f"({len(solution.problem.keys)} of {len(solution.problem.keys) + len(solution.dropped)} keys, "
           f"{solution.fit.evaluations} evaluations)")
     if have:
-        theirs10 = [solve_figaroh_ur10(q10, p10) for _ in range(args.repeat)]
         their_solve10 = statistics.median(r[1] for r in theirs10)
         selection = statistics.median(r[2] for r in theirs10)
         fitted = theirs10[0][0]
