@@ -17,9 +17,10 @@ Two problems, their data simulated here:
 
 For each: the in-process solve (median of ``--repeat``, the two tools' solves interleaved;
 delta-pin's ``CalibrationProblem.solve``, which also runs the observability analysis at the start
-and at the solution and the absorption analysis; FIGAROH's ``scipy.optimize.least_squares(method="lm")`` on ``calc_updated_fkm`` with
-finite differences, as its ``BaseCalibration.solve_optimisation`` does, the parameter selection
-timed apart), and the whole process's CPU time (user + system, ``getrusage`` of the children;
+and at the solution and the absorption analysis; FIGAROH's
+``scipy.optimize.least_squares(method="lm")`` on ``calc_updated_fkm`` with finite differences, as
+its ``BaseCalibration.solve_optimisation`` does, the parameter selection timed apart), and the whole
+process's CPU time (user + system, ``getrusage`` of the children;
 median of ``--processes`` fresh processes each): ``delta-calib calibrate`` on a project written
 here, against a script that imports FIGAROH, reads the same CSV, selects (UR10) and solves. The
 processes run in the default environment: no ``OPENBLAS_NUM_THREADS`` or the like is set.
