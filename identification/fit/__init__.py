@@ -10,7 +10,7 @@ LOSSES = ("linear", "soft_l1", "huber")
 #: ``--help`` loads neither Pinocchio nor SciPy).
 _EXPORTS = {
     "identification.fit.least_squares": ("FitProblem", "FitResult", "fit", "fit_problem"),
-    "identification.fit.observability": ("Combination", "ObservabilityReport", "analyse_observability"),
+    "identification.fit.observability": ("Combination", "ObservabilityReport", "analyse_observability", "separable_keys"),
     "identification.fit.statistics": (
         "MISFIT_SIGNIFICANCE", "ChiSquareTest", "block_diagonal", "chi_square_test", "least_squares_covariance",
     ),

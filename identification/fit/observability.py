@@ -22,7 +22,7 @@ import numpy as np
 from delta_pin.calibration_parameters import unit_scale
 from identification.fit.large_jacobians import is_large, triangular_factor
 
-__all__ = ["Combination", "ObservabilityReport", "analyse_observability"]
+__all__ = ["Combination", "ObservabilityReport", "analyse_observability", "separable_keys"]
 
 #: Relative distance of a column to the span of the earlier ones below which it is dependent.
 DEPENDENCE_TOLERANCE = 1e-9
@@ -111,11 +111,45 @@ def analyse_observability(
         tolerance: Relative distance below which a column counts as dependent.
     """
     keys = tuple(keys)
+    scaled = _scaled(jacobian, keys)
+    kept, dropped = _walk(scaled, keys, tolerance, combinations=True)
+    singular = np.linalg.svd(scaled, compute_uv=False) if scaled.size else np.zeros(0)
+    condition = float(singular[0] / singular[-1]) if singular.size and singular[-1] > 0 else float("inf")
+    return ObservabilityReport(
+        keys=keys,
+        kept=tuple(keys[k] for k in kept),
+        dropped=tuple(dropped),
+        singular_values=singular,
+        condition_number=condition if not dropped else float("inf"),
+    )
+
+
+def separable_keys(jacobian: np.ndarray, keys: Sequence[str], tolerance: float = DEPENDENCE_TOLERANCE) -> tuple[str, ...]:
+    """The keys :func:`analyse_observability` keeps, without the combinations or the singular values
+    (a check whether the kept set moved costs the walk alone).
+
+    Args:
+        jacobian: (m, n) derivatives of the weighted residuals by the keys, SI.
+        keys: The keys of the columns (their suffix gives the unit).
+        tolerance: Relative distance below which a column counts as dependent.
+    """
+    keys = tuple(keys)
+    kept, _ = _walk(_scaled(jacobian, keys), keys, tolerance, combinations=False)
+    return tuple(keys[k] for k in kept)
+
+
+def _scaled(jacobian: np.ndarray, keys: tuple[str, ...]) -> np.ndarray:
+    """The Jacobian's columns per unit of their keys; a large one through its triangular factor:
+    the same norms, spans, coefficients and singular values, without a copy of it."""
     scales = np.array([unit_scale(k) for k in keys])
     jacobian = np.asarray(jacobian, dtype=float)
-    # a large Jacobian through its triangular factor: the same norms, spans, coefficients and
-    # singular values, without a copy of it
-    scaled = triangular_factor(jacobian, scales) if is_large(jacobian) else jacobian * scales
+    return triangular_factor(jacobian, scales) if is_large(jacobian) else jacobian * scales
+
+
+def _walk(scaled: np.ndarray, keys: tuple[str, ...], tolerance: float,
+          combinations: bool) -> tuple[list[int], list[Combination]]:
+    """The kept columns' indices and the dropped keys, in key order (each dropped key's
+    combination found by least squares on the columns kept before it when ``combinations``)."""
     norms = np.linalg.norm(scaled, axis=0)
     largest = float(norms.max()) if norms.size else 0.0
     # the orthonormal basis of the kept columns, one row each (filled as they are kept)
@@ -133,19 +167,13 @@ def analyse_observability(
             v = v - (basis @ v) @ basis
         distance = float(np.linalg.norm(v))
         if distance <= tolerance:
-            coefficients, *_ = np.linalg.lstsq(scaled[:, kept], column, rcond=None)
-            threshold = 1e-6 * np.abs(coefficients).max()
-            absorbed = {keys[j]: float(c) for j, c in zip(kept, coefficients) if abs(c) > threshold}
+            absorbed = {}
+            if combinations:
+                coefficients, *_ = np.linalg.lstsq(scaled[:, kept], column, rcond=None)
+                threshold = 1e-6 * np.abs(coefficients).max()
+                absorbed = {keys[j]: float(c) for j, c in zip(kept, coefficients) if abs(c) > threshold}
             dropped.append(Combination(key, absorbed))
             continue
         rows[len(kept)] = v / distance
         kept.append(k)
-    singular = np.linalg.svd(scaled, compute_uv=False) if scaled.size else np.zeros(0)
-    condition = float(singular[0] / singular[-1]) if singular.size and singular[-1] > 0 else float("inf")
-    return ObservabilityReport(
-        keys=keys,
-        kept=tuple(keys[k] for k in kept),
-        dropped=tuple(dropped),
-        singular_values=singular,
-        condition_number=condition if not dropped else float("inf"),
-    )
+    return kept, dropped

@@ -40,7 +40,7 @@ from delta_pin.joint_compliance import compliance_joint, generalized_gravity, is
 from identification.errors import SolverError, UnobservableError
 from identification.fit.large_jacobians import LARGE_JACOBIAN_BYTES, is_large
 from identification.fit.least_squares import CRITERIA, FitResult, blas_threads, fit
-from identification.fit.observability import Combination, ObservabilityReport, analyse_observability
+from identification.fit.observability import Combination, ObservabilityReport, analyse_observability, separable_keys
 from identification.fit.variance_components import block_variances
 from identification.project.absorption import absorbed_setup_values
 from identification.project.measurement_files import MeasurementData, joint_units
@@ -403,10 +403,14 @@ class CalibrationProblem:
             result, estimates, noise_notes = problem._fit_noise(x0, loss, callback, count)
             x_start = self._full_x(problem, result)
             self.set_noise_scale(problem.noise_scale)
-            again = self.observability(x_start)
-            if again.kept == report.kept:
+            # whether the kept set moved needs the walk alone; the combinations only when it did
+            _, jacobian = self.evaluate(x_start)
+            moved = separable_keys(jacobian, self.keys) != report.kept
+            if moved:
+                report = analyse_observability(jacobian, self.keys)
+            del jacobian  # not held through the rest of the solve
+            if not moved:
                 break
-            report = again
         if not report.separable and not drop_unobservable:
             raise UnobservableError(f"{self.source}: {report.message()}", report)
         rejected = [e for e in estimates if e.rejected]
