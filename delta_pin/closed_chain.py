@@ -301,6 +301,7 @@ class ClosedChainKinematics:
         self._target_constants_cache: dict[tuple, tuple[np.ndarray, ...]] = {}
         self._pair_constants_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._screw_groups: dict[bytes, list[tuple[int, np.ndarray]]] = {}
+        self._loop_plan_cache: dict[tuple, tuple[np.ndarray, ...]] = {}
         # many rows solved together: the tree evaluator and the latest batches' solutions
         self._batch = ChainBatch(model, self._passive_q is not None)
         self._build_constraints()  # sets _cmodels, _cdatas
@@ -1018,6 +1019,81 @@ class ClosedChainKinematics:
         columns = np.argsort(gather)
         return columns if np.array_equal(gather[columns], np.arange(n)) else None
 
+    def _loop_plan(self, fids, keys, affected) -> tuple[np.ndarray, ...] | None:
+        """Where each moving (frame, effect) pair goes when the loops are point loops and no two
+        pairs share a column (cached per frames and keys): the measured frame's pairs and their
+        columns, then the pairs of each loop's first and of its second anchor with the loop rows
+        (3, pairs) and the columns they move (None for a tree: nothing to plan)."""
+        if not self._loop_frames:
+            return None
+        cache = self._loop_plan_cache
+        plan = cache.get((fids, keys))
+        if plan is None:
+            _, _, _, (pair_frame, _, gather, _) = affected
+            n = len(keys)
+            column = gather - pair_frame * n
+            loop, second = np.divmod(pair_frame - 1, 2)
+            plan = [np.flatnonzero(pair_frame == 0)]
+            plan.append(column[plan[0]])
+            for end in (0, 1):
+                pairs = np.flatnonzero((pair_frame > 0) & (second == end))
+                plan += [pairs, 3 * loop[pairs][None, :] + np.arange(3)[:, None], column[pairs]]
+            plan = cache[(fids, keys)] = tuple(plan)
+        return plan
+
+    def _point_loop_derivatives(self, stacked, keys, moves: np.ndarray, w: np.ndarray, plan) -> FrameDerivativesBatch:
+        """:meth:`_stacked_derivatives` through point loops from the pairs' motions (rows, 3, pairs)
+        and turns, each written where it goes (:meth:`_loop_plan`): the loops' right-hand side
+        ``dr/dpi = dp1/dpi - dp2/dpi`` without the anchors' full (rows, frames, 3, keys) arrays."""
+        points, rotation, _, _, jacobian, loops = stacked
+        n, size = len(keys), len(points)
+        measured, measured_columns, first, first_rows, first_columns, second, second_rows, second_columns = plan
+        passive, act = self._passive_v, self._act_v
+        by_parameters = np.zeros((size, 6, n))
+        by_parameters[:, :3, measured_columns] = moves[:, :, measured]
+        by_parameters[:, 3:, measured_columns] = w[:, :, measured]
+        by_readings = jacobian[..., act]
+        rhs = np.empty((size, self._loop_rows, n + act.size))
+        rhs[..., :n] = 0.0
+        # p1 - p2: the first anchors' motions, less the second's (each (row, key) once per end)
+        rhs[:, first_rows, first_columns] += moves[:, :, first]
+        rhs[:, second_rows, second_columns] -= moves[:, :, second]
+        cp = loops[..., passive]
+        rhs[..., n:] = loops[..., act]
+        jp = jacobian[..., passive]
+        by_parameters, by_readings = self._through_loops(cp, jp, rhs, by_parameters, by_readings, n)
+        return FrameDerivativesBatch(
+            position=points[:, 0].copy(), rotation=rotation, d_position_d_parameters=by_parameters[:, :3],
+            d_rotation_d_parameters=by_parameters[:, 3:], d_position_d_actuated=by_readings[:, :3],
+            d_rotation_d_actuated=by_readings[:, 3:], keys=keys,
+        )
+
+    def _through_loops(self, cp: np.ndarray, jp: np.ndarray, rhs: np.ndarray, by_parameters: np.ndarray,
+                       by_readings: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Add ``J_p dq_p/dpi = -(J_p C_p^-1) rhs`` to the measured frame's derivatives (the six rows
+        of ``J_p C_p^-1`` from one solve with ``C_p^T``, not one per key and reading)."""
+        size = len(cp)
+        through = None
+        if cp.shape[1] == cp.shape[2]:
+            if size == 1:
+                # one solve: LAPACK's gesv straight, without numpy's batch checks
+                _, _, solution, info = _gesv(cp[0].T, jp[0].T)
+                through = None if info != 0 else solution.T[None]
+            else:
+                try:
+                    through = np.linalg.solve(cp.transpose(0, 2, 1), jp.transpose(0, 2, 1)).transpose(0, 2, 1)
+                except np.linalg.LinAlgError:
+                    through = None
+        if through is None:
+            # redundant loops: the minimum-norm motion of the passive joints
+            through = jp @ np.linalg.pinv(cp, rcond=1e-10)
+        moved = -(through @ rhs)
+        if not math.isfinite(float(moved.sum())):  # a NaN or an infinity anywhere
+            raise ConvergenceError(f"loop Jacobian is singular at this configuration of {self.robot.name}", 0.0)
+        by_parameters += moved[..., :n]
+        by_readings += moved[..., n:]
+        return by_parameters, by_readings
+
     def _stacked_derivatives(self, stacked: tuple[np.ndarray, ...], fids, keys, affected) -> FrameDerivativesBatch:
         """Derivatives of the measured frame for stacked snapshots (one per solve), at once.
 
@@ -1058,6 +1134,9 @@ class ClosedChainKinematics:
                     d_rotation_d_parameters=by_parameters[:, 3:], d_position_d_actuated=jacobian[:, :3, self._act_v],
                     d_rotation_d_actuated=jacobian[:, 3:, self._act_v], keys=keys,
                 )
+            plan = self._loop_plan(fids, keys, affected) if self._points_only and gather.ndim == 1 else None
+            if plan is not None:
+                return self._point_loop_derivatives(stacked, keys, moves, w, plan)
             if gather.ndim == 1:
                 dps = np.zeros((size, 3, frames * n))
                 dws = np.zeros((size, 3, frames * n))
@@ -1090,29 +1169,7 @@ class ClosedChainKinematics:
             cp = loops[..., passive]
             rhs[..., n:] = loops[..., act]
             jp = jacobian[..., passive]
-            # J_p dq_p/dpi = -(J_p C_p^-1) rhs: the six rows of J_p C_p^-1 come from one solve
-            # with C_p^T (six right-hand sides, not one per key and reading)
-            through = None
-            if cp.shape[1] == cp.shape[2]:
-                if size == 1:
-                    # one solve: LAPACK's gesv straight, without numpy's batch checks
-                    _, _, solution, info = _gesv(cp[0].T, jp[0].T)
-                    through = None if info != 0 else solution.T[None]
-                else:
-                    try:
-                        through = np.linalg.solve(cp.transpose(0, 2, 1), jp.transpose(0, 2, 1)).transpose(0, 2, 1)
-                    except np.linalg.LinAlgError:
-                        through = None
-            if through is None:
-                # redundant loops: the minimum-norm motion of the passive joints
-                through = jp @ np.linalg.pinv(cp, rcond=1e-10)
-            moved = -(through @ rhs)
-            if not math.isfinite(float(moved.sum())):  # a NaN or an infinity anywhere
-                raise ConvergenceError(
-                    f"loop Jacobian is singular at this configuration of {self.robot.name}", 0.0
-                )
-            by_parameters += moved[..., :n]
-            by_readings += moved[..., n:]
+            by_parameters, by_readings = self._through_loops(cp, jp, rhs, by_parameters, by_readings, n)
         return FrameDerivativesBatch(
             position=points[:, 0].copy(), rotation=rotation, d_position_d_parameters=by_parameters[:, :3],
             d_rotation_d_parameters=by_parameters[:, 3:], d_position_d_actuated=by_readings[:, :3],

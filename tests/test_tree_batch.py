@@ -294,3 +294,28 @@ def test_serial_derivatives_by_every_key_match_finite_differences(ur5_urdf, fram
         jacobian = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, kinematics._act_v]
         assert np.allclose(batch.d_position_d_actuated[row], jacobian[:3], atol=1e-12)
         assert np.allclose(batch.d_rotation_d_actuated[row], jacobian[3:], atol=1e-12)
+
+
+@pytest.mark.parametrize("name, frame", [("delta4", "laser"), ("linear_delta", "effector")])
+def test_batched_point_loop_derivatives_match_finite_differences(name, frame):
+    """Many rows through point loops (each pair's motion written straight into the loops'
+    right-hand side), against central differences of the batched placements."""
+    kinematics, keys = _kinematics(name)
+    assert kinematics._points_only  # the point loops' path
+    rng = np.random.default_rng(4)
+    values = {key: rng.normal(0.0, 1e-3) for key in keys}
+    kinematics.set_parameters(values)
+    home = kinematics.home_readings
+    readings = home + rng.uniform(-0.05, 0.05, size=(24, home.size))
+    batch = kinematics.frame_derivatives_many(frame, readings, keys)
+    step = 1e-6
+    for column, key in enumerate(keys):
+        moved = []
+        for sign in (1.0, -1.0):
+            kinematics.set_parameters({**values, key: values[key] + sign * step})
+            moved.append(kinematics.frame_placements_many(frame, readings))
+        kinematics.set_parameters(values)
+        position = (moved[0][0] - moved[1][0]) / (2 * step)
+        turn = np.array([pin.log3(up @ down.T) for up, down in zip(moved[0][1], moved[1][1])]) / (2 * step)
+        assert np.allclose(batch.d_position_d_parameters[:, :, column], position, atol=1e-6), key
+        assert np.allclose(batch.d_rotation_d_parameters[:, :, column], turn, atol=1e-6), key
