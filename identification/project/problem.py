@@ -215,7 +215,9 @@ class CalibrationProblem:
 
     def values(self, x: np.ndarray) -> dict[str, float]:
         """All parameter values (SI) for the identified values ``x`` (SI)."""
-        return {**self.known, **dict(zip(self.keys, map(float, x)))}
+        values = dict(self.known)
+        values.update(zip(self.keys, np.asarray(x, dtype=float).tolist()))
+        return values
 
     def _frames(self, data: MeasurementData, keys: Sequence[str]):
         """The measuring frame solved at every row of a file, with its derivatives."""
@@ -272,7 +274,10 @@ class CalibrationProblem:
     def _robot_values(self, x: np.ndarray) -> dict[str, float]:
         """The values of the robot's parameters (the measurements' own keys and the compliances left out)."""
         compliance = self.compliance_keys
-        return {k: v for k, v in self.values(x).items() if k not in self.measurement_keys and k not in compliance}
+        values = self.values(x)
+        if not self.measurement_keys and not compliance:
+            return values
+        return {k: v for k, v in values.items() if k not in self.measurement_keys and k not in compliance}
 
     def _sagged(self, index: int, values: Mapping[str, float]) -> MeasurementData:
         """File ``index`` with the readings the kinematics takes: ``q_read - k g(q_read)``."""
