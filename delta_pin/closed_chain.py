@@ -147,6 +147,36 @@ class FrameDerivativesBatch:
 _rpy_to_matrix = pin.rpy.rpyToMatrix
 
 
+def _rpy_jacobians(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``pin.rpy.computeRpyJacobian`` of stacked own-frame angles ``angles[:, :3]`` in LOCAL and
+    parent-axis angles ``angles[:, 3:]`` in WORLD, (T, 3, 3) each, in one pass: the same
+    products of the same sines and cosines as Pinocchio's, so the same bits.
+
+    ``J_local = [[1, 0, -sp], [0, cr, sr cp], [0, -sr, cr cp]]`` and
+    ``J_world = [[cp cy, -sy, 0], [cp sy, cy, 0], [-sp, 0, 1]]``.
+    """
+    count = len(angles)
+    sr, cr = np.sin(angles[:, 0]), np.cos(angles[:, 0])
+    sp, cp = np.sin(angles[:, 1]), np.cos(angles[:, 1])
+    local = np.zeros((count, 3, 3))
+    local[:, 0, 0] = 1.0
+    local[:, 0, 2] = -sp
+    local[:, 1, 1] = cr
+    local[:, 1, 2] = sr * cp
+    local[:, 2, 1] = -sr
+    local[:, 2, 2] = cr * cp
+    sp, cp = np.sin(angles[:, 4]), np.cos(angles[:, 4])
+    sy, cy = np.sin(angles[:, 5]), np.cos(angles[:, 5])
+    world = np.zeros((count, 3, 3))
+    world[:, 0, 0] = cp * cy
+    world[:, 0, 1] = -sy
+    world[:, 1, 0] = cp * sy
+    world[:, 1, 1] = cy
+    world[:, 2, 0] = -sp
+    world[:, 2, 2] = 1.0
+    return local, world
+
+
 def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
     return pin.rpy.rpyToMatrix(float(rpy[0]), float(rpy[1]), float(rpy[2]))
 
@@ -297,7 +327,6 @@ class ClosedChainKinematics:
         # constants depend on the parameter values and go when they change, the others do not
         self._checked_cache: dict[tuple, tuple[tuple[int, ...], tuple[str, ...]]] = {}
         self._affected_cache: dict[tuple, tuple] = {}
-        self._rpy_jacobian_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._target_constants_cache: dict[tuple, tuple[np.ndarray, ...]] = {}
         self._pair_constants_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._screw_groups: dict[bytes, list[tuple[int, np.ndarray]]] = {}
@@ -784,20 +813,6 @@ class ClosedChainKinematics:
             self.solve(actuated)
         return pin.SE3(pin.updateFramePlacement(self.model, self.data, fid))
 
-    def _rpy_jacobians(self, kind: str, name: str, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rpy Jacobians of a placement's own-frame and parent-axis angles (cached by value)."""
-        cache = self._rpy_jacobian_cache
-        key = (kind, name, *e[3:].tolist())
-        jacobians = cache.get(key)
-        if jacobians is None:
-            if len(cache) > 256:
-                cache.clear()
-            jacobians = cache[key] = (
-                pin.rpy.computeRpyJacobian(e[3:6], pin.LOCAL),
-                pin.rpy.computeRpyJacobian(e[6:9], pin.WORLD),
-            )
-        return jacobians
-
     def _affected(self, fids: tuple[int, ...], keys: tuple[str, ...]):
         """The effects of the keys on the frames ``fids``, as arrays (cached per frames and keys).
 
@@ -880,6 +895,8 @@ class ClosedChainKinematics:
             # own, or a declared frame's parent frame
             axes = np.broadcast_to(_EYE3, (count, 3, 3)).copy()
             tree = self._batch._tree  # its copies of the placements, read at every change (or None)
+            angles = np.zeros((count, 6))
+            moved = np.zeros(count, dtype=bool)
             for t, (kind, name, a, _) in enumerate(targets):
                 if kind == "base":
                     placement = self._base_placement()
@@ -892,14 +909,16 @@ class ClosedChainKinematics:
                     rotation[t] = placement.rotation
                     translation[t] = placement.translation
                 e = self._errors.get((kind, name))
-                if e is None:
-                    local[t] = _EYE3
-                    world[t] = _EYE3
-                else:
-                    local[t], world[t] = self._rpy_jacobians(kind, name, e)
+                if e is not None:
+                    angles[t] = e[3:]
+                    moved[t] = True
                 parent = self._declared_parent.get(a) if kind == "frame" else None
                 if parent is not None:
                     axes[t] = model.frames[parent].placement.rotation
+            local[:] = _EYE3
+            world[:] = _EYE3
+            if moved.any():
+                local[moved], world[moved] = _rpy_jacobians(angles[moved])
             entry = cache[targets] = (rotation, translation, local, axes @ world, axes)
         return entry
 

@@ -15,6 +15,7 @@ import pytest
 from scipy.linalg.lapack import dgetrf
 
 from delta_pin import ClosedChainKinematics, RowError, expand_keys, robot_parameters, to_si
+from delta_pin.closed_chain import _rpy_jacobians
 from delta_pin.robots import load_robot
 from delta_pin.tree_batch import TreeBatch, log3_many, pivot_ratios
 
@@ -319,3 +320,13 @@ def test_batched_point_loop_derivatives_match_finite_differences(name, frame):
         turn = np.array([pin.log3(up @ down.T) for up, down in zip(moved[0][1], moved[1][1])]) / (2 * step)
         assert np.allclose(batch.d_position_d_parameters[:, :, column], position, atol=1e-6), key
         assert np.allclose(batch.d_rotation_d_parameters[:, :, column], turn, atol=1e-6), key
+
+
+def test_stacked_rpy_jacobians_equal_pinocchio_bit_for_bit():
+    """The derivatives' rpy Jacobians of many placements at once against Pinocchio's, angle by angle."""
+    rng = np.random.default_rng(8)
+    angles = rng.normal(size=(500, 6)) * 10.0 ** rng.uniform(-9, 0.5, size=(500, 1))
+    local, world = _rpy_jacobians(angles)
+    for row, e in enumerate(angles):
+        assert np.array_equal(local[row], pin.rpy.computeRpyJacobian(e[:3], pin.LOCAL))
+        assert np.array_equal(world[row], pin.rpy.computeRpyJacobian(e[3:], pin.WORLD))
