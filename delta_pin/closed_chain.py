@@ -177,10 +177,6 @@ def _rpy_jacobians(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return local, world
 
 
-def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
-    return pin.rpy.rpyToMatrix(float(rpy[0]), float(rpy[1]), float(rpy[2]))
-
-
 def _perturbed(nominal: pin.SE3, e: np.ndarray) -> pin.SE3:
     """``SE3(Rpy(e[6:9]) R0 Rpy(e[3:6]), t0 + e[:3])``: see :class:`CalibrationParameter`."""
     return _perturbed_arrays(nominal.rotation, nominal.translation, e)
@@ -741,6 +737,20 @@ class ClosedChainKinematics:
         self._last = self._home
         self._sensitivity_at = None
         self._batch.forget()
+
+    def warm_starts_from(self, other: ClosedChainKinematics) -> None:
+        """Start the next batches from ``other``'s latest solutions (the same robot under other
+        parameter sets, on the same readings: each row then takes a Newton step or two instead of
+        following the assembly from home).
+
+        Raises:
+            InvalidInputError: ``other`` is not a kinematics of a robot of the same joints.
+        """
+        if other.model.nq != self.model.nq or other.model.names.tolist() != self.model.names.tolist():
+            raise InvalidInputError(
+                f"warm starts from {other.robot.name} cannot start {self.robot.name}: the joints differ"
+            )
+        self._batch.solutions = {token: solved.copy() for token, solved in other._batch.solutions.items()}
 
     def solve(self, actuated: Sequence[float], *, warm_start: bool = True) -> np.ndarray:
         """Solve the passive joints for actuated readings under the current parameters.

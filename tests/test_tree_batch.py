@@ -14,7 +14,7 @@ import pinocchio as pin
 import pytest
 from scipy.linalg.lapack import dgetrf
 
-from delta_pin import ClosedChainKinematics, RowError, expand_keys, robot_parameters, to_si
+from delta_pin import ClosedChainKinematics, InvalidInputError, RowError, expand_keys, robot_parameters, to_si
 from delta_pin.closed_chain import _rpy_jacobians
 from delta_pin.robots import load_robot
 from delta_pin.tree_batch import TreeBatch, log3_many, pivot_ratios
@@ -330,3 +330,26 @@ def test_stacked_rpy_jacobians_equal_pinocchio_bit_for_bit():
     for row, e in enumerate(angles):
         assert np.array_equal(local[row], pin.rpy.computeRpyJacobian(e[:3], pin.LOCAL))
         assert np.array_equal(world[row], pin.rpy.computeRpyJacobian(e[3:], pin.WORLD))
+
+
+def test_warm_starts_from_another_kinematics_give_the_cold_solutions():
+    """A kinematics of the same robot under another parameter set, started from the first one's
+    batches, solves the same rows as one started from home; another robot is refused."""
+    first, keys = _kinematics("delta4")
+    readings = first.home_readings + np.linspace(-0.2, 0.2, 40)[:, None] * [1.0, -0.5, 0.3, 1.0]
+    first.frame_derivatives_many("laser", readings, keys)
+    robot = first.robot
+    wider = ("base", "offsets")
+    seeded = ClosedChainKinematics(robot, robot_parameters(robot, wider))
+    cold = ClosedChainKinematics(robot, robot_parameters(robot, wider))
+    seeded.warm_starts_from(first)
+    values = {key: 1e-4 for key in seeded.parameters.keys}
+    for kinematics in (seeded, cold):
+        kinematics.set_parameters(values)
+    warm = seeded.frame_derivatives_many("laser", readings)
+    home = cold.frame_derivatives_many("laser", readings)
+    assert np.allclose(warm.position, home.position, atol=1e-11)
+    assert np.allclose(warm.d_position_d_parameters, home.d_position_d_parameters, atol=1e-9)
+    other, _ = _kinematics("linear_delta")
+    with pytest.raises(InvalidInputError, match="joints differ"):
+        other.warm_starts_from(first)

@@ -126,7 +126,7 @@ def _columns(problem: CalibrationProblem, x: np.ndarray) -> tuple[np.ndarray, li
                                            base_position=problem.kinematics.base_position)
         # the same robot at the same readings: its rows start from the fit's last solutions (a
         # Newton step or two) rather than following the assembly from home again
-        kinematics._batch.solutions = dict(problem.kinematics._batch.solutions)
+        kinematics.warm_starts_from(problem.kinematics)
         wider = type(problem)(
             kinematics, problem.data, (*problem.keys, *extra), {k: v for k, v in problem.known.items() if k not in extra},
             problem.prior, problem.bounds, problem.source, noise_scale=problem.noise_scale, threads=None,
