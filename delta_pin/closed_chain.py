@@ -46,13 +46,13 @@ from .loop_assembly import (
     system_rank,
 )
 from .robot_model import RobotModel
-from .tree_batch import stacked_product
 
 __all__ = ["ClosedChainKinematics", "FrameDerivatives", "FrameDerivativesBatch", "RowError"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _XYZ = np.arange(3)
 _EYE3 = np.eye(3)
+_dot = np.dot  # the BLAS product of matmul (the same bits) with less dispatch around it
 _NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])  # (w x d)_i = w_j d_k - w_k d_j
 _SMALLEST_STEP = 1.0 / 4096.0  # of the whole path: below, the loops cannot follow
 _ZERO9 = np.zeros(9)
@@ -144,16 +144,51 @@ class FrameDerivativesBatch:
         )
 
 
-def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
-    return pin.rpy.rpyToMatrix(float(rpy[0]), float(rpy[1]), float(rpy[2]))
+_rpy_to_matrix = pin.rpy.rpyToMatrix
+
+
+def _rpy_jacobians(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``pin.rpy.computeRpyJacobian`` of stacked own-frame angles ``angles[:, :3]`` in LOCAL and
+    parent-axis angles ``angles[:, 3:]`` in WORLD, (T, 3, 3) each, in one pass: the same
+    products of the same sines and cosines as Pinocchio's, so the same bits.
+
+    ``J_local = [[1, 0, -sp], [0, cr, sr cp], [0, -sr, cr cp]]`` and
+    ``J_world = [[cp cy, -sy, 0], [cp sy, cy, 0], [-sp, 0, 1]]``.
+    """
+    count = len(angles)
+    sr, cr = np.sin(angles[:, 0]), np.cos(angles[:, 0])
+    sp, cp = np.sin(angles[:, 1]), np.cos(angles[:, 1])
+    local = np.zeros((count, 3, 3))
+    local[:, 0, 0] = 1.0
+    local[:, 0, 2] = -sp
+    local[:, 1, 1] = cr
+    local[:, 1, 2] = sr * cp
+    local[:, 2, 1] = -sr
+    local[:, 2, 2] = cr * cp
+    sp, cp = np.sin(angles[:, 4]), np.cos(angles[:, 4])
+    sy, cy = np.sin(angles[:, 5]), np.cos(angles[:, 5])
+    world = np.zeros((count, 3, 3))
+    world[:, 0, 0] = cp * cy
+    world[:, 0, 1] = -sy
+    world[:, 1, 0] = cp * sy
+    world[:, 1, 1] = cy
+    world[:, 2, 0] = -sp
+    world[:, 2, 2] = 1.0
+    return local, world
 
 
 def _perturbed(nominal: pin.SE3, e: np.ndarray) -> pin.SE3:
     """``SE3(Rpy(e[6:9]) R0 Rpy(e[3:6]), t0 + e[:3])``: see :class:`CalibrationParameter`."""
-    rotation = nominal.rotation @ _rpy_matrix(e[3:6])
-    if e[6] or e[7] or e[8]:
-        rotation = _rpy_matrix(e[6:9]) @ rotation
-    return pin.SE3(rotation, nominal.translation + e[:3])
+    return _perturbed_arrays(nominal.rotation, nominal.translation, e)
+
+
+def _perturbed_arrays(rotation0: np.ndarray, translation0: np.ndarray, e: np.ndarray) -> pin.SE3:
+    """:func:`_perturbed` of a nominal placement given as its rotation and translation."""
+    angles = e[3:].tolist()
+    rotation = rotation0 @ _rpy_to_matrix(angles[0], angles[1], angles[2])
+    if angles[3] or angles[4] or angles[5]:
+        rotation = _rpy_to_matrix(angles[3], angles[4], angles[5]) @ rotation
+    return pin.SE3(rotation, translation0 + e[:3])
 
 
 class ClosedChainKinematics:
@@ -209,6 +244,7 @@ class ClosedChainKinematics:
                     robot.frame_id(name)
         self._nominal_joint = {j: pin.SE3(model.jointPlacements[j]) for j in range(model.njoints)}
         self._nominal_frame = {f: pin.SE3(model.frames[f].placement) for f in range(model.nframes)}
+        self._nominal_arrays: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # a joint's, as numpy, once
         # declared frames follow their parent frame: (frame, parent frame or None for the world,
         # nominal placement in the parent), each after its parent
         self._declared = tuple(
@@ -287,10 +323,10 @@ class ClosedChainKinematics:
         # constants depend on the parameter values and go when they change, the others do not
         self._checked_cache: dict[tuple, tuple[tuple[int, ...], tuple[str, ...]]] = {}
         self._affected_cache: dict[tuple, tuple] = {}
-        self._rpy_jacobian_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._target_constants_cache: dict[tuple, tuple[np.ndarray, ...]] = {}
         self._pair_constants_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._screw_groups: dict[bytes, list[tuple[int, np.ndarray]]] = {}
+        self._loop_plan_cache: dict[tuple, tuple[np.ndarray, ...]] = {}
         # many rows solved together: the tree evaluator and the latest batches' solutions
         self._batch = ChainBatch(model, self._passive_q is not None)
         self._build_constraints()  # sets _cmodels, _cdatas
@@ -343,11 +379,14 @@ class ClosedChainKinematics:
         self._error_targets, self._summed_errors = targets, summed
         anchors_moved = False
         joints, frames = [], []
+        nominal = self._nominal_arrays
         for kind, name in changed:
             e = errors.get((kind, name), zero)
             if kind == "joint":
                 jid = model.getJointId(name)
-                model.jointPlacements[jid] = _perturbed(self._nominal_joint[jid], e)
+                if jid not in nominal:
+                    nominal[jid] = (self._nominal_joint[jid].rotation, self._nominal_joint[jid].translation)
+                model.jointPlacements[jid] = _perturbed_arrays(*nominal[jid], e)
                 joints.append(jid)
             elif kind == "frame":
                 fid = model.getFrameId(name)
@@ -699,6 +738,20 @@ class ClosedChainKinematics:
         self._sensitivity_at = None
         self._batch.forget()
 
+    def warm_starts_from(self, other: ClosedChainKinematics) -> None:
+        """Start the next batches from ``other``'s latest solutions (the same robot under other
+        parameter sets, on the same readings: each row then takes a Newton step or two instead of
+        following the assembly from home).
+
+        Raises:
+            InvalidInputError: ``other`` is not a kinematics of a robot of the same joints.
+        """
+        if other.model.nq != self.model.nq or other.model.names.tolist() != self.model.names.tolist():
+            raise InvalidInputError(
+                f"warm starts from {other.robot.name} cannot start {self.robot.name}: the joints differ"
+            )
+        self._batch.solutions = {token: solved.copy() for token, solved in other._batch.solutions.items()}
+
     def solve(self, actuated: Sequence[float], *, warm_start: bool = True) -> np.ndarray:
         """Solve the passive joints for actuated readings under the current parameters.
 
@@ -770,20 +823,6 @@ class ClosedChainKinematics:
             self.solve(actuated)
         return pin.SE3(pin.updateFramePlacement(self.model, self.data, fid))
 
-    def _rpy_jacobians(self, kind: str, name: str, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rpy Jacobians of a placement's own-frame and parent-axis angles (cached by value)."""
-        cache = self._rpy_jacobian_cache
-        key = (kind, name, *e[3:].tolist())
-        jacobians = cache.get(key)
-        if jacobians is None:
-            if len(cache) > 256:
-                cache.clear()
-            jacobians = cache[key] = (
-                pin.rpy.computeRpyJacobian(e[3:6], pin.LOCAL),
-                pin.rpy.computeRpyJacobian(e[6:9], pin.WORLD),
-            )
-        return jacobians
-
     def _affected(self, fids: tuple[int, ...], keys: tuple[str, ...]):
         """The effects of the keys on the frames ``fids``, as arrays (cached per frames and keys).
 
@@ -792,7 +831,8 @@ class ClosedChainKinematics:
             (key, placement) pair; ``pairs`` lists the (frame, effect) pairs in which the effect's
             placement carries the frame, and where each pair's motion goes: its column
             ``f * n + key`` when no two pairs share one, else a (pairs, F * n) matrix that adds
-            the motions of a combined key's placements.
+            the motions of a combined key's placements; then, when the pairs fill each of the
+            ``n`` columns once (one frame), the pair of each column (else None).
         """
         cache = self._affected_cache
         entry = cache.get((fids, keys))
@@ -840,7 +880,8 @@ class ClosedChainKinematics:
                 gather[np.arange(pair_frame.size), columns] = 1.0
             entry = (
                 tuple(targets), np.array(effect_target, dtype=int),
-                np.array(effect_coefficients).reshape(-1, 9), (pair_frame, pair_effect, gather),
+                np.array(effect_coefficients).reshape(-1, 9),
+                (pair_frame, pair_effect, gather, self._columns_of_pairs(gather, len(keys))),
             )
             cache[(fids, keys)] = entry
         return entry
@@ -863,38 +904,46 @@ class ClosedChainKinematics:
             # the axes a placement's errors are in, in its parent joint's frame: the joint's
             # own, or a declared frame's parent frame
             axes = np.broadcast_to(_EYE3, (count, 3, 3)).copy()
+            tree = self._batch._tree  # its copies of the placements, read at every change (or None)
+            angles = np.zeros((count, 6))
+            moved = np.zeros(count, dtype=bool)
             for t, (kind, name, a, _) in enumerate(targets):
                 if kind == "base":
                     placement = self._base_placement()
-                elif kind == "joint":
-                    placement = model.jointPlacements[a]
+                    rotation[t] = placement.rotation
+                    translation[t] = placement.translation
+                elif tree is not None:
+                    rotation[t], translation[t] = tree.placement_arrays(kind, a)
                 else:
-                    placement = model.frames[a].placement
-                rotation[t] = placement.rotation
-                translation[t] = placement.translation
+                    placement = model.jointPlacements[a] if kind == "joint" else model.frames[a].placement
+                    rotation[t] = placement.rotation
+                    translation[t] = placement.translation
                 e = self._errors.get((kind, name))
-                if e is None:
-                    local[t] = np.eye(3)
-                    world[t] = np.eye(3)
-                else:
-                    local[t], world[t] = self._rpy_jacobians(kind, name, e)
+                if e is not None:
+                    angles[t] = e[3:]
+                    moved[t] = True
                 parent = self._declared_parent.get(a) if kind == "frame" else None
                 if parent is not None:
                     axes[t] = model.frames[parent].placement.rotation
+            local[:] = _EYE3
+            world[:] = _EYE3
+            if moved.any():
+                local[moved], world[moved] = _rpy_jacobians(angles[moved])
             entry = cache[targets] = (rotation, translation, local, axes @ world, axes)
         return entry
 
-    def _pair_constants(self, fids, keys, affected) -> tuple[np.ndarray, np.ndarray]:
-        """Per moving (frame, effect) pair: its placement's index and the (3, 2) matrix
-        ``[c_d - g x t_rel | g]`` with ``g = R_rel J_local c_own + J_world c_parent``, which the
-        parent's world rotation ``R`` turns into the effect's motion about the parent's origin
-        ``o``: a point ``p`` moves by ``R (c_d - g x t_rel) + (R g) x (p - o)``, the same as
-        ``R c_d + (R g) x (p - c)`` about the placement's origin ``c = o + R t_rel`` (kept until the
-        parameters change)."""
+    def _pair_constants(self, fids, keys, affected) -> tuple[list[tuple[int, np.ndarray]], np.ndarray, np.ndarray]:
+        """Per placement carrying moving (frame, effect) pairs, the (3, 2 x its pairs) block of the
+        pairs' matrices ``[c_d - g x t_rel | g]`` with ``g = R_rel J_local c_own + J_world c_parent``,
+        which the parent's world rotation ``R`` turns into each effect's motion about the parent's
+        origin ``o``: a point ``p`` moves by ``R (c_d - g x t_rel) + (R g) x (p - o)``, the same as
+        ``R c_d + (R g) x (p - c)`` about the placement's origin ``c = o + R t_rel``; the order
+        that puts the products of the blocks, side by side, back in the pairs' order; and each
+        pair's placement (kept until the parameters change)."""
         cache = self._pair_constants_cache
         entry = cache.get((fids, keys))
         if entry is None:
-            targets, target_of, coefficients, (_, pair_effect, _) = affected
+            targets, target_of, coefficients, (_, pair_effect, _, _) = affected
             relative_rotation, relative_translation, local_jacobian, world_jacobian, axes = self._target_constants(targets)
             c = coefficients
             turn = ((relative_rotation @ local_jacobian)[target_of] @ c[:, 3:6, None]
@@ -903,8 +952,28 @@ class ClosedChainKinematics:
             # g x t by rolled components, as np.cross computes them, without its overhead
             shift = (axes[target_of] @ c[:, :3, None])[..., 0] - (turn[:, _NEXT] * t[:, _AFTER] - turn[:, _AFTER] * t[:, _NEXT])
             per_effect = np.stack([shift, turn], axis=2)
-            entry = cache[(fids, keys)] = (target_of[pair_effect], per_effect[pair_effect])
+            groups, order, back = self._screw_plan(target_of[pair_effect])
+            # (3, pairs, 2), the pairs of one placement side by side
+            by_target = per_effect[pair_effect][order].transpose(1, 0, 2)
+            blocks = [(target, by_target[:, first:last].reshape(3, 2 * (last - first)))
+                      for target, first, last in groups]
+            entry = cache[(fids, keys)] = (blocks, back, target_of[pair_effect])
         return entry
+
+    def _screw_plan(self, pair_target: np.ndarray) -> tuple[list[tuple[int, int, int]], np.ndarray, np.ndarray]:
+        """The pairs grouped by placement: ``(placement, first, last)`` in the order ``order`` (stable),
+        and the order back."""
+        plan = self._screw_groups.get(pair_target.tobytes())
+        if plan is None:
+            order = np.argsort(pair_target, kind="stable")
+            ordered = pair_target[order]
+            bounds = np.flatnonzero(np.diff(ordered)) + 1
+            edges = [0, *bounds.tolist(), len(ordered)]
+            groups = [(int(ordered[first]), first, last) for first, last in zip(edges[:-1], edges[1:]) if last > first]
+            if len(self._screw_groups) > 64:
+                self._screw_groups.clear()
+            plan = self._screw_groups[pair_target.tobytes()] = (groups, order, np.argsort(order))
+        return plan
 
     def _snapshot(self, fids: tuple[int, ...], targets, fresh: bool = False) -> tuple[np.ndarray, ...]:
         """What the derivatives need from the current solve, as arrays.
@@ -958,22 +1027,101 @@ class ClosedChainKinematics:
         return self._stacked_derivatives(
             tuple(np.array([s[k] for s in snapshots]) for k in range(6)), fids, keys, affected)
 
-    def _screws(self, parent_rotation: np.ndarray, pair_target: np.ndarray, constants: np.ndarray) -> np.ndarray:
-        """``parent_rotation[:, pair_target] @ constants`` with the pairs' axis after the rows,
+    @staticmethod
+    def _screws(parent_rotation: np.ndarray, blocks: list[tuple[int, np.ndarray]], back: np.ndarray) -> np.ndarray:
+        """``parent_rotation[:, pair's placement] @ pair's matrix`` with the pairs' axis after the rows,
         (P, 3, pairs, 2): one BLAS product per placement for the pairs it carries, not one per row
-        and pair."""
-        groups = self._screw_groups.get(pair_target.tobytes())
-        if groups is None:
-            groups = [(int(t), np.flatnonzero(pair_target == t)) for t in np.unique(pair_target)]
-            if len(self._screw_groups) > 64:
-                self._screw_groups.clear()
-            self._screw_groups[pair_target.tobytes()] = groups
+        and pair (:meth:`_pair_constants`'s blocks, ``back`` their pairs' order)."""
         size = parent_rotation.shape[0]
-        screws = np.empty((size, 3, len(pair_target), 2))
-        for target, pairs in groups:
-            block = constants[pairs].transpose(1, 0, 2).reshape(3, 2 * pairs.size)
-            screws[:, :, pairs] = stacked_product(parent_rotation[:, target], block).reshape(size, 3, pairs.size, 2)
-        return screws
+        if not blocks:  # no pair: nothing the keys move carries the frames
+            return np.empty((size, 3, 0, 2))
+        parts = [_dot(parent_rotation[:, target].reshape(-1, 3), block).reshape(size, 3, -1, 2)
+                 for target, block in blocks]
+        # np.take, not fancy indexing: numpy's indexing is several times slower off the last axis
+        return np.take(np.concatenate(parts, axis=2) if len(parts) > 1 else parts[0], back, axis=2)
+
+    @staticmethod
+    def _columns_of_pairs(gather: np.ndarray, n: int) -> np.ndarray | None:
+        """For pairs that fill every one of ``n`` columns once, the pair of each column (else None)."""
+        if gather.ndim != 1 or gather.size != n:
+            return None
+        columns = np.argsort(gather)
+        return columns if np.array_equal(gather[columns], np.arange(n)) else None
+
+    def _loop_plan(self, fids, keys, affected) -> tuple[np.ndarray, ...] | None:
+        """Where each moving (frame, effect) pair goes when the loops are point loops and no two
+        pairs share a column (cached per frames and keys): the measured frame's pairs and their
+        columns, then the pairs of each loop's first and of its second anchor with the loop rows
+        (3, pairs) and the columns they move (None for a tree: nothing to plan)."""
+        if not self._loop_frames:
+            return None
+        cache = self._loop_plan_cache
+        plan = cache.get((fids, keys))
+        if plan is None:
+            _, _, _, (pair_frame, _, gather, _) = affected
+            n = len(keys)
+            column = gather - pair_frame * n
+            loop, second = np.divmod(pair_frame - 1, 2)
+            plan = [np.flatnonzero(pair_frame == 0)]
+            plan.append(column[plan[0]])
+            for end in (0, 1):
+                pairs = np.flatnonzero((pair_frame > 0) & (second == end))
+                plan += [pairs, 3 * loop[pairs][None, :] + np.arange(3)[:, None], column[pairs]]
+            plan = cache[(fids, keys)] = tuple(plan)
+        return plan
+
+    def _point_loop_derivatives(self, stacked, keys, moves: np.ndarray, w: np.ndarray, plan) -> FrameDerivativesBatch:
+        """:meth:`_stacked_derivatives` through point loops from the pairs' motions (rows, 3, pairs)
+        and turns, each written where it goes (:meth:`_loop_plan`): the loops' right-hand side
+        ``dr/dpi = dp1/dpi - dp2/dpi`` without the anchors' full (rows, frames, 3, keys) arrays."""
+        points, rotation, _, _, jacobian, loops = stacked
+        n, size = len(keys), len(points)
+        measured, measured_columns, first, first_rows, first_columns, second, second_rows, second_columns = plan
+        passive, act = self._passive_v, self._act_v
+        by_parameters = np.zeros((size, 6, n))
+        by_parameters[:, :3, measured_columns] = moves[:, :, measured]
+        by_parameters[:, 3:, measured_columns] = w[:, :, measured]
+        by_readings = jacobian[..., act]
+        rhs = np.empty((size, self._loop_rows, n + act.size))
+        rhs[..., :n] = 0.0
+        # p1 - p2: the first anchors' motions, less the second's (each (row, key) once per end)
+        rhs[:, first_rows, first_columns] += moves[:, :, first]
+        rhs[:, second_rows, second_columns] -= moves[:, :, second]
+        cp = loops[..., passive]
+        rhs[..., n:] = loops[..., act]
+        jp = jacobian[..., passive]
+        by_parameters, by_readings = self._through_loops(cp, jp, rhs, by_parameters, by_readings, n)
+        return FrameDerivativesBatch(
+            position=points[:, 0].copy(), rotation=rotation, d_position_d_parameters=by_parameters[:, :3],
+            d_rotation_d_parameters=by_parameters[:, 3:], d_position_d_actuated=by_readings[:, :3],
+            d_rotation_d_actuated=by_readings[:, 3:], keys=keys,
+        )
+
+    def _through_loops(self, cp: np.ndarray, jp: np.ndarray, rhs: np.ndarray, by_parameters: np.ndarray,
+                       by_readings: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Add ``J_p dq_p/dpi = -(J_p C_p^-1) rhs`` to the measured frame's derivatives (the six rows
+        of ``J_p C_p^-1`` from one solve with ``C_p^T``, not one per key and reading)."""
+        size = len(cp)
+        through = None
+        if cp.shape[1] == cp.shape[2]:
+            if size == 1:
+                # one solve: LAPACK's gesv straight, without numpy's batch checks
+                _, _, solution, info = _gesv(cp[0].T, jp[0].T)
+                through = None if info != 0 else solution.T[None]
+            else:
+                try:
+                    through = np.linalg.solve(cp.transpose(0, 2, 1), jp.transpose(0, 2, 1)).transpose(0, 2, 1)
+                except np.linalg.LinAlgError:
+                    through = None
+        if through is None:
+            # redundant loops: the minimum-norm motion of the passive joints
+            through = jp @ np.linalg.pinv(cp, rcond=1e-10)
+        moved = -(through @ rhs)
+        if not math.isfinite(float(moved.sum())):  # a NaN or an infinity anywhere
+            raise ConvergenceError(f"loop Jacobian is singular at this configuration of {self.robot.name}", 0.0)
+        by_parameters += moved[..., :n]
+        by_readings += moved[..., n:]
+        return by_parameters, by_readings
 
     def _stacked_derivatives(self, stacked: tuple[np.ndarray, ...], fids, keys, affected) -> FrameDerivativesBatch:
         """Derivatives of the measured frame for stacked snapshots (one per solve), at once.
@@ -985,20 +1133,39 @@ class ClosedChainKinematics:
         loop-open derivative). The loops then add ``J_p dq_p/dpi`` with
         ``dq_p/dpi = -C_p^+ (dr/dpi)`` (implicit function theorem).
         """
-        targets, target_of, coefficients, (pair_frame, pair_effect, gather) = affected
+        targets, target_of, coefficients, (pair_frame, pair_effect, gather, columns) = affected
         points, rotation, parent_rotation, parent_translation, jacobian, loops = stacked
         n, size = len(keys), len(points)
         if targets:
-            pair_target, constants = self._pair_constants(fids, keys, affected)
+            blocks, back, pair_target = self._pair_constants(fids, keys, affected)
             # per moving (frame, effect) pair, the motion about the parent joint's origin o:
             # v + w x (p - o), with [v | w] = R_parent [c_d - g x t_rel | g] (_pair_constants)
             # (rows, 3, pairs): the components before the pairs, as the columns they go to
-            screws = self._screws(parent_rotation, pair_target, constants)
+            screws = self._screws(parent_rotation, blocks, back)
             w = screws[..., 1]
-            d = (points[:, pair_frame] - parent_translation[:, pair_target]).transpose(0, 2, 1)
+            d = (np.take(points, pair_frame, axis=1) - np.take(parent_translation, pair_target, axis=1)).transpose(0, 2, 1)
             # w x d by rolled components (one product each way; np.cross costs more)
-            moves = screws[..., 0] + w[:, _NEXT] * d[:, _AFTER] - w[:, _AFTER] * d[:, _NEXT]
+            moves = screws[..., 0] + np.take(w, _NEXT, axis=1) * np.take(d, _AFTER, axis=1) \
+                - np.take(w, _AFTER, axis=1) * np.take(d, _NEXT, axis=1)
             frames = len(fids)
+            if frames == 1 and gather.ndim == 1 and not self._loop_frames:
+                # a tree's measured frame: its six rows written straight where they go
+                by_parameters = np.empty((size, 6, n))
+                if columns is None:
+                    by_parameters[:] = 0.0
+                    by_parameters[:, :3, gather] = moves
+                    by_parameters[:, 3:, gather] = w
+                else:
+                    by_parameters[:, :3] = np.take(moves, columns, axis=2)
+                    by_parameters[:, 3:] = np.take(w, columns, axis=2)
+                return FrameDerivativesBatch(
+                    position=points[:, 0].copy(), rotation=rotation, d_position_d_parameters=by_parameters[:, :3],
+                    d_rotation_d_parameters=by_parameters[:, 3:], d_position_d_actuated=jacobian[:, :3, self._act_v],
+                    d_rotation_d_actuated=jacobian[:, 3:, self._act_v], keys=keys,
+                )
+            plan = self._loop_plan(fids, keys, affected) if self._points_only and gather.ndim == 1 else None
+            if plan is not None:
+                return self._point_loop_derivatives(stacked, keys, moves, w, plan)
             if gather.ndim == 1:
                 dps = np.zeros((size, 3, frames * n))
                 dws = np.zeros((size, 3, frames * n))
@@ -1031,29 +1198,7 @@ class ClosedChainKinematics:
             cp = loops[..., passive]
             rhs[..., n:] = loops[..., act]
             jp = jacobian[..., passive]
-            # J_p dq_p/dpi = -(J_p C_p^-1) rhs: the six rows of J_p C_p^-1 come from one solve
-            # with C_p^T (six right-hand sides, not one per key and reading)
-            through = None
-            if cp.shape[1] == cp.shape[2]:
-                if size == 1:
-                    # one solve: LAPACK's gesv straight, without numpy's batch checks
-                    _, _, solution, info = _gesv(cp[0].T, jp[0].T)
-                    through = None if info != 0 else solution.T[None]
-                else:
-                    try:
-                        through = np.linalg.solve(cp.transpose(0, 2, 1), jp.transpose(0, 2, 1)).transpose(0, 2, 1)
-                    except np.linalg.LinAlgError:
-                        through = None
-            if through is None:
-                # redundant loops: the minimum-norm motion of the passive joints
-                through = jp @ np.linalg.pinv(cp, rcond=1e-10)
-            moved = -(through @ rhs)
-            if not math.isfinite(float(moved.sum())):  # a NaN or an infinity anywhere
-                raise ConvergenceError(
-                    f"loop Jacobian is singular at this configuration of {self.robot.name}", 0.0
-                )
-            by_parameters += moved[..., :n]
-            by_readings += moved[..., n:]
+            by_parameters, by_readings = self._through_loops(cp, jp, rhs, by_parameters, by_readings, n)
         return FrameDerivativesBatch(
             position=points[:, 0].copy(), rotation=rotation, d_position_d_parameters=by_parameters[:, :3],
             d_rotation_d_parameters=by_parameters[:, 3:], d_position_d_actuated=by_readings[:, :3],

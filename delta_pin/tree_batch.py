@@ -34,6 +34,9 @@ _OTHERS = ((1, 2), (2, 0), (0, 1))
 _EYE = np.eye(3)
 _EYE.flags.writeable = False
 _EYE_BYTES = _EYE.tobytes()
+_dot = np.dot
+_ZERO3 = np.zeros(3)
+_ZERO3.flags.writeable = False
 _SMALL_LU = 16  # up to this size the batched pivots are computed here, above by LAPACK
 
 
@@ -43,7 +46,8 @@ def stacked_product(stack: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     the stack, which costs more than the arithmetic for 3 x 3 rotations."""
     if stack.ndim <= 2:
         return stack @ matrix
-    product = np.ascontiguousarray(stack).reshape(-1, stack.shape[-1]) @ matrix
+    # np.dot: the same BLAS call as matmul (the same bits) with less of numpy's dispatch around it
+    product = _dot(stack.reshape(-1, stack.shape[-1]), matrix)
     return product.reshape(*stack.shape[:-1], *matrix.shape[1:])
 
 
@@ -71,6 +75,9 @@ class TreeBatch:
         for j in range(1, model.njoints):
             ancestors[j] = ancestors[self._parents[j]] + ([j] if kinds[j][0] in ("R", "P") else [])
         self._support = ancestors
+        revolute = [j for j in range(1, model.njoints) if kinds[j][0] == "R"]
+        self._revolute_q = np.array([self._idx_q[j] for j in revolute], dtype=int)
+        self._revolute_column = {j: k for k, j in enumerate(revolute)}
         self._support_cache: dict[tuple[int, ...], tuple] = {}
         self.refresh()
 
@@ -95,6 +102,12 @@ class TreeBatch:
             frame = model.frames[f]
             placement = frame.placement
             self._frames[f] = (frame.parentJoint, np.array(placement.rotation), np.array(placement.translation))
+
+    def placement_arrays(self, kind: str, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """The rotation and translation of joint (``kind`` "joint") or frame ``index``'s placement in
+        its parent, as last read (:meth:`refresh`); not to be changed."""
+        entry = self._joints[index] if kind == "joint" else self._frames[index]
+        return entry[1], entry[2]
 
     @classmethod
     def build(cls, model: pin.Model) -> TreeBatch | None:
@@ -125,16 +138,24 @@ class TreeBatch:
             Two lists indexed by joint: rotations, each ``(R, 3, 3)`` or one ``(3, 3)`` for a
             joint that no coordinate moves, and origins, ``(R, 3)`` or ``(3,)``; then ``R``.
         """
-        model = self.model
         rows = q.shape[0]
         rotations: list = [_EYE]
-        origins: list = [np.zeros(3)]
-        for j in range(1, model.njoints):
-            kind, axis, unit = self._kinds[j]
-            parent = self._parents[j]
-            placement, local_r, local_t, identity = self._joints[j]
+        origins: list = [_ZERO3]
+        parents, joints, idx_q = self._parents, self._joints, self._idx_q
+        # every revolute joint's cosine and sine in one call each (rows, joints, 1)
+        angles = q[:, self._revolute_q]
+        cosines, sines = np.cos(angles)[..., None], np.sin(angles)[..., None]
+        scratch = None
+        # the arithmetic is a few hundred flops a joint: what costs is each numpy call, so
+        # there are as few as the formulas allow (the same operations in the same order as
+        # Pinocchio's composition, so every bit is the same as before)
+        for j, (kind, axis, unit) in enumerate(self._kinds):
+            if j == 0:
+                continue
+            parent = parents[j]
+            placement, local_r, local_t, identity = joints[j]
             if kind == "root":
-                held = q[0, self._idx_q[j]:self._idx_q[j] + 7] if rows else None
+                held = q[0, idx_q[j]:idx_q[j] + 7] if rows else None
                 token = (j, None if held is None else held.tobytes())
                 if self._root is None or self._root[0] != token:
                     # the held base is the same for every row and changes only with the base keys
@@ -147,28 +168,41 @@ class TreeBatch:
                 origins.append(self._root[2])
                 continue
             above_r, above_t = rotations[parent], origins[parent]
-            a = above_r if identity else stacked_product(above_r, local_r)
-            t = above_t + stacked_product(above_r, local_t)
-            x = q[:, self._idx_q[j]]
+            stacked = above_r.ndim == 3
+            if stacked:
+                flat = above_r.reshape(-1, 3)  # the rotations built here are contiguous
+                a = above_r if identity else _dot(flat, local_r).reshape(rows, 3, 3)
+                t = above_t + _dot(flat, local_t).reshape(rows, 3)
+            else:
+                a = above_r if identity else above_r @ local_r
+                t = above_t + above_r @ local_t
             if kind == "R":
-                c, s = np.cos(x), np.sin(x)
+                column = self._revolute_column[j]
                 if axis is not None:
+                    c, s = cosines[:, column], sines[:, column]
                     r = np.empty((rows, 3, 3))
-                    i, (u, w) = axis, _OTHERS[axis]
+                    u, w = _OTHERS[axis]
                     au, aw = a[..., :, u], a[..., :, w]
-                    r[:, :, i] = a[..., :, i]
-                    r[:, :, u] = au * c[:, None] + aw * s[:, None]
-                    r[:, :, w] = aw * c[:, None] - au * s[:, None]
+                    r[:, :, axis] = a[..., :, axis]
+                    # a_u c + a_w s and a_w c - a_u s, each product written where it goes
+                    if scratch is None:
+                        scratch = np.empty((rows, 3))
+                    column_u, column_w = r[:, :, u], r[:, :, w]
+                    np.multiply(au, c, out=column_u)
+                    column_u += np.multiply(aw, s, out=scratch)
+                    np.multiply(aw, c, out=column_w)
+                    column_w -= np.multiply(au, s, out=scratch)
                 else:
+                    c, s = cosines[:, column, 0], sines[:, column, 0]
                     k = _skew(unit)
                     ak = stacked_product(a, k)
                     r = a + s[:, None, None] * ak + (1.0 - c)[:, None, None] * stacked_product(ak, k)
                 rotations.append(r)
-                origins.append(np.broadcast_to(t, (rows, 3)) if t.ndim == 1 else t)
+                origins.append(t if stacked else np.broadcast_to(t, (rows, 3)))
             else:
                 direction = a[..., :, axis] if axis is not None else stacked_product(a, unit)
-                rotations.append(np.broadcast_to(a, (rows, 3, 3)) if a.ndim == 2 else a)
-                origins.append(t + direction * x[:, None])
+                rotations.append(a if stacked else np.broadcast_to(a, (rows, 3, 3)))
+                origins.append(t + direction * q[:, idx_q[j], None])
         return rotations, origins, rows
 
     def frame_points(self, placements: tuple[list, list, int], fids: Sequence[int]) -> np.ndarray:
@@ -196,27 +230,32 @@ class TreeBatch:
         return out
 
     def _supports(self, fids: tuple[int, ...]) -> tuple:
+        """Per frame: the joints that carry it, their velocity columns and which of them are prismatic."""
         entry = self._support_cache.get(fids)
         if entry is None:
             model = self.model
-            entry = tuple(
-                (np.array(self._support[model.frames[f].parentJoint], dtype=int),
-                 np.array([self._idx_v[j] for j in self._support[model.frames[f].parentJoint]], dtype=int))
-                for f in fids
-            )
-            self._support_cache[fids] = entry
+            entry = []
+            for f in fids:
+                joints = self._support[model.frames[f].parentJoint]
+                prismatic = np.array([self._kinds[j][0] == "P" for j in joints], dtype=bool)
+                entry.append((np.array(joints, dtype=int), np.array([self._idx_v[j] for j in joints], dtype=int),
+                              prismatic if prismatic.any() else None))
+            entry = self._support_cache[fids] = tuple(entry)
         return entry
 
     def joint_axes(self, placements: tuple[list, list, int]) -> tuple[np.ndarray, np.ndarray]:
-        """World axes and origins of every joint, ``(R, njoints, 3)`` each (zero where none)."""
+        """World axes and origins of every joint, ``(3, njoints, R)`` each (zero where none).
+
+        Component first and rows last: the Jacobians' products then run over contiguous rows
+        (numpy is slow on a last axis of three)."""
         rotations, origins, rows = placements
-        axes = np.zeros((rows, self.model.njoints, 3))
-        where = np.zeros((rows, self.model.njoints, 3))
+        axes = np.zeros((3, self.model.njoints, rows))
+        where = np.zeros((3, self.model.njoints, rows))
         for j in self._moving:
             _, axis, unit = self._kinds[j]
             r = rotations[j]
-            axes[:, j] = r[..., :, axis] if axis is not None else stacked_product(r, unit)
-            where[:, j] = origins[j]
+            axes[:, j] = (r[..., :, axis] if axis is not None else stacked_product(r, unit)).T
+            where[:, j] = origins[j].T
         return axes, where
 
     def point_jacobians(
@@ -236,23 +275,24 @@ class TreeBatch:
         world_axes, world_origins = axes
         rows = points.shape[0]
         out = np.zeros((rows, len(fids), 6 if angular else 3, self.model.nv))
-        for k, (joints, columns) in enumerate(self._supports(fids)):
+        for k, (joints, columns, prismatic) in enumerate(self._supports(fids)):
             if not joints.size:
                 continue
-            a = world_axes[:, joints]
-            d = points[:, k, None, :] - world_origins[:, joints]
+            # np.take, not fancy indexing: numpy's indexing is several times slower off the last axis
+            a = np.take(world_axes, joints, axis=1)  # (3, joints, R)
+            d = points[:, k].T[:, None, :] - np.take(world_origins, joints, axis=1)
             linear = np.empty(a.shape)
-            linear[..., 0] = a[..., 1] * d[..., 2] - a[..., 2] * d[..., 1]
-            linear[..., 1] = a[..., 2] * d[..., 0] - a[..., 0] * d[..., 2]
-            linear[..., 2] = a[..., 0] * d[..., 1] - a[..., 1] * d[..., 0]
-            prismatic = np.array([self._kinds[j][0] == "P" for j in joints])
-            if prismatic.any():
+            linear[0] = a[1] * d[2] - a[2] * d[1]
+            linear[1] = a[2] * d[0] - a[0] * d[2]
+            linear[2] = a[0] * d[1] - a[1] * d[0]
+            if prismatic is not None:
                 linear[:, prismatic] = a[:, prismatic]
-            out[:, k, :3, columns] = linear.transpose(1, 0, 2)
+            out[:, k, :3, columns] = linear.transpose(1, 2, 0)
             if angular:
-                spin = a.copy()
-                spin[:, prismatic] = 0.0
-                out[:, k, 3:, columns] = spin.transpose(1, 0, 2)
+                if prismatic is not None:
+                    a = a.copy()
+                    a[:, prismatic] = 0.0
+                out[:, k, 3:, columns] = a.transpose(1, 2, 0)
         return out
 
 
@@ -272,25 +312,28 @@ def pivot_ratios(matrices: np.ndarray) -> np.ndarray:
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = magnitude.min(axis=1) / magnitude.max(axis=1)
         return np.where(np.isfinite(ratio) & np.all(np.isfinite(magnitude), axis=1), ratio, 0.0)
-    pivots = np.empty((count, n))
+    # rows last, (n, n, R): every step's products run over contiguous rows (numpy is slow on a
+    # last axis of a few columns); the same operations on each element as row by row
+    u = np.ascontiguousarray(np.moveaxis(u, 0, -1))
+    pivots = np.empty((n, count))
     rows = np.arange(count)
     with np.errstate(divide="ignore", invalid="ignore"):
         for k in range(n):
-            p = k + np.abs(u[:, k:, k]).argmax(axis=1)
+            p = k + np.abs(u[k:, k]).argmax(axis=0)
             swap = p != k
             if swap.any():
                 r = rows[swap]
-                top = u[r, k].copy()
-                u[r, k] = u[r, p[swap]]
-                u[r, p[swap]] = top
-            pivot = u[:, k, k]
-            pivots[:, k] = pivot
+                top = u[k][:, r]
+                u[k][:, r] = u[p[swap], :, r].T
+                u[p[swap], :, r] = top.T
+            pivot = u[k, k]
+            pivots[k] = pivot
             if k + 1 < n:
-                factors = u[:, k + 1:, k] / pivot[:, None]
-                u[:, k + 1:, k + 1:] -= factors[:, :, None] * u[:, k, None, k + 1:]
+                factors = u[k + 1:, k] / pivot
+                u[k + 1:, k + 1:] -= factors[:, None, :] * u[k, None, k + 1:]
         magnitude = np.abs(pivots)
-        ratio = magnitude.min(axis=1) / magnitude.max(axis=1)
-    return np.where(np.isfinite(ratio) & np.all(np.isfinite(pivots), axis=1), ratio, 0.0)
+        ratio = magnitude.min(axis=0) / magnitude.max(axis=0)
+    return np.where(np.isfinite(ratio) & np.all(np.isfinite(pivots), axis=0), ratio, 0.0)
 
 
 def log3_many(rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

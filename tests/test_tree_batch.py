@@ -14,7 +14,8 @@ import pinocchio as pin
 import pytest
 from scipy.linalg.lapack import dgetrf
 
-from delta_pin import ClosedChainKinematics, RowError, robot_parameters, to_si
+from delta_pin import ClosedChainKinematics, InvalidInputError, RowError, expand_keys, robot_parameters, to_si
+from delta_pin.closed_chain import _rpy_jacobians
 from delta_pin.robots import load_robot
 from delta_pin.tree_batch import TreeBatch, log3_many, pivot_ratios
 
@@ -252,3 +253,103 @@ def test_batched_newton_on_gepetto_robots_equals_one_solve_at_a_time(name):
         assert np.allclose(batch.d_position_d_actuated[row], single.d_position_d_actuated, atol=1e-8), row
         assert np.allclose(batch.d_position_d_parameters[row], single.d_position_d_parameters, atol=1e-8), row
         assert np.abs(reference.loop_residual(q)).max() < 1e-9
+
+
+@pytest.mark.parametrize("frame, keys", [
+    ("tool0", None),  # every key moves the frame: each column is one (placement, key) pair
+    ("upper_arm_link", None),  # the wrist's keys move nothing of it: their columns are zero
+    ("shoulder_link", ("wrist_3_joint_px_mm", "wrist_3_joint_rz_deg")),  # no key moves it
+])
+def test_serial_derivatives_by_every_key_match_finite_differences(ur5_urdf, frame, keys):
+    """A serial arm's frame derivatives by its full geometric model (no loops: the rows are
+    written straight into the derivatives), against central differences of the placements."""
+    robot = load_robot(ur5_urdf)
+    every = expand_keys(robot, ("base", "offsets", "geometry"))
+    keys = every if keys is None else keys
+    kinematics = ClosedChainKinematics(robot, robot_parameters(robot, every))
+    rng = np.random.default_rng(11)
+    values = dict(zip(every, rng.normal(size=len(every)) * 1e-2))
+    kinematics.set_parameters(values)
+    readings = rng.uniform(-2.0, 2.0, size=(12, len(robot.actuated_joints)))
+    batch = kinematics.frame_derivatives_many(frame, readings, keys)
+    assert batch.d_position_d_parameters.shape == (12, 3, len(keys))
+    step = 1e-6
+    for column, key in enumerate(keys):
+        moved = []
+        for sign in (1.0, -1.0):
+            kinematics.set_parameters({**values, key: values[key] + sign * step})
+            moved.append(kinematics.frame_placements_many(frame, readings))
+        kinematics.set_parameters(values)
+        position = (moved[0][0] - moved[1][0]) / (2 * step)
+        turn = np.array([pin.log3(up @ down.T) for up, down in zip(moved[0][1], moved[1][1])]) / (2 * step)
+        assert np.allclose(batch.d_position_d_parameters[:, :, column], position, atol=1e-7), key
+        assert np.allclose(batch.d_rotation_d_parameters[:, :, column], turn, atol=1e-7), key
+    # the readings' columns against plain Pinocchio's frame Jacobian
+    model, data = kinematics.model, kinematics.model.createData()
+    fid = model.getFrameId(frame)
+    for row, reading in enumerate(readings):
+        kinematics.solve(reading)
+        q = kinematics._last
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacement(model, data, fid)
+        jacobian = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, kinematics._act_v]
+        assert np.allclose(batch.d_position_d_actuated[row], jacobian[:3], atol=1e-12)
+        assert np.allclose(batch.d_rotation_d_actuated[row], jacobian[3:], atol=1e-12)
+
+
+@pytest.mark.parametrize("name, frame", [("delta4", "laser"), ("linear_delta", "effector")])
+def test_batched_point_loop_derivatives_match_finite_differences(name, frame):
+    """Many rows through point loops (each pair's motion written straight into the loops'
+    right-hand side), against central differences of the batched placements."""
+    kinematics, keys = _kinematics(name)
+    assert kinematics._points_only  # the point loops' path
+    rng = np.random.default_rng(4)
+    values = {key: rng.normal(0.0, 1e-3) for key in keys}
+    kinematics.set_parameters(values)
+    home = kinematics.home_readings
+    readings = home + rng.uniform(-0.05, 0.05, size=(24, home.size))
+    batch = kinematics.frame_derivatives_many(frame, readings, keys)
+    step = 1e-6
+    for column, key in enumerate(keys):
+        moved = []
+        for sign in (1.0, -1.0):
+            kinematics.set_parameters({**values, key: values[key] + sign * step})
+            moved.append(kinematics.frame_placements_many(frame, readings))
+        kinematics.set_parameters(values)
+        position = (moved[0][0] - moved[1][0]) / (2 * step)
+        turn = np.array([pin.log3(up @ down.T) for up, down in zip(moved[0][1], moved[1][1])]) / (2 * step)
+        assert np.allclose(batch.d_position_d_parameters[:, :, column], position, atol=1e-6), key
+        assert np.allclose(batch.d_rotation_d_parameters[:, :, column], turn, atol=1e-6), key
+
+
+def test_stacked_rpy_jacobians_equal_pinocchio_bit_for_bit():
+    """The derivatives' rpy Jacobians of many placements at once against Pinocchio's, angle by angle."""
+    rng = np.random.default_rng(8)
+    angles = rng.normal(size=(500, 6)) * 10.0 ** rng.uniform(-9, 0.5, size=(500, 1))
+    local, world = _rpy_jacobians(angles)
+    for row, e in enumerate(angles):
+        assert np.array_equal(local[row], pin.rpy.computeRpyJacobian(e[:3], pin.LOCAL))
+        assert np.array_equal(world[row], pin.rpy.computeRpyJacobian(e[3:], pin.WORLD))
+
+
+def test_warm_starts_from_another_kinematics_give_the_cold_solutions():
+    """A kinematics of the same robot under another parameter set, started from the first one's
+    batches, solves the same rows as one started from home; another robot is refused."""
+    first, keys = _kinematics("delta4")
+    readings = first.home_readings + np.linspace(-0.2, 0.2, 40)[:, None] * [1.0, -0.5, 0.3, 1.0]
+    first.frame_derivatives_many("laser", readings, keys)
+    robot = first.robot
+    wider = ("base", "offsets")
+    seeded = ClosedChainKinematics(robot, robot_parameters(robot, wider))
+    cold = ClosedChainKinematics(robot, robot_parameters(robot, wider))
+    seeded.warm_starts_from(first)
+    values = {key: 1e-4 for key in seeded.parameters.keys}
+    for kinematics in (seeded, cold):
+        kinematics.set_parameters(values)
+    warm = seeded.frame_derivatives_many("laser", readings)
+    home = cold.frame_derivatives_many("laser", readings)
+    assert np.allclose(warm.position, home.position, atol=1e-11)
+    assert np.allclose(warm.d_position_d_parameters, home.d_position_d_parameters, atol=1e-9)
+    other, _ = _kinematics("linear_delta")
+    with pytest.raises(InvalidInputError, match="joints differ"):
+        other.warm_starts_from(first)

@@ -40,7 +40,7 @@ from delta_pin.joint_compliance import compliance_joint, generalized_gravity, is
 from identification.errors import SolverError, UnobservableError
 from identification.fit.large_jacobians import LARGE_JACOBIAN_BYTES, is_large
 from identification.fit.least_squares import CRITERIA, FitResult, blas_threads, fit
-from identification.fit.observability import Combination, ObservabilityReport, analyse_observability
+from identification.fit.observability import Combination, ObservabilityReport, analyse_observability, separable_keys
 from identification.fit.variance_components import block_variances
 from identification.project.absorption import absorbed_setup_values
 from identification.project.measurement_files import MeasurementData, joint_units
@@ -215,7 +215,9 @@ class CalibrationProblem:
 
     def values(self, x: np.ndarray) -> dict[str, float]:
         """All parameter values (SI) for the identified values ``x`` (SI)."""
-        return {**self.known, **dict(zip(self.keys, map(float, x)))}
+        values = dict(self.known)
+        values.update(zip(self.keys, np.asarray(x, dtype=float).tolist()))
+        return values
 
     def _frames(self, data: MeasurementData, keys: Sequence[str]):
         """The measuring frame solved at every row of a file, with its derivatives."""
@@ -272,7 +274,10 @@ class CalibrationProblem:
     def _robot_values(self, x: np.ndarray) -> dict[str, float]:
         """The values of the robot's parameters (the measurements' own keys and the compliances left out)."""
         compliance = self.compliance_keys
-        return {k: v for k, v in self.values(x).items() if k not in self.measurement_keys and k not in compliance}
+        values = self.values(x)
+        if not self.measurement_keys and not compliance:
+            return values
+        return {k: v for k, v in values.items() if k not in self.measurement_keys and k not in compliance}
 
     def _sagged(self, index: int, values: Mapping[str, float]) -> MeasurementData:
         """File ``index`` with the readings the kinematics takes: ``q_read - k g(q_read)``."""
@@ -403,10 +408,14 @@ class CalibrationProblem:
             result, estimates, noise_notes = problem._fit_noise(x0, loss, callback, count)
             x_start = self._full_x(problem, result)
             self.set_noise_scale(problem.noise_scale)
-            again = self.observability(x_start)
-            if again.kept == report.kept:
+            # whether the kept set moved needs the walk alone; the combinations only when it did
+            _, jacobian = self.evaluate(x_start)
+            moved = separable_keys(jacobian, self.keys) != report.kept
+            if moved:
+                report = analyse_observability(jacobian, self.keys)
+            del jacobian  # not held through the rest of the solve
+            if not moved:
                 break
-            report = again
         if not report.separable and not drop_unobservable:
             raise UnobservableError(f"{self.source}: {report.message()}", report)
         rejected = [e for e in estimates if e.rejected]
