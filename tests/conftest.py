@@ -3,8 +3,9 @@
 - :func:`require` / :func:`missing`: an optional test dependency that is absent skips the test
   locally but *fails* it when the environment variable ``CI`` is set, so CI never goes green by
   skipping (``.ci/run`` sets ``CI`` and runs pytest with ``-rs``).
-- :func:`ur5_urdf_path` and the ``ur5_urdf`` / ``robots_share`` fixtures: the UR5 of
-  example-robot-data, which installs beside pinocchio under ``cmeel.prefix/share``.
+- :func:`ur5_urdf_path` and the ``ur5_urdf`` / ``ur5_robot`` / ``robots_share`` fixtures: the UR5 of
+  example-robot-data, which installs beside pinocchio under ``cmeel.prefix/share`` (``ur5_robot``
+  is loaded once per process).
 - :func:`rot_x`, :func:`rot_y`, :func:`rot_z`: elementary rotations written out.
 - :func:`small_setup`, :func:`simulate_campaign` and the ``delta_robot`` fixture: a simulated
   Delta campaign of a known truth, as ``delta-calib simulate`` runs it.
@@ -16,6 +17,7 @@ Test modules import the helpers with ``from conftest import ...`` (pytest puts `
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 import math
 import os
@@ -119,6 +121,20 @@ def ur5_urdf_path() -> Path:
 def ur5_urdf() -> Path:
     """Path of the UR5 URDF (example-robot-data)."""
     return ur5_urdf_path()
+
+
+@functools.cache
+def _ur5_robot(path: Path):
+    from delta_pin.robots import load_robot
+
+    return load_robot(path)
+
+
+@pytest.fixture(scope="session")
+def ur5_robot(ur5_urdf: Path):
+    """The UR5 robot model, loaded once per process (2 s): a mutation run's forks and the tests of
+    every module share it (a RobotModel is frozen; tests build their own kinematics on it)."""
+    return _ur5_robot(ur5_urdf)
 
 
 @pytest.fixture(scope="session")

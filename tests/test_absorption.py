@@ -157,3 +157,220 @@ def test_swapped_columns_are_named_where_the_data_cannot_tell_them_apart(ur5_exa
     assert status == 0
     assert other["chi_square"] == pytest.approx(result["chi_square"], rel=0.05)
     assert other["parameters"] != result["parameters"]
+
+
+# ---- the rule, on small problems whose answer is written here -----------------------------------------------
+
+import math  # noqa: E402
+
+from delta_pin import ClosedChainKinematics, robot_parameters, to_si  # noqa: E402
+from identification.measurements import PointMeasurement, PoseMeasurement  # noqa: E402
+from identification.project.absorption import (  # noqa: E402
+    ABSORBED,
+    SWAP_TOLERANCE,
+    Absorption,
+    absorbed_setup_values,
+    swapped_columns,
+)
+from identification.project.measurement_files import MeasurementData  # noqa: E402
+from identification.project.problem import CalibrationProblem  # noqa: E402
+
+TOOL = ("tool0_px_mm", "tool0_py_mm", "tool0_pz_mm")
+POSES = 12
+
+
+@pytest.fixture(scope="module")
+def ur5(ur5_robot):
+    return ur5_robot
+
+
+def _markers(robot, sigma_a, sigma_b, keys=TOOL, truth=None, moved_a=(0.0, 0.0, 0.0), seed=3):
+    """Two markers on the tool read at 12 poses: A (noise sigma_a mm) and B (sigma_b mm); A's true
+    point ``moved_a`` (mm) off the stated one."""
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-math.pi, math.pi, (POSES, 6))
+    stated = {"A": (0.05, 0.0, 0.1), "B": (-0.04, 0.03, 0.12)}
+    kinematics = ClosedChainKinematics(robot, robot_parameters(robot, keys))
+    kinematics.set_parameters(to_si(truth or {}))
+    data = []
+    for name, sigma in (("A", sigma_a), ("B", sigma_b)):
+        true_point = np.array(stated[name]) + (np.array(moved_a) * 1e-3 if name == "A" else 0.0)
+        reader = PointMeasurement(name, "tool0", true_point)
+        clean = []
+        for row in q:
+            kinematics.solve(row)
+            clean.append(reader.reading(kinematics, np.zeros(3)))
+        observed = np.array(clean) + rng.normal(0.0, sigma * 1e-3, (POSES, 3))
+        data.append(MeasurementData(PointMeasurement(name, "tool0", stated[name], noise_mm=sigma), q, observed,
+                                    f"{name}.csv", tuple(range(2, 2 + POSES))))
+    kinematics.set_parameters({})
+    return CalibrationProblem(kinematics, data, keys, {}, {}, {})
+
+
+@pytest.mark.parametrize("sigma_b, reported", [(0.2, True), (0.105, True), (0.095, False), (0.01, False)])
+def test_a_point_is_absorbed_when_the_keys_mimic_all_but_a_tenth_of_its_effect(ur5, sigma_b, reported):
+    """The tool's translation moves both markers alike; A's point moves A only. Projected on the
+    translation, A's point leaves ``rho / sqrt(1 + rho^2)`` of its effect, rho = sigma_A / sigma_B:
+    0.050 and 0.095 (absorbed), 0.105 and 0.707 (not)."""
+    assert ABSORBED == 0.1
+    solution = _markers(ur5, 0.01, sigma_b).solve()
+    assert not any(e.rejected for e in solution.noise)
+    rho = 0.01 / sigma_b
+    leftover = rho / math.sqrt(1.0 + rho**2)
+    named = {a.value: a for a in solution.absorbed if a.entry == "A"}
+    assert not [a for a in solution.absorbed if a.entry == "B"]  # B's own point: leftover 1 / sqrt(1 + rho^2)
+    if not reported:
+        assert named == {}
+        return
+    assert set(named) == {"point_mm x", "point_mm y", "point_mm z"}
+    for a in named.values():
+        assert a.leftover == pytest.approx(leftover, rel=1e-6) and a.unit == "mm"
+        assert a.message() in solution.warnings
+        assert a.stds == {k: solution.fit.std[k] for k in a.shifts}
+
+
+def test_the_shift_of_an_absorbed_point_is_the_refits(ur5):
+    """A's true point 0.05 mm off along z: the refit's estimates move by 0.05 times the reported shift
+    (and A's stated noise still passes: 5 % of 0.05 mm is left in its residuals)."""
+    solution = _markers(ur5, 0.01, 0.2).solve()
+    (along_z,) = [a for a in solution.absorbed if a.value == "point_mm z"]
+    moved = _markers(ur5, 0.01, 0.2, moved_a=(0.0, 0.0, 0.05)).solve()
+    assert not any(e.rejected for e in moved.noise)
+    for key, shift in along_z.shifts.items():
+        assert moved.fit.estimates[key] - solution.fit.estimates[key] == pytest.approx(0.05 * shift, rel=1e-4)
+    # the keys named are those it moves by at least a tenth of the most, in their std, the most first
+    weights = {k: abs(v) / solution.fit.std[k] for k, v in along_z.shifts.items()}
+    assert list(weights) == sorted(weights, key=weights.get, reverse=True)
+    assert min(weights.values()) >= 0.1 * max(weights.values())
+    assert along_z.message() == (
+        f"A: point_mm z and {', '.join(along_z.shifts)} cannot be told apart: a point_mm z truly 1 mm more than stated "
+        "moves " + ", ".join(f"{k} by {v:+.3g} mm" for k, v in along_z.shifts.items())
+        + f" ({1.0 - along_z.leftover**2:.1%} of its effect absorbed, so no misfit test sees it); check the set-up "
+        "value, the fit cannot")
+    assert along_z.to_json() == {"measurement": "A", "value": "point_mm z", "unit": "mm",
+                                 "leftover": along_z.leftover, "shifts": along_z.shifts,
+                                 "message": along_z.message()}
+    assert solution.to_json()["absorbed"] == [a.to_json() for a in solution.absorbed]
+
+
+def test_an_absorbed_value_that_moves_no_key_beyond_its_std_is_harmless(ur5):
+    """A 1 mm error that moves each key by less than its std is not named, however absorbed."""
+    solution = _markers(ur5, 5.0, 100.0, seed=8).solve()
+    assert max(solution.fit.std[k] for k in TOOL) > 1.0
+    assert solution.absorbed == ()
+
+
+def test_the_instruments_frame_placement_is_a_setup_value_with_the_kinematics_derivative(ur5):
+    """A camera reads the tool's pose; the tool's placement on the wrist is held (not identified):
+    a rotation of the tool about the wrist's axis and an offset of that joint cannot be told apart."""
+    keys = ("wrist_3_joint_off_deg", "d_z_mm")
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-math.pi, math.pi, (POSES, 6))
+    camera = PoseMeasurement("camera", "tool0", noise_mm=0.02, noise_deg=0.01)
+    kinematics = ClosedChainKinematics(ur5, robot_parameters(ur5, keys))
+    clean = []
+    for row in q:
+        kinematics.solve(row)
+        clean.append(camera.reading(kinematics, np.zeros(3)))
+    sigma = np.array([0.02e-3] * 3 + [math.radians(0.01)] * 3)
+    observed = np.array(clean) + rng.normal(size=(POSES, 6)) * sigma
+    data = [MeasurementData(camera, q, observed, "camera.csv", tuple(range(2, 2 + POSES)))]
+    solution = CalibrationProblem(kinematics, data, keys, {}, {}, {}).solve()
+    named = {a.value: a for a in solution.absorbed}
+    assert set(named) <= {f"tool0_{s}" for s in ("px_mm", "py_mm", "pz_mm", "rx_deg", "ry_deg", "rz_deg")}
+    assert named, "the tool's rotation about the wrist axis is the wrist's offset"
+    # each named placement key: its shift is the refit's, with the key truly one unit off
+    for value, absorption in named.items():
+        truth_kinematics = ClosedChainKinematics(ur5, robot_parameters(ur5, (*keys, value)))
+        truth_kinematics.set_parameters(to_si({value: 0.01}))
+        shifted = []
+        for row in q:
+            truth_kinematics.solve(row)
+            shifted.append(camera.reading(truth_kinematics, np.zeros(3)))
+        refit_data = [MeasurementData(camera, q, observed + np.array(shifted) - np.array(clean), "camera.csv",
+                                      data[0].lines)]
+        refit = CalibrationProblem(kinematics, refit_data, keys, {}, {}, {}).solve()
+        for key, shift in absorption.shifts.items():
+            moved = refit.fit.estimates[key] - solution.fit.estimates[key]
+            assert moved == pytest.approx(0.01 * shift, rel=2e-2, abs=1e-6), (value, key)
+        assert absorption.unit == value.rsplit("_", 1)[-1]
+        assert absorption.leftover < ABSORBED
+
+
+def test_nothing_is_absorbed_without_identified_keys_or_setup_values(ur5):
+    problem = _markers(ur5, 0.01, 0.2)
+    solution = problem.solve()
+    from dataclasses import replace
+
+    empty = CalibrationProblem(problem.kinematics, problem.data, (), {}, {}, {})
+    assert absorbed_setup_values(replace(solution, problem=empty)) == ()
+    assert swapped_columns(replace(solution, problem=empty)) == ()
+    assert Absorption("A", "point_mm x", "mm", 0.0, {"tool0_px_mm": -1.0, "x_deg": 0.5, "k": 2.0},
+                      {}).message().startswith("A: point_mm x and tool0_px_mm, x_deg, k cannot be told apart: a "
+                                               "point_mm x truly 1 mm more than stated moves tool0_px_mm by -1 mm, "
+                                               "x_deg by +0.5 deg, k by +2 (100.0% of its effect absorbed")
+
+
+# ---- swapped columns ------------------------------------------------------------------------------------------
+
+
+def _tracked(robot, q, stated=0.05, seed=2):
+    keys = ("d_z_mm", "shoulder_lift_joint_off_deg", "elbow_joint_off_deg")
+    kinematics = ClosedChainKinematics(robot, robot_parameters(robot, keys))
+    marker = PointMeasurement("tracker", "tool0", (0.05, 0.0, 0.1), noise_mm=stated)
+    clean = []
+    for row in q:
+        kinematics.solve(row)
+        clean.append(marker.reading(kinematics, np.zeros(3)))
+    observed = np.array(clean) + np.random.default_rng(seed).normal(0.0, stated * 1e-3, (len(q), 3))
+    data = MeasurementData(marker, q, observed, "tracker.csv", tuple(range(2, 2 + len(q))))
+    return CalibrationProblem(kinematics, [data], keys, {}, {}, {})
+
+
+def test_two_columns_that_read_alike_fit_as_well_swapped(ur5):
+    q = np.random.default_rng(4).uniform(-math.pi, math.pi, (8, 6))
+    assert swapped_columns(_tracked(ur5, q).solve()) == ()
+    q[:, 4] = q[:, 3]  # wrist 1 and wrist 2 read the same at every pose: swapped, nothing changes
+    solution = _tracked(ur5, q).solve()
+    cost = float(solution.fit.residuals @ solution.fit.residuals)
+    (note,) = swapped_columns(solution)
+    assert note == (f"tracker.csv: the data cannot tell columns apart: wrist_1_joint_deg and wrist_2_joint_deg swapped "
+                    f"fit as well as in their order (weighted cost up to {cost:.6g} against {cost:.6g}); check that the "
+                    "header names each column as the robot's controller does")
+
+
+def test_a_swap_fits_as_well_within_five_percent_and_one_unit_of_chi_square(ur5):
+    """The swapped refit's weighted cost against the rule ``cost (1 + 0.05) + 1``, for wrist columns
+    that differ by a little at one pose: named exactly when the cost the test refits is within it.
+    The cost is about 11.4: a gap of 0.4 mrad adds about 1.3 (within 1.57, beyond both 0.57 and 1),
+    0.7 mrad about 3."""
+    assert SWAP_TOLERANCE == 0.05
+    base = np.random.default_rng(4).uniform(-math.pi, math.pi, (8, 6))
+    base[:, 4] = base[:, 3]
+    outcomes = set()
+    for gap in (0.0004, 0.0007):
+        q = base.copy()
+        q[0, 4] += gap
+        solution = _tracked(ur5, q).solve()
+        cost = float(solution.fit.residuals @ solution.fit.residuals)
+        swapped = q.copy()
+        swapped[:, [3, 4]] = swapped[:, [4, 3]]
+        problem = solution.problem
+        refit = CalibrationProblem(problem.kinematics, [MeasurementData(
+            problem.data[0].measurement, swapped, problem.data[0].observed, "tracker.csv", problem.data[0].lines)],
+            problem.keys, {}, {}, {}, noise_scale=problem.noise_scale)._fit(np.zeros(3), "linear")
+        other = float(refit.residuals @ refit.residuals)
+        named = any("wrist_1_joint_deg and wrist_2_joint_deg" in n for n in swapped_columns(solution))
+        assert named is (other <= cost * (1.0 + SWAP_TOLERANCE) + 1.0), (gap, cost, other)
+        assert (1.0 < other - cost < 1.57) is named
+        outcomes.add(named)
+    assert outcomes == {True, False}
+
+
+def test_a_file_of_one_row_is_not_refitted_swapped(ur5):
+    q = np.random.default_rng(4).uniform(-math.pi, math.pi, (8, 6))
+    q[:, 4] = q[:, 3]
+    problem = _tracked(ur5, q)
+    one = MeasurementData(problem.data[0].measurement, q[:1], problem.data[0].observed[:1], "one.csv", (2,))
+    solution = CalibrationProblem(problem.kinematics, [*problem.data, one], problem.keys, {}, {}, {}).solve()
+    assert [n.split(":")[0] for n in swapped_columns(solution)] == ["tracker.csv"]

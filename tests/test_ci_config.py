@@ -45,3 +45,30 @@ def test_every_package_of_the_tree_is_installed():
         for path in (root / top).rglob("__init__.py")
     }
     assert found <= listed, sorted(found - listed)
+
+
+def _mutation_modules():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("mutation_modules", ROOT / "benchmarks" / "mutation_modules.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_mutation_run_and_its_configuration_agree():
+    """[tool.mutmut] mutates the modules benchmarks/mutation_modules.py runs, against their test files;
+    each of those exists; docs/testing.md has a row per module, and every mutant it lists as equivalent
+    is a mutant of one of them."""
+    modules = _mutation_modules().MODULES
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["mutmut"]
+    assert config["only_mutate"] == sorted({t.path for t in modules.values()})
+    assert config["pytest_add_cli_args_test_selection"] == sorted({f for t in modules.values() for f in t.tests})
+    for target in modules.values():
+        assert (ROOT / target.path).is_file() and all((ROOT / f).is_file() for f in target.tests), target
+    text = (ROOT / "docs" / "testing.md").read_text(encoding="utf-8")
+    for name in modules:
+        assert re.search(rf"^\| `{re.escape(name)}` \|", text, re.M), name
+    listed = re.findall(r"`(identification\.[\w.]+)\.x[_\u01c1][^`]*__mutmut_\d+`", text)
+    assert listed and {m.removesuffix(".py").replace("/", ".") for m in (t.path for t in modules.values())} >= set(listed)
+    assert "mutants/" in (ROOT / ".gitignore").read_text(encoding="utf-8")

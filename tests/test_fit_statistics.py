@@ -235,3 +235,110 @@ def test_a_stated_noise_is_rejected_at_one_percent_on_either_tail(tail, probabil
     assert (block.p_above if tail == "above" else block.p_below) == pytest.approx(probability, rel=1e-6)
     assert block.factor == pytest.approx(math.sqrt(statistic / rows))
     assert block.rejected is rejected
+
+
+# ---- the edges of each rule: what a mutation of one comparison or argument would change -------------
+
+
+@pytest.mark.parametrize("significance", [0.0, 0.5, -0.1, 0.7])
+def test_a_significance_outside_the_open_interval_is_refused(significance):
+    with pytest.raises(IdentificationError, match=rf"significance {significance!r}: valid is a probability in \(0, 0.5\)"):
+        chi_square_test(3.0, 2, significance=significance)
+
+
+@pytest.mark.parametrize("significance", [1e-12, 0.4999])
+def test_a_significance_just_inside_the_interval_is_used_on_both_tails(significance):
+    test = chi_square_test(2.0, 2, significance=significance)
+    assert test.significance == significance
+    # chi-square(2) has the closed form P(X >= s) = exp(-s / 2)
+    assert test.p_value == pytest.approx(math.exp(-1.0), rel=1e-12)
+    assert test.p_below == pytest.approx(1.0 - math.exp(-1.0), rel=1e-12)
+    assert test.too_large == (math.exp(-1.0) < significance)
+
+
+@pytest.mark.parametrize("dof", [0, -3])
+def test_no_degrees_of_freedom_keep_the_statistic_and_leave_both_tails_untested(dof):
+    test = chi_square_test(7.5, dof, significance=0.02)
+    assert (test.statistic, test.dof, test.significance) == (7.5, dof, 0.02)
+    assert math.isnan(test.p_value) and math.isnan(test.p_below)
+    assert test.passed and test.verdict == "untested" and "no degrees of freedom" in test.description
+
+
+def test_a_square_jacobian_of_known_noise_is_its_inverse_squared():
+    """m = n: nothing is left to estimate a noise from, but with the noise known ``C = J^-1 J^-T``."""
+    jacobian = np.array([[2.0, 1.0], [0.0, 4.0]])
+    inverse = np.linalg.inv(jacobian)
+    np.testing.assert_allclose(least_squares_covariance(jacobian), inverse @ inverse.T, rtol=1e-12)
+
+
+def test_integer_inputs_give_the_covariance_of_their_float_copies():
+    """Small integer types (a design of counts) are converted before any product: in int8, ``J^T J``,
+    ``r^T r`` and ``sigma^2`` would wrap around."""
+    jacobian = np.array([[10, 1], [9, 2], [8, 3], [7, 5]], dtype=np.int8)
+    residuals = np.array([12, -11, 9, 13], dtype=np.int8)
+    row_std = np.array([12, 11, 13, 12], dtype=np.int8)
+    design = jacobian.astype(float)
+    normal = np.linalg.inv(design.T @ design)
+    np.testing.assert_allclose(least_squares_covariance(jacobian), normal, rtol=1e-12)
+    r = residuals.astype(float)
+    np.testing.assert_allclose(least_squares_covariance(jacobian, residuals=residuals), r @ r / 2 * normal, rtol=1e-12)
+    gain = normal @ design.T
+    np.testing.assert_allclose(least_squares_covariance(jacobian, row_std=row_std),
+                               gain @ np.diag(row_std.astype(float) ** 2) @ gain.T, rtol=1e-12)
+
+
+def test_the_shape_errors_name_the_argument():
+    t, design = _line()
+    with pytest.raises(IdentificationError, match=r"^residuals must be \(15,\) like the jacobian's rows, got shape \(3,\)$"):
+        least_squares_covariance(design, residuals=np.ones(3))
+    with pytest.raises(IdentificationError, match=r"^give residuals \(noise estimated\) or row_std \(noise stated\), not both$"):
+        least_squares_covariance(design, residuals=t, row_std=t)
+
+
+def test_three_blocks_of_three_sizes_sit_on_the_diagonal_in_order():
+    blocks = [np.array([[1.0]]), np.array([[2.0, 0.5], [0.5, 3.0]]), np.arange(9.0).reshape(3, 3) + 4.0]
+    stacked = block_diagonal(blocks)
+    expected = np.zeros((6, 6))
+    expected[0, 0] = 1.0
+    expected[1:3, 1:3] = blocks[1]
+    expected[3:6, 3:6] = blocks[2]
+    np.testing.assert_array_equal(stacked, expected)
+    # a scalar is a 1 x 1 block; a complex block is refused, not cut to its real part
+    np.testing.assert_array_equal(block_diagonal([2.0, [[3.0]]]), [[2.0, 0.0], [0.0, 3.0]])
+    with pytest.raises(TypeError):
+        block_diagonal([[[1.0 + 2.0j]]])
+
+
+def test_a_block_without_degrees_of_freedom_has_no_factor_and_the_next_block_still_has_one():
+    """Rows 0-1 carry one parameter each (leverage 1: dof 0); rows 2-5 share one more (dof 3); a
+    block of one row with leverage 1/2 has dof 1/2 and still a factor."""
+    from identification.fit.variance_components import block_variances, hat_diagonal
+
+    jacobian = np.zeros((8, 4))
+    jacobian[0, 0] = jacobian[1, 1] = 1.0
+    jacobian[2:6, 2] = 1.0
+    jacobian[6:8, 3] = 1.0
+    residuals = np.array([0.3, -0.4, 1.0, -2.0, 0.5, 0.5, 0.25, -0.25])
+    np.testing.assert_allclose(hat_diagonal(jacobian), [1.0, 1.0, 0.25, 0.25, 0.25, 0.25, 0.5, 0.5], atol=1e-15)
+    none, shared, half = block_variances(residuals, jacobian, [[0, 1], np.arange(2, 6), [6]])
+    assert math.isnan(none.factor) and math.isnan(none.p_above) and math.isnan(none.p_below)
+    assert (none.statistic, none.dof, none.rows) == (pytest.approx(0.25), 0.0, 2)
+    assert not none.rejected
+    statistic = 1.0 + 4.0 + 0.25 + 0.25
+    assert (shared.statistic, shared.dof, shared.rows) == (pytest.approx(statistic), pytest.approx(3.0), 4)
+    assert shared.factor == pytest.approx(math.sqrt(statistic / 3.0))
+    assert shared.p_above == pytest.approx(chi2.sf(statistic, 3.0)) and shared.p_below == pytest.approx(
+        chi2.cdf(statistic, 3.0))
+    assert (half.dof, half.rows, half.statistic) == (pytest.approx(0.5), 1, pytest.approx(0.0625))
+    assert half.factor == pytest.approx(math.sqrt(0.0625 / 0.5))
+
+
+def test_block_variances_take_float_row_indices_and_integer_residuals():
+    """Row indices computed as floats are indices; int8 residuals are squared without wrapping."""
+    from identification.fit.variance_components import block_variances
+
+    jacobian = np.zeros((5, 1))
+    jacobian[4, 0] = 1.0
+    residuals = np.array([12, -12, 12, 12, 0], dtype=np.int8)
+    (block,) = block_variances(residuals, jacobian, [np.array([0.0, 1.0, 2.0, 3.0])])
+    assert block.statistic == 576.0 and block.dof == pytest.approx(4.0) and block.factor == pytest.approx(12.0)

@@ -15,7 +15,6 @@ import pytest
 
 from delta_pin import ClosedChainKinematics, robot_parameters, to_si
 from delta_pin.calibration_parameters import expand_keys
-from delta_pin.robots import load_robot
 from identification.errors import SetupError
 from identification.measurements import PointMeasurement
 from identification.project.measurement_files import MeasurementData
@@ -29,8 +28,8 @@ FULL_ITEMS = ("base", "offsets", "geometry")
 
 
 @pytest.fixture(scope="module")
-def ur5(ur5_urdf):
-    return load_robot(ur5_urdf)
+def ur5(ur5_robot):
+    return ur5_robot
 
 
 def _project(robot, truth, poses, noise_mm, seed, identify, candidates):

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from delta_pin import ClosedChainKinematics, robot_parameters, to_si
-from delta_pin.robots import load_robot
 from identification.errors import SolverError
 from identification.measurements import PointMeasurement
 from identification.project.measurement_files import MeasurementData
@@ -32,8 +31,8 @@ POSES = 60
 
 
 @pytest.fixture(scope="module")
-def ur5(ur5_urdf):
-    return load_robot(ur5_urdf)
+def ur5(ur5_robot):
+    return ur5_robot
 
 
 def _kinematics(robot, keys=KEYS):

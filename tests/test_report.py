@@ -419,3 +419,287 @@ def test_identify_report_tests_the_residuals_against_the_setups_stated_noise(tmp
     assert f"std {stated.sensor_noise * 1e3:.3g} mm" in misfit["stage 1 (plane)"]["noise assumed"]
     assert misfit["stage 1 (plane)"]["verdict"] == "passes"
     assert "id='scene-frame'" in text
+
+
+# ---- the figures of the page, one function at a time ---------------------------------------------------
+
+from identification.report.report_page import (  # noqa: E402
+    Z_95,
+    MisfitTest,
+    NoiseRow,
+    ParameterRow,
+    project_report_data,
+)
+
+
+def _cells(text: str, table_id: str) -> list[dict[str, str]]:
+    return _table(_page(text), table_id)
+
+
+@pytest.mark.parametrize("std, digits", [(None, 4), (math.inf, 4), (0.0, 4), (-1.0, 4), (0.5, 4), (1e-3, 4),
+                                         (0.99e-3, 5), (1e-4, 5), (5e-6, 7), (1e-9, 10), (1e-12, 10), (20.0, 4)])
+def test_a_value_shows_a_tenth_of_its_stds_first_digit(std, digits):
+    row = {"key": "a_mm", "value": 1.0, "std": std}
+    (cells,) = _cells(render_report({"title": "t", "parameters": [row]}), "parameter-table")
+    assert cells["value"] == f"{1.0:.{digits}f}"
+
+
+def test_the_parameter_table_shows_each_figure_of_a_row():
+    rows = [
+        {"key": "a_mm", "value": 1.23456789, "std": 0.0123, "bound": 0.0111, "truth": 1.2,
+         "bootstrap": [1.2, 1.27], "bootstrap_std": 0.0222, "note": "prior 1.2 +- 0.05"},
+        {"key": "b_deg", "value": -0.5, "std": None, "truth": -0.4},
+        {"key": "c_mm", "value": 0.0, "dropped": "+1 a_mm", "truth": 0.3},
+    ]
+    cells = _cells(render_report({"title": "t", "parameters": rows, "bootstrap": {"resamples": 40, "poses": 12,
+                                                                                "failed": 2}}), "parameter-table")
+    a, b, c = cells
+    low, high = 1.23456789 - Z_95 * 0.0123, 1.23456789 + Z_95 * 0.0123
+    assert a == {"parameter": "a_mm", "true": "1.200", "value": "1.2346", "std": "0.0123",
+                 "95 % interval": f"[{low:.4f}, {high:.4f}]", "bootstrap 95 % interval": "[1.2000, 1.2700]",
+                 "bootstrap std": "0.0222", "Cramer-Rao bound": "0.0111", "error": "+0.0346",
+                 "note": "prior 1.2 +- 0.05"}
+    assert b["std"] == "-" and b["95 % interval"] == "-" and b["bootstrap 95 % interval"] == "-"
+    assert b["bootstrap std"] == "-" and b["Cramer-Rao bound"] == "-" and b["error"] == "-0.1000"
+    assert (c["value"], c["std"], c["95 % interval"], c["error"]) == ("dropped", "-", "-", "-")
+    assert c["note"] == "absorbed by +1 a_mm" and c["true"] == "0.300"
+    page = render_report({"title": "t", "parameters": rows, "bootstrap": {"resamples": 40, "poses": 12, "failed": 2}})
+    assert "40 refits on 12 poses drawn with replacement (2 failed)" in page
+    assert ParameterRow("a", 2.0, 0.5).interval_95 == (2.0 - Z_95 * 0.5, 2.0 + Z_95 * 0.5)
+    assert ParameterRow("a", 2.0, math.nan).interval_95 is None and ParameterRow("a", 2.0).interval_95 is None
+    assert ParameterRow("a", 2.0, 0.5, dropped="x").interval_95 is None
+
+
+def test_the_residual_table_counts_and_its_histograms_scale():
+    before = [3.0, -4.0, 0.0, 12.0]
+    after = [0.1, -0.2, 0.4, math.nan, math.inf]
+    text = render_report({"title": "t", "parameters": [], "residuals": [
+        {"name": "tracker (point)", "unit": "mm", "before": before, "after": after, "poses": 2, "rows": 4},
+        {"name": "tracker (point)", "unit": "mm", "before": [1.0], "after": [0.0]}]})
+    first, second = _cells(text, "residual-table")
+    finite = np.array([0.1, -0.2, 0.4])
+    assert first == {"file": "tracker (point)", "unit": "mm", "poses": "2", "rows": "4", "residuals": "5",
+                     "rms before": f"{math.sqrt(np.mean(np.square(before))):.4g}",
+                     "rms after": "nan", "max |after|": "nan"}
+    assert (second["poses"], second["rows"], second["rms after"], second["max |after|"]) == ("-", "-", "0", "0")
+    page = _page(text)
+    svgs = list(page.iter("svg"))
+    assert [s.attrs["aria-label"] for s in svgs] == ["tracker (point), mm: before", "tracker (point), mm: after",
+                                                     "tracker (point), mm: before'", "tracker (point), mm: after'"]
+    # the non-finite residuals are left out of the histogram, drawn on +-max|value|
+    drawn = svgs[1]
+    assert drawn.attrs["data-residuals"] == "3" and drawn.attrs["data-bins"] == "10"
+    bars = list(drawn.iter("rect"))
+    counts = [int(r.attrs["data-count"]) for r in bars]
+    assert counts == np.histogram(finite, bins=10, range=(-0.4, 0.4))[0].tolist()
+    assert float(bars[0].attrs["data-low"]) == pytest.approx(-0.4) and float(bars[-1].attrs["data-high"]) == 0.4
+    # each bar's height is its count over the tallest's, the tallest the plot's height; bars side by side
+    heights = [float(r.attrs["height"]) for r in bars]
+    tallest = max(heights)
+    assert heights == pytest.approx([tallest * c / max(counts) for c in counts], abs=0.01)
+    lefts = [float(r.attrs["x"]) for r in bars]
+    assert np.diff(lefts) == pytest.approx([lefts[1] - lefts[0]] * 9, abs=0.011)
+    for r in bars:
+        assert float(r.attrs["y"]) + float(r.attrs["height"]) == pytest.approx(22 + tallest, abs=0.011)
+    labels = [t.text() for t in drawn.iter("text")]
+    assert "-0.4" in labels and "0.4" in labels and "0" in labels and str(max(counts)) in labels
+    # all zero: a scale of one unit
+    flat = _page(render_report({"title": "t", "parameters": [], "residuals": [
+        {"name": "f", "unit": "deg", "before": [0.0, 0.0], "after": [0.0, 0.0]}]}))
+    bars = list(next(flat.iter("svg")).iter("rect"))
+    assert float(bars[0].attrs["data-low"]) == -1.0 and sum(int(r.attrs["data-count"]) for r in bars) == 2
+
+
+def test_the_misfit_noise_held_out_cross_validation_and_selection_tables():
+    text = render_report({
+        "title": "t", "parameters": [],
+        "misfit": [{"name": "all files", "statistic": 123.456, "dof": 100, "p_value": 0.0456, "passed": True,
+                    "detail": "tracker 0.05 mm"},
+                   {"name": "camera", "statistic": 5.0, "dof": 2, "p_value": 0.08, "passed": False}],
+        "noise": [{"name": "tracker (mm per coordinate)", "stated": 0.05, "estimated": 0.05123, "used": 0.05,
+                   "dof": 33.25, "source": "stated"},
+                  {"name": "camera (deg per angle)", "stated": None, "estimated": 0.0211, "used": 0.0211,
+                   "dof": 12.0, "source": "estimated"}],
+        "validation": {"poses": 3, "fitted_poses": 9, "verdict": "held-out check: better",
+                       "rows": {"tracker": 3, "camera": 3},
+                       "nominal": {"tracker": {"rms_mm": 1.5}, "camera": {"rms_mm": 2.5, "rms_deg": 0.25}},
+                       "calibrated": {"tracker": {"rms_mm": 0.05, "max_mm": 0.09},
+                                      "camera": {"rms_mm": 0.1, "max_mm": 0.2, "rms_deg": 0.02, "max_deg": 0.04}}},
+        "cross_validation": {"folds": 4, "poses": 12, "rows": 24, "rms_noise_units": 1.0512, "se_noise_units": 0.0567,
+                             "fold_rms_noise_units": [0.9, 1.1, 1.05, 1.2],
+                             "rms": {"tracker": {"rms_mm": 0.051}, "camera": {"rms_mm": 0.11, "rms_deg": 0.021}}},
+        "selection": {"folds": 4, "recommended": "offsets", "candidates": [
+            {"name": "identify", "identify": ["base", "geometry"], "n_parameters": 20, "fit_rms_mm": 0.04,
+             "cv_rms_mm": 0.07, "cv_se_mm": 0.012},
+            {"name": "offsets", "identify": ["base"], "n_parameters": 8, "fit_rms_mm": 0.05, "cv_rms_mm": None,
+             "cv_se_mm": None}]},
+    })
+    misfit = _cells(text, "misfit-table")
+    assert misfit[0] == {"residuals": "all files", "chi-square": "123.5", "dof": "100", "p-value": "0.0456",
+                         "verdict": "passes", "noise assumed": "tracker 0.05 mm"}
+    assert misfit[1]["verdict"] == "FAILS"
+    noise = _cells(text, "noise-table")
+    assert noise[0] == {"noise": "tracker (mm per coordinate)", "stated": "0.0500", "estimated": "0.05123",
+                        "used": "0.05", "dof": "33.2", "source": "stated"}
+    assert (noise[1]["stated"], noise[1]["dof"]) == ("-", "12.0")
+    held = _cells(text, "held-out-table")
+    assert held == [
+        {"file": "tracker", "unit": "mm", "held-out rows": "3", "rms nominal": "1.5", "rms calibrated": "0.05",
+         "max calibrated": "0.09"},
+        {"file": "camera", "unit": "mm", "held-out rows": "3", "rms nominal": "2.5", "rms calibrated": "0.1",
+         "max calibrated": "0.2"},
+        {"file": "camera", "unit": "deg", "held-out rows": "3", "rms nominal": "0.25", "rms calibrated": "0.02",
+         "max calibrated": "0.04"}]
+    assert "3 poses held out of the fit (their rows in every file) and predicted, 9 fitted. Held-out check" in text
+    cv = _cells(text, "cross-validation-table")
+    assert [(r["file"], r["unit"], r["held-out rms"]) for r in cv] == [
+        ("tracker", "mm", "0.051"), ("camera", "mm", "0.11"), ("camera", "deg", "0.021")]
+    assert ("4 folds of 12 poses (24 rows)" in text and "Held-out rms 1.05 &plusmn; 0.057 times" in text
+            and "per fold: 0.9, 1.1, 1.05, 1.2" in text)
+    selection = _cells(text, "selection-table")
+    assert selection[0] == {"candidate": "identify", "parameters": "20", "fit rms mm": "0.0400",
+                            "held-out rms mm": "0.0700 ± 0.01", "keys and groups": "base, geometry"}
+    assert selection[1]["candidate"] == "offsets (recommended)" and selection[1]["held-out rms mm"] == "- ± -"
+    page = _page(text)
+    marked = [r for r in page.by_id("selection-table").iter("tr") if r.attrs.get("class") == "recommended"]
+    assert len(marked) == 1 and "offsets" in marked[0].text()
+
+
+def test_a_misfit_row_is_the_tests_verdict():
+    from identification.fit import chi_square_test
+
+    test = chi_square_test(50.0, 20)
+    row = MisfitTest.of("all", test, "tracker 0.05 mm")
+    assert row == MisfitTest("all", 50.0, 20, test.p_value, False, "tracker 0.05 mm")
+    assert MisfitTest.of("all", chi_square_test(20.0, 20)).passed
+
+
+# ---- the report of a calibration.toml project's solution ----------------------------------------------------
+
+
+def _ur5_solution(robot, stated=True):
+    """A UR5 with a tracker and a camera: a prior, a bound the estimate ends on, a dropped key."""
+    from dataclasses import replace
+
+    from delta_pin import ClosedChainKinematics, robot_parameters, to_si
+    from identification.measurements import PointMeasurement, PoseMeasurement
+    from identification.project.measurement_files import MeasurementData
+    from identification.project.problem import CalibrationProblem
+
+    keys = ("d_z_mm", "shoulder_lift_joint_off_deg", "elbow_joint_off_deg", "shoulder_pan_joint_off_deg",
+            "delta_z_deg")
+    truth = {"d_z_mm": 0.4, "shoulder_lift_joint_off_deg": 0.2, "elbow_joint_off_deg": -0.3,
+             "wrist_1_joint_off_deg": 0.5}
+    kinematics = ClosedChainKinematics(robot, robot_parameters(robot, (*keys, "wrist_1_joint_off_deg")))
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-math.pi, math.pi, (10, 6))
+    tracker = PointMeasurement("tracker", "tool0", (0.05, 0.0, 0.1), noise_mm=0.05)
+    camera = PoseMeasurement("camera", "tool0", noise_mm=0.1 if stated else None, noise_deg=0.02 if stated else None)
+    kinematics.set_parameters(to_si(truth))
+    readings = {tracker.name: [], camera.name: []}
+    for row in q:
+        kinematics.solve(row)
+        for m in (tracker, camera):
+            readings[m.name].append(m.reading(kinematics, np.zeros(3)))
+    kinematics.set_parameters({})
+    data = []
+    for m, sigma in ((tracker, [0.05e-3] * 3), (camera, [0.1e-3] * 3 + [math.radians(0.02)] * 3)):
+        observed = np.array(readings[m.name]) + rng.normal(size=(10, len(sigma))) * sigma
+        data.append(MeasurementData(m, q, observed, f"{m.name}.csv", tuple(range(2, 12))))
+    prior = {"d_z_mm": (0.3e-3, 0.2e-3)}
+    bounds = {"shoulder_pan_joint_off_deg": (0.0, math.radians(1.0))}
+    known = {"wrist_1_joint_off_deg": math.radians(0.5)}
+    kinematics = ClosedChainKinematics(robot, robot_parameters(robot, (*keys, *known)))
+    problem = CalibrationProblem(kinematics, data, keys, known, prior, bounds, "ur5.toml")
+    solution = problem.solve(drop_unobservable=True)
+    boot = {"resamples": 3, "failed": 0, "poses": 10, "rows": 20, "std": {"d_z_mm": 0.01},
+            "interval_95": {"d_z_mm": [0.38, 0.42]}}
+    validation = replace(solution, bootstrap=boot)
+    return validation
+
+
+@pytest.fixture(scope="module")
+def ur5_solutions(ur5_robot):
+    return _ur5_solution(ur5_robot), _ur5_solution(ur5_robot, stated=False)
+
+
+def test_the_report_data_of_a_project_holds_the_solutions_figures(ur5_solutions):
+    from delta_pin import unit_scale
+
+    solution, _ = ur5_solutions
+    fit = solution.fit
+    assert [c.key for c in solution.dropped] == ["delta_z_deg"] and fit.on_bound == ("shoulder_pan_joint_off_deg",)
+    data = project_report_data(solution, title="UR5")
+    assert data.title == "UR5"
+    rows = {p.key: p for p in data.parameters}
+    assert list(rows)[:len(fit.keys)] == list(fit.keys)
+    for k in fit.keys:
+        assert (rows[k].value, rows[k].std) == (fit.estimates[k], fit.std[k])
+    assert rows["d_z_mm"].bootstrap == (0.38, 0.42) and rows["d_z_mm"].bootstrap_std == 0.01
+    assert rows["shoulder_lift_joint_off_deg"].bootstrap is None and rows["shoulder_lift_joint_off_deg"].bootstrap_std is None
+    assert rows["d_z_mm"].note == "prior 0.3 +- 0.2"
+    assert rows["shoulder_pan_joint_off_deg"].note == "on its bound: the std is not meaningful"
+    assert rows["shoulder_lift_joint_off_deg"].note == ""
+    dropped = solution.dropped[0]
+    assert rows["delta_z_deg"] == ParameterRow(
+        "delta_z_deg", 0.0, dropped=" ".join(f"{v:+.4g} {k}" for k, v in sorted(
+            dropped.absorbed_by.items(), key=lambda kv: -abs(kv[1]))), note="held at 0")
+    assert rows["wrist_1_joint_off_deg"] == ParameterRow("wrist_1_joint_off_deg", pytest.approx(0.5),
+                                                         note="known: held at this value")
+    # the residuals per file and unit, in mm and deg, with the file's poses and rows
+    assert [(r.name, r.unit, r.poses, r.rows) for r in data.residuals] == [
+        ("tracker (point)", "mm", 10, 10), ("camera (pose)", "mm", 10, 10), ("camera (pose)", "deg", 10, 10)]
+    np.testing.assert_allclose(data.residuals[0].after, (solution.after[0] / 1e-3).ravel(), rtol=1e-12)
+    np.testing.assert_allclose(data.residuals[1].before, (solution.before[1][:, :3] / 1e-3).ravel(), rtol=1e-12)
+    np.testing.assert_allclose(data.residuals[2].after, np.degrees(solution.after[1][:, 3:]).ravel(), rtol=1e-12)
+    # every noise stated: the fit's one chi-square test, naming the noise in use
+    test = fit.chi_square_test
+    assert data.misfit == (MisfitTest("all files, weighted by their stated noise", test.statistic, test.dof,
+                                      test.p_value, test.passed,
+                                      "tracker 0.05 mm per coordinate (stated); camera 0.1 mm per coordinate "
+                                      "(stated); camera 0.02 deg per angle (stated)"),)
+    assert data.noise[0] == NoiseRow("tracker (mm per coordinate)", 0.05, solution.noise[0].estimated, 0.05,
+                                     solution.noise[0].dof, "stated")
+    assert data.correlation_keys == fit.keys
+    np.testing.assert_allclose(np.array(data.correlation), fit.correlation)
+    assert data.singular_values == {"all measurements": fit.singular_values.tolist()}
+    assert data.unobservable[0] == dropped.describe() + " (dropped)"
+    assert all("separate" in w or "correlated" in w for w in data.unobservable[1:])
+    assert not set(data.warnings) & set(data.unobservable)
+    assert data.bootstrap == solution.bootstrap and data.validation is None and data.selection is None
+    assert data.facts == {"project": "ur5.toml", "robot": str(solution.problem.kinematics.robot.source),
+                          "measurements": "tracker: 10 rows, camera: 10 rows", "poses": "10 fitted",
+                          "fit": f"{fit.n_observations} residuals, {len(fit.keys)} parameters, condition number "
+                                 f"{fit.condition_number:.3g}"}
+    assert unit_scale("d_z_mm") == 1e-3
+
+
+def test_without_every_noise_stated_each_stated_one_is_tested_on_its_own(ur5_solutions):
+    _, solution = ur5_solutions
+    assert solution.fit.chi_square_test is None
+    data = project_report_data(solution)
+    (tracker,) = [e for e in solution.noise if e.component.stated is not None]
+    assert data.misfit == (MisfitTest(
+        "tracker (mm per coordinate)", (tracker.estimated / 0.05) ** 2 * tracker.dof, int(round(tracker.dof)),
+        tracker.p_above, not tracker.rejected,
+        f"stated 0.05 mm per coordinate; the residuals say {tracker.estimated:.3g} mm"),)
+    assert [n.source for n in data.noise] == ["stated", "estimated", "estimated"]
+    assert [n.stated for n in data.noise] == [0.05, None, None]
+
+
+def test_the_report_data_of_a_validated_and_selected_calibration(ur5_solutions):
+    from dataclasses import replace
+
+    from identification.project.problem import Validation
+
+    solution, _ = ur5_solutions
+    validation = Validation({"tracker": 3, "camera": 3}, {}, {}, 10.0, 4.0, poses=3, fitted_poses=7)
+    cv = {"folds": 3, "poses": 10, "rows": 20, "rms": {}, "rms_noise_units": 1.0, "fold_rms_noise_units": [1.0],
+          "se_noise_units": 0.1}
+    selection = type("Selection", (), {"to_dict": lambda self: {"recommended": "x", "candidates": [], "folds": 3}})()
+    data = project_report_data(replace(solution, validation=validation, cross_validation=cv),
+                               project=type("P", (), {"path": "ur5_project.toml"})(), selection=selection)
+    assert data.validation == validation.to_dict() and data.cross_validation == cv
+    assert data.selection == {"recommended": "x", "candidates": [], "folds": 3}
+    assert data.facts["poses"] == "10 fitted, 3 held out (--validate)" and data.facts["project"] == "ur5_project.toml"
+    assert data.title == "Calibration report"

@@ -140,13 +140,11 @@ class _Cached:
         self._evaluate = evaluate
         self._x: np.ndarray | None = None
         self._value: tuple[np.ndarray, np.ndarray] | None = None
-        self.count = 0
 
     def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._x is None or not np.array_equal(x, self._x):
             self._value = self._evaluate(np.array(x, dtype=float))
             self._x = np.array(x, dtype=float)
-            self.count += 1
         return self._value
 
     def residuals(self, x: np.ndarray) -> np.ndarray:

@@ -69,7 +69,7 @@ class Absorption:
     def message(self) -> str:
         """One line: the value, the keys that take it, and by how much."""
         keys = list(self.shifts)[:_SHOWN]
-        moves = ", ".join(f"{k} by {self.shifts[k]:+.3g} {_unit(k)}" for k in keys)
+        moves = ", ".join(f"{k} by {self.shifts[k]:+.3g} {_unit(k)}".rstrip() for k in keys)
         return (
             f"{self.entry}: {self.value} and {', '.join(keys)} cannot be told apart: a {self.value} truly 1 "
             f"{self.unit} more than stated moves {moves} ({1.0 - self.leftover**2:.1%} of its effect absorbed, so no "

@@ -1,0 +1,415 @@
+"""The fit's edges: budgets, rank, left-out keys, bounds and the result's own fields.
+
+Each reference is written here: a Jacobian whose singular values and null direction are chosen
+(so the condition number and the inseparable combination are known), the evaluations counted by
+the residual function itself, the clock read around the call, and the result's fields read back
+from its JSON form.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import warnings
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from delta_pin import unit_scale
+from identification.errors import SolverError, UnobservableError
+from identification.fit.least_squares import CRITERIA, RANK_DEFICIENT_CONDITION, fit, fit_problem
+
+KEYS = ("a_mm", "b_deg", "c_mm")
+SCALES = np.array([unit_scale(k) for k in KEYS])
+
+
+def _design(m: int = 10, seed: int = 3) -> np.ndarray:
+    """(m, 3) columns per SI unit, well conditioned per key unit."""
+    return np.random.default_rng(seed).normal(size=(m, 3)) / SCALES * 0.01
+
+
+def _counted(evaluate):
+    """``evaluate`` that records every point it is called at."""
+    points: list[np.ndarray] = []
+
+    def wrapped(x):
+        points.append(np.array(x))
+        return evaluate(x)
+
+    return wrapped, points
+
+
+def _exponential(t: np.ndarray, y: np.ndarray):
+    """``r_i = exp(a t_i) - y_i`` with ``a`` in mm (a nonlinear fit that takes several steps)."""
+
+    def evaluate(x):
+        e = np.exp(x[0] / 1e-3 * t)
+        return e - y, (t * e / 1e-3)[:, None]
+
+    return evaluate
+
+
+def _two_exponentials(t: np.ndarray, y: np.ndarray):
+    """``r_i = exp(a t_i) + b t_i^2 - y_i`` with ``a`` in mm and ``b`` in deg."""
+    one = _exponential(t, y)
+
+    def evaluate(x):
+        r, j = one(x[:1])
+        return r + x[1] * t**2, np.column_stack([j, t**2])
+
+    return evaluate
+
+
+def test_the_budget_is_the_solvers_and_named_when_it_runs_out():
+    t = np.linspace(0.0, 1.0, 8)
+    evaluate = _two_exponentials(t, np.exp(2.5 * t) + 0.3 * t**2)
+    keys = ("a_mm", "b_deg")
+    with pytest.raises(SolverError, match=r"^least squares on a_mm, b_deg did not converge within its budget of 3 "
+                                          r"evaluations$"):
+        fit(evaluate, keys, max_evaluations=3)
+    wrapped, points = _counted(evaluate)
+    result = fit(wrapped, keys, max_evaluations=300)
+    assert result.estimates == pytest.approx({"a_mm": 2.5, "b_deg": math.degrees(0.3)}, rel=1e-8)
+    assert result.max_evaluations == 300 and fit(evaluate, keys).max_evaluations == 200
+    # the count is the solver's: each point the residuals were evaluated at, once (the solver asks for the
+    # residuals and the Jacobian apart; they are computed together)
+    assert result.evaluations == len(points) == len({p.tobytes() for p in points}) > 3
+    with pytest.raises(SolverError, match=r"budget of \d+ evaluations"):
+        fit(evaluate, keys, max_evaluations=result.evaluations - 1)
+
+
+def test_a_solver_that_gives_up_is_named(monkeypatch):
+    """scipy's other failure (improper input: status -1) is reported with its message."""
+    from scipy.optimize import OptimizeResult
+
+    from identification.fit import least_squares as module
+
+    a = _design()
+    given_up = OptimizeResult(x=np.zeros(3), status=-1, success=False, message="improper input", nfev=1,
+                              optimality=0.0)
+    monkeypatch.setattr(module, "least_squares", lambda *args, **kwargs: given_up)
+    with pytest.raises(SolverError, match=r"^least squares on a_mm, b_deg, c_mm did not converge: improper input$"):
+        fit(lambda x: (a @ x - 1.0, a), KEYS)
+
+
+def test_the_solver_runs_in_key_units():
+    """x_scale = the keys' units: the same Levenberg-Marquardt run as on the problem rewritten in
+    mm and deg, step for step (an unscaled run takes another path)."""
+    t = np.linspace(0.0, 1.0, 8)
+    y = np.exp(2.5 * t) + 0.01 * np.cos(9 * t)
+    evaluate = _exponential(t, y)
+    result = fit(evaluate, ("a_mm",))
+
+    def in_mm(u):
+        r, j = evaluate(u * 1e-3)
+        return r
+
+    rewritten = least_squares(in_mm, [0.0], jac=lambda u: evaluate(u * 1e-3)[1] * 1e-3, method="lm", x_scale=1.0,
+                              **CRITERIA)
+    assert result.estimates["a_mm"] == pytest.approx(float(rewritten.x[0]), rel=1e-9)
+    assert result.evaluations == rewritten.nfev
+    # the optimality is the gradient's in SI: per metre, a thousand times the one per mm
+    assert result.message == rewritten.message
+    assert result.optimality == pytest.approx(rewritten.optimality / 1e-3, rel=1e-6)
+
+
+def test_time_is_the_solves_own():
+    a = _design()
+    y = a @ np.array([1e-3, 0.02, -2e-3])
+    before = time.perf_counter()
+    result = fit(lambda x: (a @ x - y, a), KEYS)
+    assert 0.0 <= result.time_s <= time.perf_counter() - before
+
+
+def test_exact_data_have_zero_std_and_no_correlation_without_a_warning():
+    """Residuals exactly zero at the start: s^2 = 0, every std 0, the correlations 0 / 0 (NaN), quietly."""
+    a = _design()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = fit(lambda x: (a @ x, a), KEYS)
+    assert result.std == {k: 0.0 for k in KEYS} and np.isnan(result.correlation).all()
+    assert result.estimates == {k: 0.0 for k in KEYS} and result.warnings == ()
+
+
+def test_noise_free_data_have_zero_std_without_a_warning():
+    a = _design()
+    y = a @ np.array([1e-3, 0.02, -2e-3])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = fit(lambda x: (a @ x - y, a), KEYS)
+    assert result.std == pytest.approx({k: 0.0 for k in KEYS}, abs=1e-9)
+    assert result.estimates == pytest.approx({"a_mm": 1.0, "b_deg": math.degrees(0.02), "c_mm": -2.0}, rel=1e-9)
+
+
+def _singular_jacobian(singular, right: np.ndarray, m: int = 8, seed: int = 4) -> np.ndarray:
+    """An (m, 3) SI Jacobian whose unit-scaled form has these singular values and right vectors."""
+    u, _ = np.linalg.qr(np.random.default_rng(seed).normal(size=(m, 3)))
+    return u @ np.diag(singular) @ right.T / SCALES
+
+
+def _rotation(third: np.ndarray) -> np.ndarray:
+    """An orthonormal basis whose last column is ``third`` (normalised)."""
+    third = third / np.linalg.norm(third)
+    basis, _ = np.linalg.qr(np.column_stack([third, np.eye(3)[:, :2]]))
+    return np.column_stack([basis[:, 1], basis[:, 2], basis[:, 0] * np.sign(basis[:, 0] @ third)])
+
+
+def _well_at_start(bad: np.ndarray, start: np.ndarray):
+    """Residuals ``r = A x`` whose Jacobian is A at ``start`` and ``bad`` everywhere else: the start
+    is separable, the solution is not (so the check at the solution decides)."""
+    good = _design(m=bad.shape[0])
+
+    def evaluate(x):
+        jacobian = good if np.array_equal(x, start) else bad
+        return jacobian @ x, jacobian
+
+    return evaluate
+
+
+def test_a_jacobian_beyond_the_condition_limit_at_the_solution_names_its_weakest_direction():
+    """Singular values 1, 1e-4 and 5e-10 per key unit: condition 2e9, beyond 1e9, but every column
+    at more than 1e-9 from the span of the others (separable), so the weakest direction is named."""
+    direction = np.array([0.04, 0.6, -0.8])
+    bad = _singular_jacobian([1.0, 1e-4, 5e-10], _rotation(direction))
+    start = np.array([1e-3, 0.01, 1e-3])
+    with pytest.raises(SolverError) as raised:
+        fit(_well_at_start(bad, start), KEYS, start)
+    unit = direction / np.linalg.norm(direction)
+    words = [f"{s * unit[2]:+.3f} c_mm {s * unit[1]:+.3f} b_deg" for s in (1.0, -1.0)]
+    assert str(raised.value) in [f"rank-deficient identification: the data cannot separate {w} (condition number 2e+09)"
+                                 for w in words]
+    assert not isinstance(raised.value, UnobservableError)
+    # the same Jacobian at the start is refused before the solver runs
+    with pytest.raises(SolverError, match=r"condition number 2e\+09"):
+        fit(lambda x: (bad @ x, bad), KEYS)
+
+
+@pytest.mark.parametrize("smallest, refused", [(0.9e-9, True), (1.1e-9, False)])
+def test_the_condition_limit_at_the_solution_on_both_sides(smallest, refused):
+    """Singular values 1, 1e-3 and ``smallest``: the largest over the smallest decides, not the
+    middle one; condition 1.1e9 is refused, 0.9e9 fitted (keys without a unit: SI is per key)."""
+    assert RANK_DEFICIENT_CONDITION == 1e9
+    keys = ("a", "b", "c")
+    bad = _singular_jacobian([1.0, 1e-3, smallest], _rotation(np.array([0.3, 0.5, -0.8]))) * SCALES
+    start = np.array([1e-3, 0.01, 1e-3])
+    if refused:
+        with pytest.raises(SolverError, match="rank-deficient identification"):
+            fit(_well_at_start(bad, start), keys, start)
+    else:
+        result = fit(_well_at_start(bad, start), keys, start)
+        assert result.condition_number == pytest.approx(1.0 / smallest, rel=1e-6)
+
+
+def test_the_start_is_judged_per_key_unit():
+    """Per unit of each key (1 mm, and 1 of a key without a unit) the columns are 1 and 1e-4: a
+    condition of 1e4; in SI over the units it would be 1e10 and refused."""
+    keys = ("a_mm", "b")
+    jacobian = np.array([[1e3, 0.0], [0.0, 1e-4], [0.0, 0.0]])
+    result = fit(lambda x: (jacobian @ x - np.array([1.0, 1e-4, 0.0]), jacobian), keys)
+    assert result.condition_number == pytest.approx(1e4, rel=1e-9)
+    assert result.estimates == pytest.approx({"a_mm": 1.0, "b": 1.0}, rel=1e-9)
+
+
+@pytest.mark.parametrize("loss, names", [("cauchy", "loss 'cauchy'; valid: linear, soft_l1, huber")])
+def test_an_unknown_loss_and_too_few_rows_are_refused_in_words(loss, names):
+    a = _design()
+    with pytest.raises(SolverError, match=rf"^{names}$"):
+        fit(lambda x: (a @ x, a), KEYS, loss=loss)
+    with pytest.raises(SolverError, match=r"^3 residuals cannot identify 3 parameters \(a_mm, b_deg, c_mm\): more "
+                                          r"observations are needed$"):
+        fit(lambda x: (a[:3] @ x, a[:3]), KEYS)
+
+
+def test_a_start_outside_the_bounds_is_brought_inside():
+    a = _design()
+    y = a @ np.array([1e-3, 0.02, -2e-3])
+    lower, upper = [0.0, -1.0, -1.0], [1.0, 1.0, -1e-3]
+    result = fit(lambda x: (a @ x - y, a), KEYS, [-0.5, 0.0, 0.5], bounds=(lower, upper))
+    assert result.estimates == pytest.approx({"a_mm": 1.0, "b_deg": math.degrees(0.02), "c_mm": -2.0}, rel=1e-6)
+
+
+@pytest.mark.parametrize("limit, distance, on_bound", [
+    (2.0, 1.5e-9, True), (2.0, 2.5e-9, False), (0.5, 0.9e-9, True), (0.5, 1.2e-9, False), (0.0, 1.0e-9, True)])
+def test_the_on_bound_tolerance_is_1e_9_of_the_bound_at_least_of_one_unit(limit, distance, on_bound):
+    """|x - limit| <= 1e-9 max(1, |limit|) + 1e-12, in SI, on either side."""
+    from identification.fit.least_squares import _on_bound
+
+    for side in ("lower", "upper"):
+        x = np.array([limit + distance if side == "lower" else limit - distance])
+        bounds = ([limit], [np.inf]) if side == "lower" else ([-np.inf], [limit])
+        warned: list[str] = []
+        assert _on_bound(x, ("a",), np.array([1.0]), bounds, warned) == (["a"] if on_bound else [])
+        assert warned == ([f"a ends on its {side} bound {limit:.6g}: the data pull it further; its std is not "
+                           "meaningful"] if on_bound else [])
+
+
+def test_a_robust_fit_of_stated_noise_has_the_reweighted_information_as_covariance():
+    """Noise known, soft L1: C = (J^T W J)^-1 with W = 1 / sqrt(1 + r^2), without s^2."""
+    rng = np.random.default_rng(12)
+    a = rng.normal(size=(30, 3)) * 100.0
+    y = a @ np.array([1e-3, 2e-3, -1e-3]) + rng.normal(size=30)
+    y[[3, 11]] += [15.0, -20.0]
+    result = fit(lambda x: (a @ x - y, a), ("a", "b", "c"), noise_known=True, loss="soft_l1")
+    r = result.residuals
+    weight = 1.0 / np.sqrt(1.0 + r**2)
+    np.testing.assert_allclose(result.covariance, np.linalg.inv(a.T @ (weight[:, None] * a)), rtol=1e-9)
+
+
+def test_an_inseparable_solution_raises_the_observability_report():
+    bad = _singular_jacobian([1.0, 0.5, 0.0], np.eye(3))
+    start = np.array([1e-3, 0.01, 1e-3])
+    with pytest.raises(UnobservableError, match="c_mm has no effect on these data") as raised:
+        fit(_well_at_start(bad, start), KEYS, start)
+    assert raised.value.report.kept == ("a_mm", "b_deg")
+
+
+def _line(m: int = 12, seed: int = 2):
+    """A linear problem whose largest singular value per key unit is far from 1."""
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(m, 3)) / SCALES * np.array([1000.0, 20.0, 5.0])
+    y = a @ np.array([1e-3, 0.01, -1e-3]) + rng.normal(0.0, 1e-3, m)
+    return a, y
+
+
+def _orthogonal_to(a: np.ndarray, seed: int = 8) -> np.ndarray:
+    v = np.random.default_rng(seed).normal(size=a.shape[0])
+    v -= a @ np.linalg.lstsq(a, v, rcond=None)[0]
+    return v / np.linalg.norm(v)
+
+
+@pytest.mark.parametrize("key", ["u_deg", "u_mm"])
+def test_a_left_out_key_has_no_effect_below_1e_9_of_the_largest_singular_value(key):
+    a, y = _line()
+    largest = np.linalg.svd(a * SCALES, compute_uv=False)[0]
+    assert largest > 100.0
+    outside = _orthogonal_to(a)
+    # per unit of the key: 0.5e-9 of the largest singular value (no effect), then 50e-9 (an effect
+    # outside the span: neither a warning nor an alias worth naming)
+    for size, silent in ((0.5e-9, False), (50e-9, True)):
+        column = outside * size * largest / unit_scale(key)
+        result = fit(lambda x: (a @ x - y, a), KEYS, alias_jacobian=lambda x, c=column: c[:, None], alias_keys=(key,))
+        named = [w for w in result.warnings if w.startswith(key)]
+        if silent:
+            assert named == []
+        else:
+            assert named == [f"{key} has no first-order effect on these data (it cancels out); it is neither "
+                             "identified nor a bias here"]
+
+
+@pytest.mark.parametrize("leftover, inseparable", [(1e-8, True), (1e-5, False)])
+def test_a_left_out_key_within_1e_6_of_the_span_cannot_be_separated(leftover, inseparable):
+    a, y = _line()
+    combination = np.array([2e-3, -0.05, 1e-3])  # SI per SI
+    inside = a @ combination
+    column = inside + leftover * np.linalg.norm(inside) * _orthogonal_to(a)
+    result = fit(lambda x: (a @ x - y, a), KEYS, alias_jacobian=lambda x: column[:, None], alias_keys=("u_deg",))
+    shift = {k: combination[i] * unit_scale("u_deg") / unit_scale(k) for i, k in enumerate(KEYS)}
+    assert result.aliases["u_deg"] == pytest.approx(shift, rel=1e-6)
+    moved = ", ".join(f"{k} by {v:+.4g}" for k, v in result.aliases["u_deg"].items())
+    expected = f"u_deg cannot be separated from the identified parameters: 1 unit of it moves {moved}"
+    assert (expected in result.warnings) is inseparable
+    assert not any(w.startswith("u_deg") and w != expected for w in result.warnings)
+
+
+def test_alias_keys_without_their_jacobian_are_ignored():
+    a, y = _line()
+    result = fit(lambda x: (a @ x - y, a), KEYS, alias_keys=("u_deg",))
+    assert result.aliases == {}
+
+
+def test_the_misfit_warnings_say_the_rms_in_noise_units():
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(30, 2)) * 100.0
+    keys = ("a_mm", "b_deg")
+    for noise in (3.0, 0.2):
+        y = a @ np.array([1e-3, 2e-3]) + noise * rng.normal(size=30)
+        result = fit(lambda x, y=y: (a @ x - y, a), keys, noise_known=True)
+        test = result.chi_square_test
+        if noise > 1.0:
+            expected = (f"misfit: the residuals do not fit the stated noise (chi-square {test.statistic:.4g} for 28 "
+                        f"degrees of freedom, p = {test.p_value:.2g}; rms {math.sqrt(result.chi_square / 30):.3g} times "
+                        "the noise): a wrong set-up value (frame, point, plane, target) or data that do not belong "
+                        "together")
+        else:
+            expected = (f"the residuals are smaller than the stated noise (chi-square {test.statistic:.4g} for 28 "
+                        f"degrees of freedom, p = {test.p_value:.4g}): the stated noise is too large, so the std are "
+                        "pessimistic")
+        assert result.warnings == (expected,)
+        assert result.residual_rms == pytest.approx(math.sqrt(result.chi_square / 30), rel=1e-12)
+
+
+def test_the_misfit_warning_comes_after_the_others():
+    rng = np.random.default_rng(6)
+    a = rng.normal(size=(30, 2)) * 100.0
+    a[:, 1] = a[:, 0] + 0.5 * rng.normal(size=30)  # strongly correlated
+    y = a @ np.array([1e-3, 2e-3]) + 3.0 * rng.normal(size=30)
+    result = fit(lambda x: (a @ x - y, a), ("a_mm", "b_mm"), noise_known=True)
+    assert len(result.warnings) == 2
+    assert "strongly correlated" in result.warnings[0] and result.warnings[1].startswith("misfit: ")
+
+
+def test_a_key_on_its_lower_bound_beyond_one_si_unit_is_reported():
+    """A bound of -100 deg (-1.75 rad): the tolerance grows with the bound's size."""
+    a, y = _line()
+    y = y + a[:, 1] * math.radians(-150.0)  # b wants -150 deg; its lower bound holds it at -100
+    lower, upper = [-np.inf, math.radians(-100.0), -np.inf], [np.inf, np.inf, np.inf]
+    result = fit(lambda x: (a @ x - y, a), KEYS, bounds=(lower, upper))
+    assert result.estimates["b_deg"] == pytest.approx(-100.0, abs=1e-6)
+    assert result.on_bound == ("b_deg",)
+    assert [w for w in result.warnings if "bound" in w] == [
+        "b_deg ends on its lower bound -100: the data pull it further; its std is not meaningful"]
+
+
+def test_the_json_form_holds_every_field():
+    a, y = _line()
+    result = fit(lambda x: (a @ x - y, a), KEYS, noise_known=True, loss="soft_l1")
+    summary = json.loads(json.dumps(result.to_dict()))
+    assert summary == {
+        "parameters": result.estimates, "std": result.std,
+        "correlation": {"keys": list(KEYS), "matrix": np.round(result.correlation, 6).tolist()},
+        "condition_number": result.condition_number, "singular_values": result.singular_values.tolist(),
+        "residual_rms": result.residual_rms, "n_observations": 12, "evaluations": result.evaluations,
+        "time_s": result.time_s, "success": True, "message": result.message, "optimality": result.optimality,
+        "warnings": list(result.warnings), "aliases": {}, "noise_known": True, "chi_square": result.chi_square,
+        "chi_square_dof": 9, "chi_square_p": result.chi_square_p, "on_bound": [], "loss": "soft_l1",
+    }
+    assert any(abs(v * 1e6 - round(v * 1e6)) > 1e-3 for v in result.correlation.ravel())  # rounding shows
+
+
+class _Kinematics:
+    def __init__(self, keys):
+        self.parameters = set(keys)
+
+
+class _Problem:
+    """A stage: keys, a kinematics whose parameters bound the alias keys, and evaluate(x, keys)."""
+
+    def __init__(self, kinematics=None):
+        self.keys = ("a_mm", "b_deg")
+        a, y = _line()
+        self._columns = {"a_mm": a[:, 0], "b_deg": a[:, 1], "c_mm": a[:, 2], "u_mm": a[:, 0] * 0.5 + 2.0 * a[:, 1]}
+        self._y = y
+        if kinematics is not None:
+            self.kinematics = kinematics
+
+    def evaluate(self, x, keys=None):
+        keys = self.keys if keys is None else tuple(keys)
+        own = np.column_stack([self._columns[k] for k in self.keys])
+        return own @ x - self._y, np.column_stack([self._columns[k] for k in keys])
+
+
+def test_fit_problem_reports_only_the_left_out_keys_its_kinematics_has():
+    alias = ("a_mm", "c_mm", "u_mm", "zz_mm")
+    bounded = fit_problem(_Problem(_Kinematics({"a_mm", "b_deg", "c_mm", "u_mm"})), alias_keys=alias)
+    assert set(bounded.aliases) == {"c_mm", "u_mm"}
+    assert bounded.aliases["u_mm"] == pytest.approx({"a_mm": 0.5, "b_deg": 2.0 * 1e-3 / unit_scale("b_deg")}, rel=1e-9)
+    free = fit_problem(_Problem(), alias_keys=("c_mm", "u_mm"))
+    assert set(free.aliases) == {"c_mm", "u_mm"}
+    with pytest.raises(KeyError):
+        fit_problem(_Problem(), alias_keys=("zz_mm",))  # no kinematics to say it does not exist
+    calls = []
+    problem = _Problem(_Kinematics({"a_mm", "b_deg"}))
+    fit_problem(problem, x0=[1e-3, 0.02], evaluate=lambda x: (calls.append(np.array(x)), problem.evaluate(x))[1])
+    np.testing.assert_array_equal(calls[0], [1e-3, 0.02])  # the start given
