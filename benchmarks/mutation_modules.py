@@ -8,7 +8,7 @@ work tree nobody else edits::
 
     pip install -e ".[test]"
     python benchmarks/mutation_modules.py                       # every module, then the table
-    python benchmarks/mutation_modules.py fit.statistics noise  # some modules
+    python benchmarks/mutation_modules.py fit.statistics project.noise  # some modules
     python benchmarks/mutation_modules.py --table               # the table of the last runs
 
 Each module's survivors, with their diffs, go to ``mutants/<name>/survivors.txt``; a survivor not
@@ -177,13 +177,14 @@ def _equivalents() -> dict[str, str]:
 
 
 def _write_survivors(name: str) -> int:
+    """``survivors.txt`` of a module's last run: each survivor's status, whether it is listed, its diff."""
     from mutmut.mutation.diff_apply import get_diff_for_mutant
 
-    survivors = sorted(k for k, v in _statuses(name).items() if v != "killed")
+    statuses = _statuses(name)
     equivalent = _equivalents()
     lines = []
-    for key in survivors:
-        status = _statuses(name)[key]
+    for key in sorted(k for k, v in statuses.items() if v != "killed"):
+        status = statuses[key]
         tag = "equivalent: " + equivalent[key] if key in equivalent else "NOT LISTED AS EQUIVALENT"
         diff = [line for line in get_diff_for_mutant(key).splitlines()[2:] if line[:1] in "+-"]
         lines += [f"{key}: {status}; {tag}", *(f"    {line}" for line in diff), ""]
@@ -192,6 +193,7 @@ def _write_survivors(name: str) -> int:
 
 
 def _counts(name: str) -> dict[str, int]:
+    """Mutants of the module's functions, killed, survived, and of these listed as equivalent or not."""
     statuses = _statuses(name)
     equivalent = _equivalents()
     survived = [k for k, v in statuses.items() if v != "killed"]
@@ -201,6 +203,7 @@ def _counts(name: str) -> dict[str, int]:
 
 
 def _table(names: list[str]) -> str:
+    """The counts of each module's last run, one line per module."""
     head = f"{'module':<28}{'mutants':>8}{'killed':>8}{'survived':>9}{'equivalent':>11}{'others':>8}"
     rows = [head]
     for name in names:

@@ -5,7 +5,7 @@
   skipping (``.ci/run`` sets ``CI`` and runs pytest with ``-rs``).
 - :func:`ur5_urdf_path` and the ``ur5_urdf`` / ``ur5_robot`` / ``robots_share`` fixtures: the UR5 of
   example-robot-data, which installs beside pinocchio under ``cmeel.prefix/share`` (``ur5_robot``
-  is loaded once per process).
+  is loaded once per process); :func:`example_with_data`: an example folder with its generated data.
 - :func:`rot_x`, :func:`rot_y`, :func:`rot_z`: elementary rotations written out.
 - :func:`small_setup`, :func:`simulate_campaign` and the ``delta_robot`` fixture: a simulated
   Delta campaign of a known truth, as ``delta-calib simulate`` runs it.
@@ -121,6 +121,30 @@ def ur5_urdf_path() -> Path:
 def ur5_urdf() -> Path:
     """Path of the UR5 URDF (example-robot-data)."""
     return ur5_urdf_path()
+
+
+@functools.cache
+def _generated_example(name: str) -> Path:
+    """``examples/<name>`` with its data generated, once per process, in a folder of its own."""
+    import atexit
+    import subprocess
+    import tempfile
+
+    root = Path(tempfile.mkdtemp(prefix=f"delta-pin-example-{name}-"))
+    creator = os.getpid()
+    # forked processes (a mutation run's) share the folder: only the one that made it removes it
+    atexit.register(lambda: os.getpid() == creator and shutil.rmtree(root, ignore_errors=True))
+    folder = root / name
+    shutil.copytree(Path(__file__).resolve().parents[1] / "examples" / name, folder)
+    subprocess.run([sys.executable, str(folder / "generate_data.py"), "--out", str(folder)], check=True,
+                   capture_output=True)
+    return folder
+
+
+def example_with_data(name: str, destination: Path) -> Path:
+    """A copy of ``examples/<name>`` with its generated data at ``destination`` (generated once per process)."""
+    shutil.copytree(_generated_example(name), destination)
+    return destination
 
 
 @functools.cache

@@ -13,6 +13,7 @@ import math
 import numpy as np
 import pytest
 
+from conftest import example_with_data
 from delta_pin import ClosedChainKinematics, robot_parameters, to_si
 from delta_pin.calibration_parameters import expand_keys
 from identification.errors import SetupError
@@ -127,16 +128,7 @@ def test_a_candidate_equal_to_identify_is_fitted_once_and_scored_alike(ur5):
 @pytest.fixture(scope="module")
 def tracker(tmp_path_factory, ur5_urdf):
     """The UR5 tracker example's data (50 poses, offsets and two placement errors true, 0.01 mm)."""
-    import shutil
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    folder = tmp_path_factory.mktemp("selection") / "ur5"
-    shutil.copytree(Path(__file__).resolve().parents[1] / "examples" / "ur5", folder)
-    subprocess.run([sys.executable, str(folder / "generate_data.py"), "--out", str(folder)], check=True,
-                   capture_output=True)
-    return folder
+    return example_with_data("ur5", tmp_path_factory.mktemp("selection") / "ur5")
 
 
 def _write(folder, candidates: str, name: str = "select.toml"):

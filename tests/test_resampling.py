@@ -10,6 +10,7 @@ the standard error of the fold figures, the bootstrap's draws refitted one by on
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import replace
 
 import numpy as np
@@ -18,7 +19,8 @@ import pytest
 from delta_pin import ClosedChainKinematics, robot_parameters, to_si, unit_scale
 from identification.errors import SetupError, SolverError
 from identification.fit import fit
-from identification.measurements import PointMeasurement, PoseMeasurement
+from identification.measurements import EdgeMeasurement, PointMeasurement, PoseMeasurement
+from identification.measurements.edge import RimTarget
 from identification.project import resampling, selection
 from identification.project.measurement_files import MeasurementData
 from identification.project.poses import pose_index
@@ -74,7 +76,9 @@ def _project(robot, *, stated=True, camera=True, seed=1, identify=KEYS, candidat
     return CalibrationProject(
         "calibration.toml", robot, (0.0, 0.0, 0.0), tuple(identify), {}, {}, {}, tuple(data),
         max_evaluations=max_evaluations,
-        candidates=tuple(ModelCandidate(name, tuple(keys), tuple(keys)) for name, keys in candidates.items()),
+        candidates=tuple(ModelCandidate(name, *((tuple(k[0]), tuple(k[1])) if isinstance(k[0], tuple) else (tuple(k),
+                                                                                                      tuple(k))))
+                         for name, k in candidates.items()),
     )
 
 
@@ -322,6 +326,34 @@ def test_the_one_standard_error_rule_at_its_edges():
     assert one_standard_error([3, 5], [1.01, 1.0], [0.5, math.nan]) == 1
     assert one_standard_error([3, 5, 7], [math.nan, 1.2, 1.0], [0.1, 0.1, 0.5]) == 1
     assert one_standard_error([3, 5], [math.nan, math.inf], [0.1, 0.1]) == 0
+    # a figure result.json wrote as null (a candidate without held-out figures) is one that is not finite
+    assert one_standard_error([3, 5], [None, 1.0], [None, 0.1]) == 1
+
+
+def test_the_standard_error_of_the_fold_figures():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert math.isnan(selection._se([1.0])) and math.isnan(selection._se([]))
+        assert math.isnan(selection._se([1.0, math.nan, 2.0]))
+    assert selection._se([1.0, 2.0]) == pytest.approx(0.5)  # std 0.707 over sqrt(2)
+    assert selection._se([1.0, 2.0, 4.0]) == pytest.approx(np.std([1.0, 2.0, 4.0], ddof=1) / math.sqrt(3))
+
+
+def test_held_out_rows_are_weighed_by_the_common_noise():
+    """Each component's std scaled by common over used: a file the fold's fit did not use (no fitted
+    rows: no noise of its own) keeps its base std times the common noise; one the common noise lacks
+    keeps the fold's."""
+    edge = EdgeMeasurement("rims", "tool0", [RimTarget((0.3, 0.2, 0.0), 0.05)], noise_deg=0.05)
+    data = [MeasurementData(PoseMeasurement("camera", "tool0"), np.zeros((2, 6)), np.zeros((2, 6)), "camera.csv",
+                            (2, 3)),
+            MeasurementData(edge, np.zeros((2, 6)), np.zeros((2, 1)), "rims.csv", (2, 3))]
+    sigma = [np.ones((2, 6)), np.full((2, 1), 2.0)]
+    used = {("camera", "mm"): 0.5, ("rims", "deg"): 4.0}
+    common = {("camera", "deg"): 3.0, ("rims", "deg"): 2.0}
+    out = selection._common_sigma(data, sigma, used, common, ("deg",) * 6)
+    np.testing.assert_allclose(out[0], [[1.0 / 0.5] * 3 + [3.0] * 3] * 2)
+    np.testing.assert_allclose(out[1], [[2.0 * 2.0 / 4.0]] * 2)
+    assert sigma[0].max() == 1.0  # the fold's own arrays are left as they were
 
 
 def _selection_reference(project, candidates, folds, seed, common):
@@ -357,11 +389,10 @@ def _selection_reference(project, candidates, folds, seed, common):
     return out
 
 
-@pytest.mark.parametrize("stated", [True, False])
-def test_every_candidates_figures_are_its_folds_in_the_common_noise(ur5, stated):
-    """The common noise: the noise in use of the project's own identify on all the data (stated,
-    or estimated), for every candidate."""
-    project = _project(ur5, stated=stated, candidates={"more": MORE})
+def test_every_candidates_figures_are_its_folds_in_the_common_noise(ur5):
+    """The common noise: the noise in use of the project's own identify on all the data (here
+    estimated: each candidate's own estimate would differ), for every candidate."""
+    project = _project(ur5, stated=False, candidates={"more": MORE})
     calls = []
     result = select_model(project, 3, seed=7, progress=lambda *a: calls.append(a))
     own = project.problem().solve(drop_unobservable=True)
@@ -383,18 +414,57 @@ def test_every_candidates_figures_are_its_folds_in_the_common_noise(ur5, stated)
     assert calls == [(name, i + 4 * c + 1, 8) for c, name in enumerate(("identify", "more")) for i in range(4)]
 
 
-def test_a_candidate_like_another_is_scored_once_under_its_own_name(ur5):
-    project = _project(ur5, camera=False, candidates={"same": KEYS, "fewer": KEYS[:2]})
+def _recording(monkeypatch):
+    """``selection.fit_and_predict`` recording each fold's fitted and held poses and options."""
+    real = selection.fit_and_predict
     calls = []
-    result = select_model(project, 3, seed=1, progress=lambda *a: calls.append(a))
+
+    def recorded(project, fitted, held, **kwargs):
+        calls.append((np.asarray(fitted), np.asarray(held), kwargs))
+        return real(project, fitted, held, **kwargs)
+
+    monkeypatch.setattr(selection, "fit_and_predict", recorded)
+    return calls
+
+
+def test_each_fold_is_fitted_as_the_definition_says(ur5, monkeypatch):
+    """Two folds of the seed's permutation (by default seed 0); each fold fit of a candidate's keys,
+    warm-started at its full-data solution, the unobservable dropped, in the loss asked for; an edge
+    file's noise is on its joints (their units read from the robot)."""
+    project = _project(ur5, camera=False, candidates={"more": MORE})
+    q = project.measurements[0].actuated
+    edge = EdgeMeasurement("rims", "tool0", [RimTarget((0.3, 0.2, 0.0), 0.05)], noise_deg=0.05)
+    project = replace(project, measurements=(*project.measurements, MeasurementData(
+        edge, q, np.zeros((POSES, 1)), "rims.csv", tuple(range(2, 2 + POSES)))))
+    calls = _recording(monkeypatch)
+    result = select_model(project, 2, loss="soft_l1")
+    order = np.random.default_rng(0).permutation(POSES)
+    held = [np.sort(order[0::2]), np.sort(order[1::2])]
+    assert len(calls) == 4
+    for (fitted, held_poses, kwargs), want, score in zip(calls, held * 2, [result.candidates[0]] * 2 +
+                                                                         [result.candidates[1]] * 2):
+        np.testing.assert_array_equal(held_poses, want)
+        np.testing.assert_array_equal(fitted, np.setdiff1d(np.arange(POSES), want))
+        assert kwargs["keys"] == score.identified and kwargs["loss"] == "soft_l1"
+        assert kwargs["drop_unobservable"] is True
+        assert kwargs["start"] == score.solution.fit.estimates
+    assert all(c.solution.fit.loss == "soft_l1" for c in result.candidates)
+    assert all(math.isfinite(c.cv_rms_noise) for c in result.candidates)
+
+
+def test_a_candidate_like_another_is_scored_once_under_its_own_name(ur5):
+    project = _project(ur5, camera=False, candidates={"same": (("base-like", "offsets-like"), KEYS),
+                                                      "fewer": KEYS[:2]})
+    calls = []
+    result = select_model(project, 2, seed=1, progress=lambda *a: calls.append(a))
     own, same, _ = result.candidates
-    assert same.name == "same" and same.items == KEYS
+    assert same.name == "same" and same.items == ("base-like", "offsets-like") and own.items == KEYS
     assert (same.cv_rms_noise, same.fold_rms_noise, same.solution) == (own.cv_rms_noise, own.fold_rms_noise,
                                                                         own.solution)
-    assert len(calls) == 8 and calls[-1][1:] == (8, 8)
+    assert len(calls) == 6 and calls[-1][1:] == (6, 6)
 
 
-def test_selection_json_and_a_failed_candidate(ur5, monkeypatch):
+def test_selection_json_and_a_failed_fold(ur5, monkeypatch):
     project = _project(ur5, camera=False, candidates={"more": MORE})
     real = selection.fit_and_predict
     folds_seen = []
@@ -407,9 +477,11 @@ def test_selection_json_and_a_failed_candidate(ur5, monkeypatch):
         return real(project, fitted, held, **kwargs)
 
     monkeypatch.setattr(selection, "fit_and_predict", second_fold_fails)
-    result = select_model(project, 3, seed=2)
+    calls = []
+    result = select_model(project, 3, seed=2, progress=lambda *a: calls.append(a))
     own, more = result.candidates
     assert more.failed == "fold 2 of 3: the fold's fit ran out"
+    assert calls[4:] == [("more", i, 8) for i in range(5, 9)]  # the failed fold counted too
     assert math.isnan(more.cv_rms_noise) and math.isnan(more.cv_rms_mm) and math.isnan(more.cv_se_noise)
     assert math.isnan(more.fold_rms_noise[1]) and len(more.fold_rms_noise) == 3 and math.isfinite(more.fit_rms_mm)
     assert result.recommended == "identify"
@@ -425,7 +497,7 @@ def test_selection_json_and_a_failed_candidate(ur5, monkeypatch):
 
 
 def test_a_candidate_whose_full_fit_fails_is_listed_and_never_recommended(ur5, monkeypatch):
-    project = _project(ur5, camera=False, candidates={"more": MORE})
+    project = _project(ur5, camera=False, candidates={"more": MORE, "again": (("all",), MORE), "fewer": KEYS[:2]})
     real = CalibrationProblem.solve
 
     def failing(self, **kwargs):
@@ -435,31 +507,41 @@ def test_a_candidate_whose_full_fit_fails_is_listed_and_never_recommended(ur5, m
 
     monkeypatch.setattr(CalibrationProblem, "solve", failing)
     calls = []
-    result = select_model(project, 3, progress=lambda *a: calls.append(a))
-    more = result.candidates[1]
-    assert more.failed == "budget gone" and more.solution is None and more.identified == MORE
-    assert all(math.isnan(getattr(more, f)) for f in ("fit_rms_mm", "cv_rms_mm", "cv_se_mm", "cv_rms_noise",
-                                                      "cv_se_noise"))
-    assert more.fold_rms_noise == () and result.recommended == "identify"
-    assert [c[0] for c in calls].count("more") == 4 and calls[-1][1:] == (8, 8)
+    result = select_model(project, 2, progress=lambda *a: calls.append(a))
+    _, more, again, fewer = result.candidates
+    assert (more.name, more.items, again.name, again.items) == ("more", MORE, "again", ("all",))
+    for failed in (more, again):
+        assert failed.failed == "budget gone" and failed.solution is None and failed.identified == MORE
+        assert all(math.isnan(getattr(failed, f)) for f in ("fit_rms_mm", "cv_rms_mm", "cv_se_mm", "cv_rms_noise",
+                                                            "cv_se_noise"))
+        assert failed.fold_rms_noise == ()
+    assert fewer.failed == "" and math.isfinite(fewer.cv_rms_noise)  # the candidates after it are scored
+    assert result.recommended in ("identify", "fewer")
+    assert [c[0] for c in calls].count("more") == 3 and calls[-1][1:] == (9, 9)
     # the project's own identify is every candidate's yardstick: its failure is the error
     monkeypatch.setattr(CalibrationProblem, "solve", lambda self, **kwargs: (_ for _ in ()).throw(SolverError("x")))
     with pytest.raises(SolverError, match="^x$"):
-        select_model(project, 3)
+        select_model(project, 2)
 
 
 def test_selection_needs_candidates_and_folds_within_the_poses(ur5):
-    with pytest.raises(SetupError, match="parameters.candidates: none declared"):
+    with pytest.raises(SetupError) as none:
         select_model(_project(ur5, camera=False), 3)
-    with pytest.raises(SetupError, match=r"--folds 13: must be between 2 and the number of poses \(12\)"):
+    assert (none.value.path, none.value.key) == ("calibration.toml", "parameters.candidates")
+    assert str(none.value) == ("calibration.toml: parameters.candidates: none declared; model selection weighs "
+                               "candidates = { name = [keys and groups], ... } beside identify")
+    with pytest.raises(SetupError) as many:
         select_model(_project(ur5, camera=False, candidates={"more": MORE}), 13)
+    assert str(many.value) == "calibration.toml: --folds 13: must be between 2 and the number of poses (12)"
+    with pytest.raises(SetupError, match="--folds 1: must be between 2"):
+        select_model(_project(ur5, camera=False, candidates={"more": MORE}), 1)
     default = select_model(_project(ur5, camera=False, poses=4, candidates={"fewer": KEYS[:2]}))
     assert default.folds == 4  # leave-one-out below 20 poses
 
 
 def test_scores_in_mm_leave_the_degrees_out(ur5):
     project = _project(ur5)
-    score = select_model(replace_candidates(project, {"fewer": KEYS[:2]}), 3, seed=3).candidates[0]
+    score = select_model(replace_candidates(project, {"fewer": KEYS[:2]}), 2, seed=3).candidates[0]
     solution = score.solution
     mm = np.concatenate([a[:, :3].ravel() for a in solution.after]) / 1e-3
     assert score.fit_rms_mm == pytest.approx(math.sqrt(np.mean(mm**2)), rel=1e-9)
@@ -472,3 +554,177 @@ def replace_candidates(project, candidates):
 def test_a_selection_names_its_best_candidate():
     scores = tuple(CandidateScore(n, (), (), 1.0, 1.0, 0.1, 1.0, 0.1, (), None) for n in ("a", "b"))
     assert ModelSelection(3, 10, scores, "b").best is scores[1]
+
+
+# ---- the options reach the fits --------------------------------------------------------------------------------
+
+UNSEPARATED = (*KEYS, "shoulder_pan_joint_off_deg", "delta_z_deg")  # the base's yaw and the first joint's offset
+
+
+def test_the_options_of_a_fit_on_some_poses_reach_its_solve(ur5):
+    project = _project(ur5, camera=False, poses=8)
+    fitted, held = np.arange(0, 6), np.arange(6, 8)
+    states = []
+    start = {"d_z_mm": 0.3, "shoulder_lift_joint_off_deg": 0.1, "elbow_joint_off_deg": -0.2}
+    prediction = fit_and_predict(project, fitted, held, callback=states.append, start=start, loss="soft_l1")
+    np.testing.assert_allclose(states[0].x, [start[k] * unit_scale(k) for k in KEYS])
+    assert prediction.solution.fit.loss == "soft_l1" and prediction.solution.minima == ()
+    # the kinematics is left at the estimate
+    estimate = {k: prediction.solution.fit.estimates[k] * unit_scale(k) for k in KEYS}
+    assert prediction.solution.problem.kinematics.values == pytest.approx(estimate, rel=1e-12)
+    restarted = fit_and_predict(project, fitted, held, restarts=2, seed=4)
+    reference = project.problem(rows=pose_index(project.measurements).rows_of(fitted)).solve(restarts=2, seed=4)
+    assert [m["starts"] for m in restarted.solution.minima] == [m["starts"] for m in reference.minima]
+    assert [m["cost"] for m in restarted.solution.minima] == pytest.approx([m["cost"] for m in reference.minima])
+    default_seed = fit_and_predict(project, fitted, held, restarts=2)
+    seed_zero = project.problem(rows=pose_index(project.measurements).rows_of(fitted)).solve(restarts=2, seed=0)
+    assert [m["cost"] for m in default_seed.solution.minima] == pytest.approx([m["cost"] for m in seed_zero.minima])
+
+
+def test_unobservable_keys_are_refused_unless_dropped(ur5):
+    from identification.errors import UnobservableError
+
+    project = _project(ur5, camera=False, poses=8, identify=UNSEPARATED)
+    fitted, held = np.arange(0, 6), np.arange(6, 8)
+    with pytest.raises(UnobservableError):
+        fit_and_predict(project, fitted, held)
+    with pytest.raises(UnobservableError):
+        solve_with_validation(project, 0.25)
+    with pytest.raises(UnobservableError):
+        cross_validate(project, 2)
+    dropped = fit_and_predict(project, fitted, held, drop_unobservable=True)
+    assert [c.key for c in dropped.solution.dropped] == ["delta_z_deg"]
+    assert [c.key for c in solve_with_validation(project, 0.25, drop_unobservable=True).dropped] == ["delta_z_deg"]
+    assert cross_validate(project, 2, drop_unobservable=True)["folds"] == 2
+
+
+def test_a_rejected_stated_noise_is_an_error_when_strict(ur5):
+    project = _project(ur5, camera=False, poses=8)
+    wrong = replace(project, measurements=tuple(
+        replace(d, measurement=PointMeasurement("tracker", "tool0", (0.05, 0.0, 0.1), noise_mm=0.005))
+        for d in project.measurements))
+    fitted, held = np.arange(0, 6), np.arange(6, 8)
+    assert fit_and_predict(wrong, fitted, held).solution.misfit
+    with pytest.raises(SolverError, match="--strict: tracker: the residuals say"):
+        fit_and_predict(wrong, fitted, held, strict_noise=True)
+    with pytest.raises(SolverError, match="--strict: tracker: the residuals say"):
+        solve_with_validation(wrong, 0.25, strict_noise=True)
+
+
+def test_the_options_of_the_hold_out_reach_its_fit(ur5):
+    project = _project(ur5, camera=False, poses=8)
+    states = []
+    solution = solve_with_validation(project, 0.25, callback=states.append, loss="huber", restarts=2, seed=3)
+    fitted, _ = held_out_poses(pose_index(project.measurements), 0.25, seed=3)
+    assert states and solution.fit.loss == "huber" and solution.validation.fitted_poses == len(fitted) == 6
+    reference = project.problem(rows=pose_index(project.measurements).rows_of(fitted)).solve(
+        loss="huber", restarts=2, seed=3)
+    assert [m["cost"] for m in solution.minima] == pytest.approx([m["cost"] for m in reference.minima])
+    default = solve_with_validation(project, 0.25)
+    assert default.minima == () and default.validation.poses == 2
+    fitted_zero, _ = held_out_poses(pose_index(project.measurements), 0.25, seed=0)
+    assert default.validation.fitted_poses == len(fitted_zero)
+    assert default.fit.estimates == pytest.approx(solve_with_validation(project, 0.25, seed=0).fit.estimates)
+
+
+def test_the_splits_name_the_project_and_draw_with_seed_zero_by_default(ur5):
+    project = replace(_project(ur5, camera=False, poses=8), path="ur5.toml")
+    poses = pose_index(project.measurements)
+    for fitted_default, fitted_zero in zip(held_out_poses(poses, 0.5), held_out_poses(poses, 0.5, seed=0)):
+        np.testing.assert_array_equal(fitted_default, fitted_zero)
+    for default, zero in zip(held_out_rows(project, 0.5)[0], held_out_rows(project, 0.5, seed=0)[0]):
+        np.testing.assert_array_equal(default, zero)
+    with pytest.raises(SetupError) as raised:
+        held_out_rows(project, 1.0)
+    assert str(raised.value) == "ur5.toml: --validate 1: the held-out fraction must be in (0, 1)"
+    with pytest.raises(SetupError) as raised:
+        solve_with_validation(project, 0.0)
+    assert str(raised.value).startswith("ur5.toml: --validate 0:")
+    with pytest.raises(SetupError) as raised:
+        held_out_poses(poses, 0.0)
+    assert str(raised.value).startswith("calibration.toml: --validate 0:")
+    one = pose_index(_project(ur5, camera=False, poses=1).measurements)
+    with pytest.raises(SetupError) as raised:
+        held_out_poses(one, 0.5, where="here.toml")
+    assert str(raised.value) == "here.toml: --validate: 1 pose cannot be split into fitted and held-out poses"
+    with pytest.raises(SetupError) as raised:
+        cross_validate(project, 9)
+    assert str(raised.value) == "ur5.toml: --folds 9: must be between 2 and the number of poses (8)"
+
+
+def test_two_folds_their_se_and_the_folds_options(ur5, monkeypatch):
+    project = _project(ur5, camera=False, poses=8)
+    calls = []
+    real = resampling.fit_and_predict
+
+    def recorded(project, fitted, held, **kwargs):
+        calls.append(kwargs)
+        return real(project, fitted, held, **kwargs)
+
+    monkeypatch.setattr(resampling, "fit_and_predict", recorded)
+    cv = cross_validate(project, 2, loss="soft_l1", keys=KEYS[:2])
+    assert [c["loss"] for c in calls] == ["soft_l1"] * 2 and [c["keys"] for c in calls] == [KEYS[:2]] * 2
+    folds = cv["fold_rms_noise_units"]
+    assert len(folds) == 2 and cv["se_noise_units"] == pytest.approx(abs(folds[0] - folds[1]) / 2.0, rel=1e-9)
+    calls.clear()
+    default = cross_validate(project, 2)
+    assert default == cross_validate(project, 2, seed=0)
+
+
+def test_folds_of_one_residual_each(ur5):
+    """A probe reads one height a pose: leave-one-out folds of one held-out residual each, so each
+    fold's rms in noise units is its one residual's size, and the whole rms the root mean square of
+    the folds'."""
+    from identification.measurements import ContactMeasurement
+
+    probe = ContactMeasurement("probe", "tool0", (0.0, 0.0, 0.05), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), noise_mm=0.05)
+    q = np.random.default_rng(6).uniform(-math.pi, math.pi, (6, 6))
+    data = MeasurementData(probe, q, np.zeros((6, 0)), "probe.csv", tuple(range(2, 8)))
+    project = CalibrationProject("probe.toml", ur5, (0.0, 0.0, 0.0), ("shoulder_lift_joint_off_deg", "probe_bias_mm"),
+                                 {}, {}, {}, (data,))
+    cv = cross_validate(project, 6)
+    assert cv["rows"] == 6 and len(cv["fold_rms_noise_units"]) == 6
+    assert cv["rms_noise_units"] == pytest.approx(math.sqrt(np.mean(np.square(cv["fold_rms_noise_units"]))), rel=1e-9)
+
+
+def test_the_bootstrap_refits_with_the_noise_in_use_from_the_solution(ur5, monkeypatch):
+    """Noise estimated: each resample weighed by the solution's noise in use, started at its estimate,
+    within the project's budget; by default the seed is 0."""
+    project = _project(ur5, stated=False, camera=False)
+    solution = project.problem().solve()
+    calls = []
+    real = resampling.fit
+
+    def recorded(evaluate, keys, x0, **kwargs):
+        calls.append((np.array(x0), kwargs))
+        return real(evaluate, keys, x0, **kwargs)
+
+    monkeypatch.setattr(resampling, "fit", recorded)
+    result = bootstrap(solution, 3)
+    assert result == bootstrap(solution, 3, seed=0)
+    estimate = [solution.fit.estimates[k] * unit_scale(k) for k in KEYS]
+    for x0, kwargs in calls:
+        np.testing.assert_array_equal(x0, estimate)
+        assert kwargs["noise_known"] is True and kwargs["max_evaluations"] == solution.problem.budget
+    rng = np.random.default_rng(0)
+    poses = pose_index(project.measurements)
+    samples = []
+    for _ in range(3):
+        rows = poses.rows_of(rng.integers(0, POSES, POSES))
+        data = [d.subset(rows[i]) for i, d in enumerate(project.measurements)]
+        resampled = CalibrationProblem(project.kinematics(), data, KEYS, {}, {}, {},
+                                       noise_scale=solution.problem.noise_scale)
+        samples.append([real(resampled.evaluate, KEYS, noise_known=True).estimates[k] for k in KEYS])
+    assert result["std"] == pytest.approx(dict(zip(KEYS, np.std(samples, axis=0, ddof=1))), rel=1e-5)
+    # two refits left give a std
+    tried = []
+
+    def every_other(evaluate, keys, x0, **kwargs):
+        tried.append(1)
+        if len(tried) % 2:
+            raise SolverError("no")
+        return real(evaluate, keys, x0, **kwargs)
+
+    monkeypatch.setattr(resampling, "fit", every_other)
+    two = bootstrap(solution, 4, seed=2)
+    assert two["resamples"] == 2 and set(two["std"]) == set(KEYS)
