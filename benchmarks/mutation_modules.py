@@ -33,6 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: mutmut's work folders, one per module (``--work`` for another, under the clone's root)
 WORK = ROOT / "mutants"
 EQUIVALENTS = ROOT / "docs" / "testing.md"
+#: mutmut's statuses of a mutant the tests caught (a test failed, or the tests did not end in time)
+KILLED = ("killed", "timeout")
 
 
 @dataclass(frozen=True)
@@ -183,7 +185,7 @@ def _write_survivors(name: str) -> int:
     statuses = _statuses(name)
     equivalent = _equivalents()
     lines = []
-    for key in sorted(k for k, v in statuses.items() if v != "killed"):
+    for key in sorted(k for k, v in statuses.items() if v not in KILLED):
         status = statuses[key]
         tag = "equivalent: " + equivalent[key] if key in equivalent else "NOT LISTED AS EQUIVALENT"
         diff = [line for line in get_diff_for_mutant(key).splitlines()[2:] if line[:1] in "+-"]
@@ -196,7 +198,7 @@ def _counts(name: str) -> dict[str, int]:
     """Mutants of the module's functions, killed, survived, and of these listed as equivalent or not."""
     statuses = _statuses(name)
     equivalent = _equivalents()
-    survived = [k for k, v in statuses.items() if v != "killed"]
+    survived = [k for k, v in statuses.items() if v not in KILLED]
     return {"mutants": len(statuses), "killed": len(statuses) - len(survived), "survived": len(survived),
             "equivalent": sum(k in equivalent for k in survived),
             "not_equivalent": sum(k not in equivalent for k in survived)}

@@ -14,10 +14,12 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +27,18 @@ import pinocchio as pin
 import pytest
 
 from conftest import robots_share_path
+from delta_pin import ClosedChainKinematics, robot_parameters, to_si
 from identification.cli import main
+from identification.measurements import PointMeasurement, PoseMeasurement
+from identification.project.absorption import (
+    ABSORBED,
+    SWAP_TOLERANCE,
+    Absorption,
+    absorbed_setup_values,
+    swapped_columns,
+)
+from identification.project.measurement_files import MeasurementData
+from identification.project.problem import CalibrationProblem
 
 ROOT = Path(__file__).resolve().parents[1]
 XARM = "example-robot-data/robots/xarm_description/urdf/xarm7.urdf"
@@ -161,20 +174,6 @@ def test_swapped_columns_are_named_where_the_data_cannot_tell_them_apart(ur5_exa
 
 # ---- the rule, on small problems whose answer is written here -----------------------------------------------
 
-import math  # noqa: E402
-
-from delta_pin import ClosedChainKinematics, robot_parameters, to_si  # noqa: E402
-from identification.measurements import PointMeasurement, PoseMeasurement  # noqa: E402
-from identification.project.absorption import (  # noqa: E402
-    ABSORBED,
-    SWAP_TOLERANCE,
-    Absorption,
-    absorbed_setup_values,
-    swapped_columns,
-)
-from identification.project.measurement_files import MeasurementData  # noqa: E402
-from identification.project.problem import CalibrationProblem  # noqa: E402
-
 TOOL = ("tool0_px_mm", "tool0_py_mm", "tool0_pz_mm")
 POSES = 12
 
@@ -184,14 +183,15 @@ def ur5(ur5_robot):
     return ur5_robot
 
 
-def _markers(robot, sigma_a, sigma_b, keys=TOOL, truth=None, moved_a=(0.0, 0.0, 0.0), seed=3):
+def _markers(robot, sigma_a, sigma_b, keys=TOOL, known=None, moved_a=(0.0, 0.0, 0.0), seed=3):
     """Two markers on the tool read at 12 poses: A (noise sigma_a mm) and B (sigma_b mm); A's true
-    point ``moved_a`` (mm) off the stated one."""
+    point ``moved_a`` (mm) off the stated one; ``known`` values held (and true)."""
     rng = np.random.default_rng(seed)
     q = rng.uniform(-math.pi, math.pi, (POSES, 6))
     stated = {"A": (0.05, 0.0, 0.1), "B": (-0.04, 0.03, 0.12)}
-    kinematics = ClosedChainKinematics(robot, robot_parameters(robot, keys))
-    kinematics.set_parameters(to_si(truth or {}))
+    known = known or {}
+    kinematics = ClosedChainKinematics(robot, robot_parameters(robot, (*keys, *known)))
+    kinematics.set_parameters(to_si(known))
     data = []
     for name, sigma in (("A", sigma_a), ("B", sigma_b)):
         true_point = np.array(stated[name]) + (np.array(moved_a) * 1e-3 if name == "A" else 0.0)
@@ -203,8 +203,7 @@ def _markers(robot, sigma_a, sigma_b, keys=TOOL, truth=None, moved_a=(0.0, 0.0, 
         observed = np.array(clean) + rng.normal(0.0, sigma * 1e-3, (POSES, 3))
         data.append(MeasurementData(PointMeasurement(name, "tool0", stated[name], noise_mm=sigma), q, observed,
                                     f"{name}.csv", tuple(range(2, 2 + POSES))))
-    kinematics.set_parameters({})
-    return CalibrationProblem(kinematics, data, keys, {}, {}, {})
+    return CalibrationProblem(kinematics, data, keys, to_si(known), {}, {})
 
 
 @pytest.mark.parametrize("sigma_b, reported", [(0.2, True), (0.105, True), (0.095, False), (0.01, False)])
@@ -223,6 +222,11 @@ def test_a_point_is_absorbed_when_the_keys_mimic_all_but_a_tenth_of_its_effect(u
         assert named == {}
         return
     assert set(named) == {"point_mm x", "point_mm y", "point_mm z"}
+    # the tool's frame turns its x, y, z into the wrist's x, -z, y: A's point absorbed by 1 / (1 + rho^2) of a move
+    share = 1.0 / (1.0 + rho**2)
+    assert named["point_mm x"].shifts == pytest.approx({"tool0_px_mm": share}, rel=1e-6)
+    assert named["point_mm y"].shifts == pytest.approx({"tool0_pz_mm": -share}, rel=1e-6)
+    assert named["point_mm z"].shifts == pytest.approx({"tool0_py_mm": share}, rel=1e-6)
     for a in named.values():
         assert a.leftover == pytest.approx(leftover, rel=1e-6) and a.unit == "mm"
         assert a.message() in solution.warnings
@@ -253,58 +257,142 @@ def test_the_shift_of_an_absorbed_point_is_the_refits(ur5):
     assert solution.to_json()["absorbed"] == [a.to_json() for a in solution.absorbed]
 
 
-def test_an_absorbed_value_that_moves_no_key_beyond_its_std_is_harmless(ur5):
-    """A 1 mm error that moves each key by less than its std is not named, however absorbed."""
-    solution = _markers(ur5, 5.0, 100.0, seed=8).solve()
-    assert max(solution.fit.std[k] for k in TOOL) > 1.0
-    assert solution.absorbed == ()
+@pytest.mark.parametrize("sigma_a, reported", [(2.0, True), (4.0, False)])
+def test_an_absorbed_value_is_named_only_when_it_moves_a_key_beyond_its_std(ur5, sigma_a, reported):
+    """A 1 mm error moving the tool's keys by 1.7 of their std is named; by 0.87 of it, harmless."""
+    solution = _markers(ur5, sigma_a, sigma_a / 0.05).solve()
+    weights = [abs(a.shifts[k]) / a.stds[k] for a in solution.absorbed for k in a.shifts]
+    if reported:
+        assert len(solution.absorbed) == 3 and 1.0 < min(weights) < 2.0
+    else:
+        assert solution.absorbed == ()
+        assert max(solution.fit.std[k] for k in TOOL) > 1.0
 
 
-def test_the_instruments_frame_placement_is_a_setup_value_with_the_kinematics_derivative(ur5):
-    """A camera reads the tool's pose; the tool's placement on the wrist is held (not identified):
-    a rotation of the tool about the wrist's axis and an offset of that joint cannot be told apart."""
-    keys = ("wrist_3_joint_off_deg", "d_z_mm")
-    rng = np.random.default_rng(5)
+def test_a_key_a_value_moves_by_less_than_a_tenth_of_the_most_is_not_named(ur5):
+    """The tool turned 3 deg on the wrist (held): A's point moves a second translation key by about
+    5 % of the first (in their std); keys are named from a tenth of the most."""
+    solution = _markers(ur5, 0.01, 0.2, known={"tool0_rx_deg": 3.0}).solve()
+    (along_y,) = [a for a in solution.absorbed if a.value == "point_mm y"]
+    moved = _markers(ur5, 0.01, 0.2, known={"tool0_rx_deg": 3.0}, moved_a=(0.0, 0.05, 0.0)).solve()
+    shifts = {k: (moved.fit.estimates[k] - solution.fit.estimates[k]) / 0.05 for k in TOOL}
+    weights = {k: abs(v) / solution.fit.std[k] for k, v in shifts.items()}
+    top = max(weights.values())
+    assert sorted(weights.values())[-2] > 0.02 * top  # a second key moves, ...
+    assert set(along_y.shifts) == {k for k, w in weights.items() if w >= 0.1 * top}  # ... and is not named
+    assert len(along_y.shifts) == 1
+
+
+def _two_files(robot):
+    """A harmless file (A and B far noisier: every shift within its std) before a file whose point
+    the tool's keys take."""
+    harmless = _markers(robot, 4.0, 80.0)
+    named = _markers(robot, 0.01, 0.2, seed=5)
+    data = [*harmless.data, *(replace(d, measurement=PointMeasurement(
+        d.measurement.name + "2", "tool0", d.measurement.point, noise_mm=d.measurement.noise_mm),
+        source=d.source.replace(".csv", "2.csv")) for d in named.data)]
+    return CalibrationProblem(harmless.kinematics, data, TOOL, {}, {}, {})
+
+
+def test_a_harmless_file_first_does_not_hide_the_next(ur5):
+    solution = _two_files(ur5).solve()
+    assert {a.entry for a in solution.absorbed} == {"A2"}
+
+
+FRAME_KEYS = ("wrist_3_joint_off_deg", "tool0_px_mm", "wrist_1_joint_px_mm", "wrist_1_joint_py_mm",
+              "wrist_1_joint_pz_mm", "elbow_joint_k_deg_per_Nm")
+FRAME_KNOWN = {"wrist_1_joint_off_deg": 20.0, "tool0_pz_mm": 30.0}
+
+
+def _frames_problem(robot, truth=None, seed=3):
+    """A camera reading the tool's pose (noise estimated), a second one (stated), and a marker on the
+    tool read from a frame on the forearm; the robot's base off the world origin, a compliance
+    identified, a joint offset and the tool's height on the wrist held."""
+    truth = {"wrist_3_joint_off_deg": 2.0, **FRAME_KNOWN, **(truth or {})}
+    keys = tuple(k for k in (*FRAME_KEYS, *FRAME_KNOWN, *truth) if "_k_" not in k)
+    kinematics = ClosedChainKinematics(robot, robot_parameters(robot, tuple(dict.fromkeys(keys))),
+                                       base_position=(0.1, 0.2, 0.0))
+    rng = np.random.default_rng(seed)
     q = rng.uniform(-math.pi, math.pi, (POSES, 6))
-    camera = PoseMeasurement("camera", "tool0", noise_mm=0.02, noise_deg=0.01)
+    pose_sigma = np.array([0.5e-3] * 3 + [math.radians(0.05)] * 3)
+    measurements = [(PoseMeasurement("camera", "tool0"), pose_sigma),
+                    (PointMeasurement("forearm_cam", "tool0", (0.05, 0.0, 0.1), noise_mm=0.01,
+                                      observer="forearm_link"), np.array([0.01e-3] * 3)),
+                    (PoseMeasurement("camera2", "tool0", noise_mm=0.5, noise_deg=0.05), pose_sigma)]
+    kinematics.set_parameters(to_si(truth))
+    data = []
+    for measurement, sigma in measurements:
+        clean = []
+        for row in q:
+            kinematics.solve(row)
+            clean.append(measurement.reading(kinematics, np.zeros(3)))
+        observed = np.array(clean) + rng.normal(size=(POSES, sigma.size)) * sigma
+        data.append(MeasurementData(measurement, q, observed, f"{measurement.name}.csv", tuple(range(2, 2 + POSES))))
+    kinematics.set_parameters(to_si(FRAME_KNOWN))
+    return CalibrationProblem(kinematics, data, FRAME_KEYS, to_si(FRAME_KNOWN), {}, {})
+
+
+def test_the_placements_of_the_measured_frame_and_of_the_observer_are_setup_values(ur5):
+    """The tool's placement keys not identified (each once, from the first file on it) and the
+    forearm frame the marker is read from: the tool's rotation about the wrist's axis is the wrist's
+    offset, its lever arm of 30 mm a move of 0.524 mm per deg of the tool's x; the forearm frame's
+    translation is the opposite translation of the next joint."""
+    solution = _frames_problem(ur5).solve()
+    named = {(a.entry, a.value): a for a in solution.absorbed}
+    values = [value for _, value in named]
+    assert len(values) == len(set(values)) and all(entry != "camera2" for entry, _ in named)
+    assert not any(value in FRAME_KEYS for value in values)
+    turn = named["camera", "tool0_ry_deg"]
+    assert turn.unit == "deg" and turn.leftover < 1e-3
+    assert turn.shifts == pytest.approx({"wrist_3_joint_off_deg": 1.0,
+                                         "tool0_px_mm": -30.0 * math.pi / 180.0}, rel=2e-3)
+    forearm = {value: a for (entry, value), a in named.items() if entry == "forearm_cam"}
+    assert {"forearm_link_px_mm", "forearm_link_py_mm", "forearm_link_pz_mm"} <= set(forearm)
+    for axis in "xyz":
+        (key, shift), *_ = forearm[f"forearm_link_p{axis}_mm"].shifts.items()
+        assert key.startswith("wrist_1_joint_p") and abs(shift) == pytest.approx(1.0, rel=0.02)
+    # the refit of data whose tool is truly turned 0.01 deg moves the keys by 0.01 of the shifts
+    refit = _frames_problem(ur5, truth={"tool0_ry_deg": 0.01}).solve()
+    for key, shift in turn.shifts.items():
+        assert refit.fit.estimates[key] - solution.fit.estimates[key] == pytest.approx(0.01 * shift, rel=0.05)
+
+
+def test_a_plane_is_absorbed_by_the_base_that_turns_and_lifts_the_robot_about_the_same_point(ur5):
+    """A laser reads the distance to the floor through the base's origin: the floor 1 mm higher is the
+    robot 1 mm lower (d_z by -1 mm), the floor tilted 1 deg about x or y the robot tilted -1 deg."""
+    from identification.measurements.distance import DistanceMeasurement
+
+    keys = ("d_z_mm", "delta_x_deg", "delta_y_deg", "elbow_joint_off_deg")
     kinematics = ClosedChainKinematics(ur5, robot_parameters(ur5, keys))
-    clean = []
-    for row in q:
-        kinematics.solve(row)
-        clean.append(camera.reading(kinematics, np.zeros(3)))
-    sigma = np.array([0.02e-3] * 3 + [math.radians(0.01)] * 3)
-    observed = np.array(clean) + rng.normal(size=(POSES, 6)) * sigma
-    data = [MeasurementData(camera, q, observed, "camera.csv", tuple(range(2, 2 + POSES)))]
+    laser = DistanceMeasurement("laser", "tool0", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), noise_mm=0.01)
+    rng = np.random.default_rng(7)
+    q = np.array([0.0, -1.3, 1.6, -1.87, 1.5708, 0.0]) + rng.normal(0.0, 0.2, (POSES, 6))
+    model = CalibrationProblem(kinematics, [MeasurementData(laser, q, np.zeros((POSES, 1)), "laser.csv",
+                                                            tuple(range(2, 2 + POSES)))], keys, {}, {}, {})
+    distances = model.raw_residuals(np.zeros(4))[0]  # the model's distances: observed 0, residual t
+    assert (distances > 0.1).all()
+    data = [MeasurementData(laser, q, distances + rng.normal(0.0, 0.01e-3, distances.shape), "laser.csv",
+                            tuple(range(2, 2 + POSES)))]
     solution = CalibrationProblem(kinematics, data, keys, {}, {}, {}).solve()
     named = {a.value: a for a in solution.absorbed}
-    assert set(named) <= {f"tool0_{s}" for s in ("px_mm", "py_mm", "pz_mm", "rx_deg", "ry_deg", "rz_deg")}
-    assert named, "the tool's rotation about the wrist axis is the wrist's offset"
-    # each named placement key: its shift is the refit's, with the key truly one unit off
-    for value, absorption in named.items():
-        truth_kinematics = ClosedChainKinematics(ur5, robot_parameters(ur5, (*keys, value)))
-        truth_kinematics.set_parameters(to_si({value: 0.01}))
-        shifted = []
-        for row in q:
-            truth_kinematics.solve(row)
-            shifted.append(camera.reading(truth_kinematics, np.zeros(3)))
-        refit_data = [MeasurementData(camera, q, observed + np.array(shifted) - np.array(clean), "camera.csv",
-                                      data[0].lines)]
-        refit = CalibrationProblem(kinematics, refit_data, keys, {}, {}, {}).solve()
-        for key, shift in absorption.shifts.items():
-            moved = refit.fit.estimates[key] - solution.fit.estimates[key]
-            assert moved == pytest.approx(0.01 * shift, rel=2e-2, abs=1e-6), (value, key)
-        assert absorption.unit == value.rsplit("_", 1)[-1]
-        assert absorption.leftover < ABSORBED
+    assert named["plane_point_mm along the normal"].shifts == pytest.approx({"d_z_mm": -1.0}, rel=1e-6)
+    assert named["plane_normal tilted about x"].unit == "deg"
+    assert named["plane_normal tilted about x"].shifts == pytest.approx({"delta_x_deg": -1.0}, rel=1e-6)
+    assert named["plane_normal tilted about y"].shifts == pytest.approx({"delta_y_deg": -1.0}, rel=1e-6)
+    assert all(named[v].leftover < 1e-6 for v in ("plane_point_mm along the normal", "plane_normal tilted about x",
+                                                  "plane_normal tilted about y"))
 
 
 def test_nothing_is_absorbed_without_identified_keys_or_setup_values(ur5):
     problem = _markers(ur5, 0.01, 0.2)
     solution = problem.solve()
-    from dataclasses import replace
-
     empty = CalibrationProblem(problem.kinematics, problem.data, (), {}, {}, {})
     assert absorbed_setup_values(replace(solution, problem=empty)) == ()
     assert swapped_columns(replace(solution, problem=empty)) == ()
+    four = Absorption("A", "point_mm x", "mm", 0.3, {"a_mm": 4.0, "b_mm": 3.0, "c_mm": 2.0, "d_mm": 1.0}, {})
+    assert four.message() == ("A: point_mm x and a_mm, b_mm, c_mm cannot be told apart: a point_mm x truly 1 mm more "
+                              "than stated moves a_mm by +4 mm, b_mm by +3 mm, c_mm by +2 mm (91.0% of its effect "
+                              "absorbed, so no misfit test sees it); check the set-up value, the fit cannot")
     assert Absorption("A", "point_mm x", "mm", 0.0, {"tool0_px_mm": -1.0, "x_deg": 0.5, "k": 2.0},
                       {}).message().startswith("A: point_mm x and tool0_px_mm, x_deg, k cannot be told apart: a "
                                                "point_mm x truly 1 mm more than stated moves tool0_px_mm by -1 mm, "
@@ -314,16 +402,16 @@ def test_nothing_is_absorbed_without_identified_keys_or_setup_values(ur5):
 # ---- swapped columns ------------------------------------------------------------------------------------------
 
 
-def _tracked(robot, q, stated=0.05, seed=2):
+def _tracked(robot, q, stated=0.05, seed=2, base=(0.0, 0.0, 0.0), name="tracker"):
     keys = ("d_z_mm", "shoulder_lift_joint_off_deg", "elbow_joint_off_deg")
-    kinematics = ClosedChainKinematics(robot, robot_parameters(robot, keys))
-    marker = PointMeasurement("tracker", "tool0", (0.05, 0.0, 0.1), noise_mm=stated)
+    kinematics = ClosedChainKinematics(robot, robot_parameters(robot, keys), base_position=base)
+    marker = PointMeasurement(name, "tool0", (0.05, 0.0, 0.1), noise_mm=stated)
     clean = []
     for row in q:
         kinematics.solve(row)
         clean.append(marker.reading(kinematics, np.zeros(3)))
-    observed = np.array(clean) + np.random.default_rng(seed).normal(0.0, stated * 1e-3, (len(q), 3))
-    data = MeasurementData(marker, q, observed, "tracker.csv", tuple(range(2, 2 + len(q))))
+    observed = np.array(clean) + np.random.default_rng(seed).normal(0.0, 0.05e-3, (len(q), 3))
+    data = MeasurementData(marker, q, observed, f"{name}.csv", tuple(range(2, 2 + len(q))))
     return CalibrationProblem(kinematics, [data], keys, {}, {}, {})
 
 
@@ -337,18 +425,47 @@ def test_two_columns_that_read_alike_fit_as_well_swapped(ur5):
     assert note == (f"tracker.csv: the data cannot tell columns apart: wrist_1_joint_deg and wrist_2_joint_deg swapped "
                     f"fit as well as in their order (weighted cost up to {cost:.6g} against {cost:.6g}); check that the "
                     "header names each column as the robot's controller does")
+    # three alike, the noise estimated, the base off the origin: every pair named, the cost the estimate's
+    q[:, 5] = q[:, 3]
+    solution = _tracked(ur5, q, stated=None, base=(0.2, -0.1, 0.05)).solve()
+    cost = float(solution.fit.residuals @ solution.fit.residuals)
+    (note,) = swapped_columns(solution)
+    assert note.startswith("tracker.csv: the data cannot tell columns apart: wrist_1_joint_deg and wrist_2_joint_deg; "
+                           "wrist_1_joint_deg and wrist_3_joint_deg; wrist_2_joint_deg and wrist_3_joint_deg swapped")
+    assert f"(weighted cost up to {cost:.6g} against {cost:.6g})" in note
+
+
+def test_a_swap_the_budget_cannot_refit_is_not_named(ur5):
+    q = np.random.default_rng(4).uniform(-math.pi, math.pi, (8, 6))
+    q[:, 4] = q[:, 3]
+    solution = _tracked(ur5, q).solve()
+    solution.problem.max_evaluations = 2  # the swapped refits from the nominal start need more
+    assert swapped_columns(solution) == ()
+
+
+def test_files_too_small_to_refit_are_skipped_and_the_others_refitted(ur5):
+    """A file of one row is not refitted swapped; one of two is, and so is every file after them."""
+    q = np.random.default_rng(4).uniform(-math.pi, math.pi, (8, 6))
+    q[:, 4] = q[:, 3]
+    main = _tracked(ur5, q).data[0]
+    one = replace(_tracked(ur5, q[:1], name="one").data[0])
+    two = replace(_tracked(ur5, q[:2], name="two").data[0])
+    kinematics = _tracked(ur5, q).kinematics
+    keys = ("d_z_mm", "shoulder_lift_joint_off_deg", "elbow_joint_off_deg")
+    solution = CalibrationProblem(kinematics, [one, two, main], keys, {}, {}, {}).solve()
+    assert [n.split(":")[0] for n in swapped_columns(solution)] == ["two.csv", "tracker.csv"]
 
 
 def test_a_swap_fits_as_well_within_five_percent_and_one_unit_of_chi_square(ur5):
     """The swapped refit's weighted cost against the rule ``cost (1 + 0.05) + 1``, for wrist columns
     that differ by a little at one pose: named exactly when the cost the test refits is within it.
     The cost is about 11.4: a gap of 0.4 mrad adds about 1.3 (within 1.57, beyond both 0.57 and 1),
-    0.7 mrad about 3."""
+    0.5 mrad 1.8 (beyond, within 2.57), 0.7 mrad 3."""
     assert SWAP_TOLERANCE == 0.05
     base = np.random.default_rng(4).uniform(-math.pi, math.pi, (8, 6))
     base[:, 4] = base[:, 3]
     outcomes = set()
-    for gap in (0.0004, 0.0007):
+    for gap in (0.0004, 0.0005, 0.0007):
         q = base.copy()
         q[0, 4] += gap
         solution = _tracked(ur5, q).solve()
@@ -365,12 +482,3 @@ def test_a_swap_fits_as_well_within_five_percent_and_one_unit_of_chi_square(ur5)
         assert (1.0 < other - cost < 1.57) is named
         outcomes.add(named)
     assert outcomes == {True, False}
-
-
-def test_a_file_of_one_row_is_not_refitted_swapped(ur5):
-    q = np.random.default_rng(4).uniform(-math.pi, math.pi, (8, 6))
-    q[:, 4] = q[:, 3]
-    problem = _tracked(ur5, q)
-    one = MeasurementData(problem.data[0].measurement, q[:1], problem.data[0].observed[:1], "one.csv", (2,))
-    solution = CalibrationProblem(problem.kinematics, [*problem.data, one], problem.keys, {}, {}, {}).solve()
-    assert [n.split(":")[0] for n in swapped_columns(solution)] == ["tracker.csv"]

@@ -15,7 +15,15 @@ import pytest
 
 from conftest import CHROMIUM_FLAGS, chromium_executable, require
 from identification.cli import main
-from identification.report.report_page import ReportData, render_report
+from identification.report.report_page import (
+    Z_95,
+    MisfitTest,
+    NoiseRow,
+    ParameterRow,
+    ReportData,
+    project_report_data,
+    render_report,
+)
 
 
 @pytest.fixture(scope="module")
@@ -423,14 +431,6 @@ def test_identify_report_tests_the_residuals_against_the_setups_stated_noise(tmp
 
 # ---- the figures of the page, one function at a time ---------------------------------------------------
 
-from identification.report.report_page import (  # noqa: E402
-    Z_95,
-    MisfitTest,
-    NoiseRow,
-    ParameterRow,
-    project_report_data,
-)
-
 
 def _cells(text: str, table_id: str) -> list[dict[str, str]]:
     return _table(_page(text), table_id)
@@ -503,6 +503,28 @@ def test_the_residual_table_counts_and_its_histograms_scale():
         assert float(r.attrs["y"]) + float(r.attrs["height"]) == pytest.approx(22 + tallest, abs=0.011)
     labels = [t.text() for t in drawn.iter("text")]
     assert "-0.4" in labels and "0.4" in labels and "0" in labels and str(max(counts)) in labels
+    # the plot inside the picture: bars side by side from the axis's left end to its right end, 1 px apart
+    width, height = float(drawn.attrs["width"]), float(drawn.attrs["height"])
+    assert drawn.attrs["viewbox"] == f"0 0 {drawn.attrs['width']} {drawn.attrs['height']}"
+    (axis,) = list(drawn.iter("line"))
+    x1, x2, y_axis = float(axis.attrs["x1"]), float(axis.attrs["x2"]), float(axis.attrs["y1"])
+    assert 0.0 < x1 < x2 < width and 0.0 < y_axis < height and axis.attrs["y2"] == axis.attrs["y1"]
+    step = (x2 - x1) / len(bars)
+    for i, r in enumerate(bars):
+        assert float(r.attrs["x"]) == pytest.approx(x1 + i * step, abs=0.011)
+        assert float(r.attrs["width"]) == pytest.approx(step - 1.0, abs=0.011)
+        assert float(r.attrs["y"]) + float(r.attrs["height"]) == pytest.approx(y_axis, abs=0.011)
+        low, high = float(r.attrs["data-low"]), float(r.attrs["data-high"])
+        assert r.iter("title").__next__().text() == f"{r.attrs['data-count']} in [{low:.4g}, {high:.4g}) mm"
+    assert min(float(r.attrs["y"]) for r in bars) > 0.0
+    texts = {t.text(): t for t in drawn.iter("text")}
+    for text, x in (("-0.4", x1), ("0", (x1 + x2) / 2), ("0.4", x2)):
+        assert float(texts[text].attrs["x"]) == pytest.approx(x, abs=0.06) and float(texts[text].attrs["y"]) > y_axis
+    axis_title = texts["residual, mm"]
+    assert float(axis_title.attrs["x"]) == pytest.approx((x1 + x2) / 2, abs=0.06)
+    assert y_axis < float(axis_title.attrs["y"]) <= height
+    count_label = texts[str(max(counts))]
+    assert float(count_label.attrs["x"]) < x1 and float(count_label.attrs["y"]) < y_axis / 2
     # all zero: a scale of one unit
     flat = _page(render_report({"title": "t", "parameters": [], "residuals": [
         {"name": "f", "unit": "deg", "before": [0.0, 0.0], "after": [0.0, 0.0]}]}))
@@ -565,8 +587,48 @@ def test_the_misfit_noise_held_out_cross_validation_and_selection_tables():
     assert len(marked) == 1 and "offsets" in marked[0].text()
 
 
+def test_the_verdict_and_source_cells_are_marked_and_the_sentences_listed():
+    text = render_report({
+        "title": "t", "parameters": [{"key": "a_mm", "value": 1.0, "std": 0.1}],
+        "misfit": [{"name": "ok", "statistic": 1.0, "dof": 1, "p_value": 0.3, "passed": True},
+                   {"name": "bad", "statistic": 90.0, "dof": 1, "p_value": 1e-9, "passed": False}],
+        "noise": [{"name": "kept", "stated": 0.1, "estimated": 0.1, "used": 0.1, "dof": 5.0, "source": "stated"},
+                  {"name": "replaced", "stated": 0.1, "estimated": 0.5, "used": 0.5, "dof": 5.0,
+                   "source": "estimate (stated rejected)"}],
+        "held_out": ["three poses predicted WORSE"],
+        "cross_validation": {"folds": 2, "poses": 4, "rows": 4, "rms_noise_units": 1.0, "se_noise_units": 0.1,
+                             "rms": {}},
+        "bootstrap": {"poses": 4},
+    })
+    page = _page(text)
+    verdicts = [c.attrs.get("class") for c in page.by_id("misfit-table").iter("td") if c.text() in ("passes", "FAILS")]
+    assert verdicts == ["ok", "fail"]
+    sources = [c.attrs.get("class") for c in page.by_id("noise-table").iter("td")
+               if c.text() in ("stated", "estimate (stated rejected)")]
+    assert sources == ["ok", "fail"]
+    assert [li.text() for li in page.by_id("held-out").parent.iter("li")] == ["three poses predicted WORSE"]
+    assert "held-out-table" not in text and "per fold" not in text
+    assert "bootstrap 95 % interval" not in _cells(text, "parameter-table")[0]
+    without_counts = render_report({"title": "t", "parameters": [{"key": "a_mm", "value": 1.0, "std": 0.1,
+                                                                  "bootstrap": [0.9, 1.1]}], "bootstrap": {}})
+    assert "Bootstrap: refits on poses drawn with replacement;" in without_counts
+    no_failures = render_report({"title": "t", "parameters": [{"key": "a_mm", "value": 1.0, "std": 0.1,
+                                                               "bootstrap": [0.9, 1.1]}],
+                                 "bootstrap": {"resamples": 10, "poses": 5}})
+    assert "10 refits on 5 poses drawn with replacement (0 failed)" in no_failures
+
+
+def test_a_dropped_keys_combination_is_written_largest_first():
+    from identification.report.report_page import _absorbed
+
+    assert _absorbed({"a_mm": 0.5, "b_deg": -2.0, "c": 1.0}) == "-2 b_deg +1 c +0.5 a_mm"
+    assert _absorbed({}) == "nothing: it has no effect on these data"
+
+
 def test_a_misfit_row_is_the_tests_verdict():
     from identification.fit import chi_square_test
+
+    assert Z_95 == pytest.approx(statistics.NormalDist().inv_cdf(0.975), rel=1e-15)
 
     test = chi_square_test(50.0, 20)
     row = MisfitTest.of("all", test, "tracker 0.05 mm")
@@ -594,7 +656,7 @@ def _ur5_solution(robot, stated=True):
     rng = np.random.default_rng(4)
     q = rng.uniform(-math.pi, math.pi, (10, 6))
     tracker = PointMeasurement("tracker", "tool0", (0.05, 0.0, 0.1), noise_mm=0.05)
-    camera = PoseMeasurement("camera", "tool0", noise_mm=0.1 if stated else None, noise_deg=0.02 if stated else None)
+    camera = PoseMeasurement("camera", "tool0", noise_mm=0.1, noise_deg=0.02 if stated else None)
     kinematics.set_parameters(to_si(truth))
     readings = {tracker.name: [], camera.name: []}
     for row in q:
@@ -678,13 +740,28 @@ def test_without_every_noise_stated_each_stated_one_is_tested_on_its_own(ur5_sol
     _, solution = ur5_solutions
     assert solution.fit.chi_square_test is None
     data = project_report_data(solution)
-    (tracker,) = [e for e in solution.noise if e.component.stated is not None]
-    assert data.misfit == (MisfitTest(
-        "tracker (mm per coordinate)", (tracker.estimated / 0.05) ** 2 * tracker.dof, int(round(tracker.dof)),
-        tracker.p_above, not tracker.rejected,
-        f"stated 0.05 mm per coordinate; the residuals say {tracker.estimated:.3g} mm"),)
-    assert [n.source for n in data.noise] == ["stated", "estimated", "estimated"]
-    assert [n.stated for n in data.noise] == [0.05, None, None]
+    stated = [e for e in solution.noise if e.component.stated is not None]
+    assert len(stated) == 2
+    assert data.misfit == tuple(MisfitTest(
+        f"{e.component.name} ({e.component.unit} {e.component.per})", (e.estimated / e.component.stated) ** 2 * e.dof,
+        int(round(e.dof)), e.p_above, not e.rejected,
+        f"stated {e.component.stated:g} {e.component.unit} {e.component.per}; the residuals say {e.estimated:.3g} "
+        f"{e.component.unit}") for e in stated)
+    assert [n.source for n in data.noise] == ["stated", "stated", "estimated"]
+    assert [n.stated for n in data.noise] == [0.05, 0.1, None]
+
+
+def test_warnings_are_split_into_what_the_data_cannot_separate_and_the_rest(ur5_solutions):
+    from dataclasses import replace
+
+    solution, _ = ur5_solutions
+    extra = ("u_mm cannot be separated from the identified parameters", "a_mm and b_mm are strongly correlated",
+             "3 outlying measurement(s)")
+    data = project_report_data(replace(solution, warnings=solution.warnings + extra, bootstrap=None))
+    assert data.unobservable[-2:] == extra[:2] and extra[2] not in data.unobservable
+    assert data.warnings == tuple(w for w in solution.warnings + extra if w not in data.unobservable)
+    assert extra[2] in data.warnings
+    assert all(p.bootstrap is None and p.bootstrap_std is None for p in data.parameters) and data.bootstrap is None
 
 
 def test_the_report_data_of_a_validated_and_selected_calibration(ur5_solutions):
