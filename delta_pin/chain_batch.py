@@ -14,7 +14,7 @@ whose private state (loops, home, tolerances) the batch reads, and whose last so
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -72,10 +72,11 @@ class ChainBatch:
             self._tree_built = True
         return self._tree
 
-    def refresh(self) -> None:
-        """Read the model's placements again, after the parameters moved them."""
+    def refresh(self, joints: Sequence[int] | None = None, frames: Sequence[int] | None = None) -> None:
+        """Read the model's placements again, after the parameters moved them (only those of
+        ``joints`` and ``frames`` when given)."""
         if self._tree is not None:
-            self._tree.refresh()
+            self._tree.refresh(joints, frames)
 
     def forget(self) -> None:
         """Drop the stored solutions: the next batch starts from home."""
@@ -434,7 +435,11 @@ class ChainBatch:
         tree = self.tree()
         if tree is None or not len(readings):
             return None
-        solutions, token, previous = self._solutions_of(readings)
+        if not k._loop_frames:
+            # a tree: nothing to solve, every row starts from home (its passive joints stay there)
+            solutions, token, previous = None, None, np.broadcast_to(k._home, (len(readings), k.model.nq))
+        else:
+            solutions, token, previous = self._solutions_of(readings)
         if previous is None and k._loop_frames and len(readings) < _BATCH_ROWS:
             return None
         if readings.ndim != 2 or readings.shape[1] != k._act_q.size or not np.all(np.isfinite(readings)):
@@ -468,5 +473,6 @@ class ChainBatch:
                 raise RowError(first + err.row, err.cause) from err.cause
             solved.append(q)
             blocks.append(stacked)
-        self._store(solutions, token, np.concatenate(solved))
+        if solutions is not None:
+            self._store(solutions, token, np.concatenate(solved))
         return blocks

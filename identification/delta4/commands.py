@@ -617,9 +617,19 @@ class _PhaseBar:
 
 def _cmd_view(args) -> int:
     from identification.commands.command_files import claim_outputs
+    from identification.commands.view import is_project_file, run_view
     from identification.delta4.setup import load_setup
     from identification.delta4.view import view_campaign
 
+    if args.file is not None and args.setup is not None:
+        raise UsageError(f"view takes one file: {args.file} or --setup {args.setup}, not both")
+    if args.file is None and args.setup is None:
+        raise UsageError("view needs a calibration.toml (any robot) or a Delta 4 campaign's setup.toml")
+    if args.setup is None and is_project_file(args.file):
+        return run_view(args)  # any robot's project: the core's view
+    args.setup = args.setup or args.file
+    if args.magnify is not None:
+        raise UsageError("--magnify is for a calibration.toml; a campaign's rays are drawn as they are")
     if args.html:
         inputs = _setup_inputs(args.setup, load_setup(args.setup))
         inputs += [(path, what) for path, what in ((args.plane, "the plane readings"), (args.edges, "the edge crossings"),
@@ -634,13 +644,26 @@ def _cmd_view(args) -> int:
     return 0
 
 
-#: The files each study writes into its ``--out`` folder (identification/delta4/studies/runner.py).
+#: The files each study writes into its ``--out`` folder (identification/delta4/studies/).
 _STUDY_FILES = {
+    "edge-sensor-location": ("edge-sensor-location.csv", "edge-sensor-location.png", "summary.txt"),
+    "first-order": ("first_order_study.csv", "first_order_study.png", "summary.txt"),
+    "grid-size": ("grid-size.csv", "grid-size.png", "summary.txt"),
+    "noise": ("noise.csv", "noise.png", "summary.txt"),
+    "noise-readings": ("noise-readings.csv", "noise-readings.png", "summary.txt"),
+    "paper": ("paper.md",),         # and the folder paper/, replaced whole
+    "reference-campaign": ("reference-campaign.csv", "reference-campaign.png", "summary.txt"),
+    "sensor": ("sensor_study.csv", "sensor_study.png", "summary.txt"),
     "sensor-location": ("sensor-location.csv", "sensor-location.png", "summary.txt"),
-    "grid-size": ("grid-size.csv", "grid-size.png"),
-    "noise": ("noise.csv", "noise.png"),
+    "table-causes": ("table-causes.csv", "table-noise.csv", "table-causes.png", "summary.txt"),
     "tables": ("tables.csv", "tables.png", "tables.txt"),
 }
+#: The studies of section 6, run by default at its setting (h_u = -530 mm); the others at the
+#: experiment's (h_u = -520 mm, a 40 mm stand-off).
+_SECTION6_STUDIES = ("edge-sensor-location", "grid-size", "noise", "noise-readings", "sensor-location")
+#: Trials per point when --trials is not given: the paper page runs every study in minutes.
+_DEFAULT_TRIALS = 50
+_PAPER_TRIALS = 10
 
 
 def _cmd_study(args) -> int:
@@ -655,7 +678,11 @@ def _cmd_study(args) -> int:
         raise UsageError("--dask starts a local cluster and --scheduler names one: give one of them")
     if args.scheduler and args.workers is not None:
         raise UsageError("--workers sets the local pool or --dask cluster; a --scheduler cluster has its own workers")
-    setup = load_setup(args.setup) if args.setup else paper_setup()
+    from identification.delta4.setup import section6_setup
+
+    default = section6_setup() if args.name in _SECTION6_STUDIES else paper_setup()
+    setup = load_setup(args.setup) if args.setup else default
+    trials = args.trials if args.trials is not None else (_PAPER_TRIALS if args.name == "paper" else _DEFAULT_TRIALS)
     folder = Path(args.out)
     if folder.is_dir():     # a folder made by the study holds no input
         from identification.commands.command_files import claim_outputs
@@ -674,6 +701,7 @@ def _cmd_study(args) -> int:
             return
         if state["bar"] is None:
             state["bar"] = tqdm(total=total, desc=args.name, unit=" trial", file=sys.stderr)
+        state["bar"].total = total      # the paper's studies run one after another
         state["bar"].n = done
         state["bar"].refresh()
 
@@ -685,11 +713,17 @@ def _cmd_study(args) -> int:
                 from identification.delta4.studies.runner import dask_executor
 
                 executor = stack.enter_context(dask_executor(args.scheduler, args.workers))
-            path = run_study(args.name, setup, folder, trials=args.trials, seed=args.seed, workers=args.workers,
+            path = run_study(args.name, setup, folder, trials=trials, seed=args.seed, workers=args.workers,
                              executor=executor, progress=progress)
     finally:
         if state["bar"] is not None:
             state["bar"].close()
+    if args.name == "paper":
+        page = path.read_text().splitlines()
+        count = sum(1 for p in (folder / "paper").iterdir() if p.is_file())
+        print(f"wrote {path} and {count} files to {folder / 'paper'}")
+        print("\n".join(line for line in page if line.startswith("| ") and "](#" in line))
+        return 0
     written = sorted(p for p in folder.iterdir() if p.is_file() and before.get(p) != p.stat().st_mtime_ns)
     print(f"wrote {len(written)} files to {folder}: {', '.join(p.name for p in written)}")
     for line in _study_summary(path, written):
@@ -809,22 +843,35 @@ def register(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_plan)
 
-    p = sub.add_parser("view", help="the campaign in the browser, or one standalone HTML page")
-    p.add_argument("--setup", required=True, help="the campaign's setup.toml")
-    p.add_argument("--plane", help="plane.csv: draw one ray per visit (default: none)")
-    p.add_argument("--edges", help="edges.csv: draw one ray per edge crossing (default: none)")
-    p.add_argument("--result", help="result.json: draw the identified robot and colour rays by residual (default: the nominal robot)")
+    p = sub.add_parser("view", help="a calibration in the browser, or one standalone HTML page: any robot's "
+                       "calibration.toml, or a Delta 4 campaign's setup.toml",
+                       description="Draw a calibration.toml project's rows (the robot's meshes at every pose, each "
+                       "row modelled and read, the errors magnified, coloured by residual in noise units) under "
+                       "the nominal and, with --result, the calibrated model; or a Delta 4 campaign (setup.toml, "
+                       "its plane and edge readings).")
+    p.add_argument("file", nargs="?", help="calibration.toml (any robot), or a Delta 4 campaign's setup.toml "
+                   "(default: none, give --setup)")
+    p.add_argument("--setup", help="the Delta 4 campaign's setup.toml (default: none, give the file)")
+    p.add_argument("--plane", help="with a setup.toml: plane.csv, draw one ray per visit (default: none)")
+    p.add_argument("--edges", help="with a setup.toml: edges.csv, draw one ray per edge crossing (default: none)")
+    p.add_argument("--result", help="result.json: draw the calibrated robot beside the nominal one, rows coloured by "
+                   "its residuals (default: the nominal robot)")
     p.add_argument("--html", help="write one standalone HTML page here instead of serving (default: serve on --host)")
     p.add_argument("--host", default="127.0.0.1", help="address the viewer listens on (default 127.0.0.1)")
+    p.add_argument("--magnify", type=finite(above=0.0), metavar="FACTOR",
+                   help="with a calibration.toml: draw every error this many times longer (default: a round "
+                   "factor per model that makes its errors visible, stated on the page)")
     p.set_defaults(run=_cmd_view)
 
-    p = sub.add_parser("study", help="the paper's simulation studies (CSV and PNG)")
-    p.add_argument("name", choices=("sensor-location", "grid-size", "noise", "tables"), help="which study")
-    p.add_argument("--setup", help="setup.toml of the campaign to study (default: the paper's)")
+    p = sub.add_parser("study", help="the paper's simulation studies (CSV, PNG and a summary), or the whole paper (paper)")
+    p.add_argument("name", choices=tuple(_STUDY_FILES), help="which study; paper: every study and docs/paper.md")
+    p.add_argument("--setup", help="setup.toml of the campaign to study (default: the paper's, at h_u = -530 mm "
+                                   "for the section-6 studies)")
     p.add_argument("--project", help="with noise: a calibration.toml of any robot, simulated on its own poses with its stated noise "
                    "(default: none, the Delta campaign)")
     p.add_argument("--out", required=True, help="folder for the study's CSV, PNG and text files")
-    p.add_argument("--trials", type=count(2), default=50, help="Monte Carlo trials per point (default %(default)s)")
+    p.add_argument("--trials", type=count(2), default=None,
+                   help=f"Monte Carlo trials per point (default {_DEFAULT_TRIALS}, {_PAPER_TRIALS} for paper)")
     p.add_argument("--seed", type=seed, default=0, help="base seed (default %(default)s)")
     p.add_argument("--workers", type=count(1), help="worker processes, of the local pool or with --dask (default: one per CPU)")
     p.add_argument("--scheduler", metavar="ADDRESS",

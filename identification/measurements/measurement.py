@@ -27,13 +27,16 @@ import numpy as np
 
 from delta_pin import ClosedChainKinematics, RobotModel
 from delta_pin.closed_chain import FrameDerivatives, FrameDerivativesBatch
+from delta_pin.tree_batch import stacked_product
 
 __all__ = [
     "COMMON_KEYS",
     "NOISE_ESTIMATE",
     "Measurement",
     "Residual",
+    "RowDrawing",
     "SetupValue",
+    "TargetShape",
     "TableReader",
     "one",
     "point_on_frame",
@@ -154,6 +157,46 @@ class Residual:
         )
 
 
+@dataclass(frozen=True)
+class RowDrawing:
+    """Where the model and the readings put a batch of rows, for a viewer, in the observer's frame.
+
+    The error a row shows is ``measured - predicted``: a reading exactly as the model predicts it
+    has ``measured == predicted``.
+
+    Attributes:
+        residual: (P, rows) model minus observation, SI, the reading offset included.
+        origin: (P, 3) the measuring frame's origin [m] (where a laser ray starts).
+        predicted: (P, 3) the modelled point [m]: the target, the frame's origin, the laser spot,
+            the probe tip.
+        measured: (P, 3) where the reading puts that point [m].
+        predicted_rotation: (P, 3, 3) the modelled orientation, for kinds that read one, else None.
+        measured_rotation: (P, 3, 3) the orientation read, else None.
+    """
+
+    residual: np.ndarray
+    origin: np.ndarray
+    predicted: np.ndarray
+    measured: np.ndarray
+    predicted_rotation: np.ndarray | None = None
+    measured_rotation: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class TargetShape:
+    """A fixed target a kind measures against, in the observer's frame, for a viewer.
+
+    Attributes:
+        point: A point of the plane, or the centre of a cylinder's top face [m] (3,).
+        normal: The plane's unit normal, or the cylinder's unit axis (3,).
+        radius: The cylinder's radius [m], or None for a plane.
+    """
+
+    point: np.ndarray
+    normal: np.ndarray
+    radius: float | None = None
+
+
 def skew(u: np.ndarray) -> np.ndarray:
     """The matrix of ``x -> u x x``."""
     return np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
@@ -179,10 +222,13 @@ def point_on_frame(
     Returns:
         ``p`` (P, 3), ``dp/dparameters`` (P, 3, n), ``dp/dactuated`` (P, 3, n_act).
     """
-    arm = frames.rotation @ point_in_frame
+    arm = stacked_product(frames.rotation, point_in_frame)
     p = frames.position + arm
-    dp = frames.d_position_d_parameters + turned(frames.d_rotation_d_parameters, arm)
-    da = frames.d_position_d_actuated + turned(frames.d_rotation_d_actuated, arm)
+    # summed into the turned parts, not into new arrays: one fewer Jacobian-sized array
+    dp = turned(frames.d_rotation_d_parameters, arm)
+    dp += frames.d_position_d_parameters
+    da = turned(frames.d_rotation_d_actuated, arm)
+    da += frames.d_position_d_actuated
     return p, dp, da
 
 
@@ -227,6 +273,9 @@ class Measurement(ABC):
     #: how the offset enters the residual (+1: added to the modelled reading; -1: subtracted
     #: from the modelled gap); 0 for kinds without one.
     bias_sign: ClassVar[float] = 0.0
+    #: Whether the kind reads a point of its own on the frame (``point_mm``), whose set-up values
+    #: then stand for the frame's placement (:mod:`identification.project.absorption`).
+    reads_point: ClassVar[bool] = False
     #: The keys the kind's ``[[measurements]]`` table must hold, beyond :data:`COMMON_KEYS`.
     required_keys: ClassVar[tuple[str, ...]] = ()
     #: The keys the kind's table may hold, beyond :data:`COMMON_KEYS` and ``required_keys``.
@@ -273,6 +322,23 @@ class Measurement(ABC):
         if self.observer == WORLD:
             return frames
         return frames.seen_from(kinematics.frame_derivatives_many(self.observer, readings, frames.keys))
+
+    def placements_at(self, kinematics: ClosedChainKinematics, readings: np.ndarray) -> FrameDerivativesBatch:
+        """The measured frame solved at every row, as the observer sees it, without derivatives: what
+        a residual's value needs (its derivative arrays have no parameter columns and zero readings'
+        derivatives), at the cost of the placements alone.
+
+        Raises:
+            RowError: A row the loops cannot be closed at.
+        """
+        def placements(frame: str) -> FrameDerivativesBatch:
+            positions, rotations = kinematics.frame_placements_many(frame, readings)
+            none = np.zeros((len(positions), 3, 0))
+            still = np.zeros((len(positions), 3, len(kinematics.actuated_joints)))
+            return FrameDerivativesBatch(positions, rotations, none, none, still, still, ())
+
+        frames = placements(self.frame)
+        return frames if self.observer == WORLD else frames.seen_from(placements(self.observer))
 
     def frame_at_last_solve(self, kinematics: ClosedChainKinematics, keys: Sequence[str]) -> FrameDerivativesBatch:
         """The measured frame at the kinematics' last solve, as the observer sees it (a batch of one)."""
@@ -393,6 +459,37 @@ class Measurement(ABC):
         for name, value in attributes.items():
             setattr(out, name, value)
         return out
+
+    # ---------------------------------------------------------------- drawing
+    def drawing(self, frames: FrameDerivativesBatch, observed: np.ndarray, offset: float = 0.0) -> RowDrawing:
+        """Where the model and the readings put each row, for a viewer (in the observer's frame).
+
+        The modelled point is the residual's ``hit``. A kind whose first three residual
+        components are a position in mm (``point``, ``pose``) puts the reading at ``hit - r[:3]``;
+        a one-row kind at ``hit - r d``, with ``d`` the direction in which its modelled point
+        moves the residual up (:meth:`error_directions`).
+
+        Args:
+            frames: The measured frame solved at each row (:meth:`frames_at`).
+            observed: (P, k) the rows' own values, SI.
+            offset: What the kind's reading offset adds to every residual (its ``bias_key``), SI.
+        """
+        residual = self.residuals(frames, observed)
+        value = residual.value + offset
+        if self.rows >= 3 and tuple(self.units[:3]) == ("mm", "mm", "mm"):
+            shift = value[:, :3]
+        else:
+            shift = value[:, :1] * self.error_directions(frames, observed, residual)
+        return RowDrawing(value, residual.origin, residual.hit, residual.hit - shift)
+
+    def error_directions(self, frames: FrameDerivativesBatch, observed: np.ndarray, residual: Residual) -> np.ndarray:
+        """(P, 3) unit vectors along which a one-row kind's residual grows with its modelled
+        point; zero where there is none (the reading is then drawn on the modelled point)."""
+        return np.zeros_like(residual.hit)
+
+    def target_shapes(self) -> tuple[TargetShape, ...]:
+        """The fixed targets the kind measures against (planes, cylinders), for a viewer."""
+        return ()
 
     # ---------------------------------------------------------------- the project file's table
     @classmethod

@@ -29,6 +29,7 @@ import numpy as np
 
 from delta_pin import ClosedChainKinematics, DeltaPinError, robot_parameter, robot_parameters, unit_scale
 from delta_pin.calibration_parameters import PLACEMENT_SUFFIXES
+from identification.fit.large_jacobians import is_large, least_squares_via_factor, triangular_factor
 from identification.measurements.measurement import WORLD
 
 if TYPE_CHECKING:
@@ -94,7 +95,7 @@ def _frame_keys(problem: CalibrationProblem) -> list[tuple[int, str]]:
     seen: set[str] = set()
     for index, data in enumerate(problem.data):
         measurement = data.measurement
-        frames = [] if hasattr(measurement, "point") else [measurement.frame]
+        frames = [] if measurement.reads_point else [measurement.frame]
         if measurement.observer != WORLD:
             frames.append(measurement.observer)
         for frame in frames:
@@ -119,7 +120,7 @@ def _columns(problem: CalibrationProblem, x: np.ndarray) -> tuple[np.ndarray, li
     extra = [k for _, k in frame_keys]
     if extra:
         robot = problem.kinematics.robot
-        own = problem.measurement_keys | set(getattr(problem, "compliance_keys", ()))
+        own = problem.measurement_keys | set(problem.compliance_keys)
         every = [k for k in (*problem.keys, *problem.known, *extra) if k not in own]
         kinematics = ClosedChainKinematics(robot, robot_parameters(robot, every),
                                            base_position=problem.kinematics.base_position)
@@ -141,7 +142,7 @@ def _columns(problem: CalibrationProblem, x: np.ndarray) -> tuple[np.ndarray, li
         setup = data.measurement.setup_values()
         if not setup:
             continue
-        frames = problem._frames(problem._sagged(index, values) if hasattr(problem, "_sagged") else data, ())
+        frames = problem._placements(problem._sagged(index, values))
         sigma = problem._sigma[index]
         for value in setup:
             up = value.moved(_STEP).residuals(frames, data.observed).value
@@ -163,12 +164,16 @@ def absorbed_setup_values(solution: CalibrationSolution) -> tuple[Absorption, ..
     jacobian, columns = _columns(problem, x)
     stds = {k: solution.fit.std[k] for k in keys}
     scales = np.array([unit_scale(k) for k in keys])
+    factor = triangular_factor(jacobian) if is_large(jacobian) else None
     out = []
     for entry, label, unit, column in columns:
         size = float(np.linalg.norm(column))
         if size == 0.0 or not math.isfinite(size):
             continue
-        shift, *_ = np.linalg.lstsq(jacobian, column, rcond=None)
+        if factor is not None:
+            shift = least_squares_via_factor(jacobian, factor, column)
+        else:
+            shift, *_ = np.linalg.lstsq(jacobian, column, rcond=None)
         leftover = float(np.linalg.norm(column - jacobian @ shift)) / size
         if leftover >= ABSORBED:
             continue

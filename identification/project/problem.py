@@ -38,6 +38,7 @@ from delta_pin import ClosedChainKinematics, unit_scale
 from delta_pin.closed_chain import RowError
 from delta_pin.joint_compliance import compliance_joint, generalized_gravity, is_compliance_key
 from identification.errors import SolverError, UnobservableError
+from identification.fit.large_jacobians import LARGE_JACOBIAN_BYTES, is_large
 from identification.fit.least_squares import CRITERIA, FitResult, blas_threads, fit
 from identification.fit.observability import Combination, ObservabilityReport, analyse_observability
 from identification.fit.variance_components import block_variances
@@ -58,6 +59,8 @@ __all__ = [
 
 #: The variance components are refitted until every sigma moves less than this, relative.
 NOISE_TOLERANCE = 0.01
+#: Rows of a file evaluated together when its Jacobian is large (and the robot has no loops).
+_PART_ROWS = 4096
 #: Refits of the variance components at most (they settle in 2 to 5 on real data).
 _NOISE_ITERATIONS = 30
 #: Refits at most while bringing back keys the solution separates but the start did not.
@@ -80,11 +83,14 @@ class EvaluationState:
         evaluation: Evaluation count, from 1.
         x: Current estimate, SI.
         cost: Sum of squared weighted residuals.
+        keys: The keys of ``x``, in order (the keys fitted: those dropped as unobservable are
+            held at 0).
     """
 
     evaluation: int
     x: np.ndarray
     cost: float
+    keys: tuple[str, ...] = ()
 
 
 class CalibrationProblem:
@@ -149,10 +155,15 @@ class CalibrationProblem:
     @property
     def compliance_keys(self) -> dict[str, int]:
         """The joints' compliance keys identified or held, by the index of their joint among the actuated ones."""
-        return {
-            k: self.kinematics.actuated_joints.index(compliance_joint(self.kinematics.robot, k))
-            for k in (*self.keys, *self.known) if is_compliance_key(k)
-        }
+        # read at every evaluation: kept until the keys or the held keys change
+        token = (self.keys, tuple(self.known))
+        cached = self.__dict__.get("_compliance_cache")
+        if cached is None or cached[0] != token:
+            cached = self._compliance_cache = (token, {
+                k: self.kinematics.actuated_joints.index(compliance_joint(self.kinematics.robot, k))
+                for k in (*self.keys, *self.known) if is_compliance_key(k)
+            })
+        return dict(cached[1])
 
     def _gravity(self, index: int) -> np.ndarray:
         """The generalized gravity at file ``index``'s readings under its payload, (N, n_act) SI, computed once."""
@@ -177,6 +188,11 @@ class CalibrationProblem:
             sigma[c.entry][:, list(c.columns)] *= self.noise_scale[c.key]
         self._sigma = sigma
         self.__dict__.pop("_memo", None)
+
+    @property
+    def sigma(self) -> tuple[np.ndarray, ...]:
+        """The noise in use of every residual component, SI: one (N, rows) array per file (copies)."""
+        return tuple(np.array(s) for s in self._sigma)
 
     def used_noise(self, component) -> float:
         """The noise in use of a component, in its unit (mm or deg)."""
@@ -208,6 +224,31 @@ class CalibrationProblem:
         except RowError as err:
             raise SolverError(f"{data.where(err.row)}: {err.cause}") from err
 
+    def _placements(self, data: MeasurementData):
+        """The measuring frame solved at every row of a file, without derivatives (for residual values)."""
+        try:
+            return data.measurement.placements_at(self.kinematics, data.actuated)
+        except RowError as err:
+            raise SolverError(f"{data.where(err.row)}: {err.cause}") from err
+
+    def _residual_parts(self, data: MeasurementData, keys: Sequence[str], columns: int):
+        """``(rows, residual)`` of a file: the whole file at once, or, when its Jacobian would be large
+        and the robot has no loops (nothing to warm-start row by row), blocks of rows, so that the
+        frames' derivatives of one block only are alive beside the stacked Jacobian."""
+        step = _PART_ROWS
+        if self.kinematics.robot.loops or len(data) * data.measurement.rows * columns * 8 <= LARGE_JACOBIAN_BYTES:
+            step = max(len(data), 1)
+        for first in range(0, len(data), step):
+            part = slice(first, first + step)
+            readings = data.actuated[part]
+            try:
+                frames = data.measurement.frames_at(self.kinematics, readings, keys)
+            except RowError as err:
+                raise SolverError(f"{data.where(first + err.row)}: {err.cause}") from err
+            residual = data.measurement.residuals(frames, data.observed[part])
+            del frames
+            yield part, residual
+
     def _sigmas(self, data: MeasurementData) -> np.ndarray:
         if not data.measurement.noise_on_joints:
             constant = data.measurement.sigma(None, self.joint_units)
@@ -224,7 +265,7 @@ class CalibrationProblem:
         self.kinematics.set_parameters(self._robot_values(x))
         values = self.values(x)
         return [
-            d.measurement.residuals(self._frames(self._sagged(i, values), ()), d.observed).value + self._bias(d, values)
+            d.measurement.residuals(self._placements(self._sagged(i, values)), d.observed).value + self._bias(d, values)
             for i, d in enumerate(self.data)
         ]
 
@@ -251,41 +292,61 @@ class CalibrationProblem:
     def evaluate(self, x: np.ndarray, keys: Sequence[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Weighted residuals and their Jacobian by ``keys`` (default: the identified ones)."""
         memo = self.__dict__.get("_memo")
-        if keys is None and memo is not None and np.array_equal(memo[0], x):
+        if keys is None and memo is not None and memo[2] is not None and np.array_equal(memo[0], x):
             return memo[1].copy(), memo[2].copy()
         own = keys is None
         keys = self.keys if keys is None else tuple(keys)
         compliance = self.compliance_keys
         robot_keys = tuple(k for k in keys if k not in self.measurement_keys and k not in compliance)
         columns = [keys.index(k) for k in robot_keys]
+        every_column = columns == list(range(len(keys)))
         self.kinematics.set_parameters(self._robot_values(x))
         all_values = self.values(x)
-        blocks, jacobians, raw = [], [], []
+        # every block written straight into the stacked residuals and Jacobian: no copies of the
+        # Jacobian beyond the one kept (the memo) and the one returned
+        sizes = [len(d) * d.measurement.rows for d in self.data]
+        r = np.empty(sum(sizes) + len(self.prior))
+        j = np.empty((r.size, len(keys)))
+        raw, at = [], 0
         for index, (data, sigma) in enumerate(zip(self.data, self._sigma)):
-            residual = data.measurement.residuals(self._frames(self._sagged(index, all_values), robot_keys), data.observed)
-            value = residual.value + self._bias(data, all_values)
-            jacobian = np.zeros((*value.shape, len(keys)))
-            jacobian[..., columns] = residual.d_parameters
-            bias = data.measurement.bias_key
-            if bias in keys:
-                jacobian[..., keys.index(bias)] = data.measurement.bias_sign
-            for key, joint in compliance.items():
-                if key in keys:
-                    jacobian[..., keys.index(key)] = residual.d_actuated[..., joint] * -self._gravity(index)[:, None, joint]
+            shape = (len(data), data.measurement.rows)
+            rows = slice(at, at + sizes[index])
+            at += sizes[index]
+            weighted, target = r[rows].reshape(shape), j[rows].reshape(*shape, len(keys))
+            value = np.empty(shape)
+            sagged = self._sagged(index, all_values)
+            for part, residual in self._residual_parts(sagged, robot_keys, len(keys)):
+                value[part] = residual.value + self._bias(data, all_values)
+                np.divide(value[part], sigma[part], out=weighted[part])
+                if every_column:
+                    np.divide(residual.d_parameters, sigma[part, :, None], out=target[part])
+                    continue
+                jacobian = np.zeros((*residual.value.shape, len(keys)))
+                jacobian[..., columns] = residual.d_parameters
+                bias = data.measurement.bias_key
+                if bias in keys:
+                    jacobian[..., keys.index(bias)] = data.measurement.bias_sign
+                for key, joint in compliance.items():
+                    if key in keys:
+                        jacobian[..., keys.index(key)] = (residual.d_actuated[..., joint]
+                                                          * -self._gravity(index)[part, None, joint])
+                np.divide(jacobian, sigma[part, :, None], out=target[part])
+                del jacobian
             raw.append(value)
-            blocks.append((value / sigma).reshape(-1))
-            jacobians.append((jacobian / sigma[:, :, None]).reshape(-1, len(keys)))
         values = dict(zip(self.keys, x))
-        for key, (value, std) in self.prior.items():
-            blocks.append(np.array([(values[key] - value) / std]))
-            row = np.zeros((1, len(keys)))
+        for row, (key, (value, std)) in enumerate(self.prior.items(), start=at):
+            r[row] = (values[key] - value) / std
+            j[row] = 0.0
             if key in keys:
-                row[0, keys.index(key)] = 1.0 / std
-            jacobians.append(row)
-        r, j = np.concatenate(blocks), np.vstack(jacobians)
+                j[row, keys.index(key)] = 1.0 / std
         if own:
+            if is_large(j):
+                # not kept: a second copy of a large Jacobian costs more memory than its evaluation
+                self._memo = (np.array(x, dtype=float), r.copy(), None, raw)
+                return r, j
             self._memo = (np.array(x, dtype=float), r, j, raw)
-        return r.copy(), j.copy()
+            return r.copy(), j.copy()
+        return r, j
 
     def observability(self, x: np.ndarray | None = None) -> ObservabilityReport:
         """What the data can separate at ``x`` (default: the nominal start)."""
@@ -433,7 +494,7 @@ class CalibrationProblem:
             r, j = self.evaluate(x, keys)
             if keys is None and callback is not None:
                 count[0] += 1
-                callback(EvaluationState(count[0], np.array(x), float(r @ r)))
+                callback(EvaluationState(count[0], np.array(x), float(r @ r), self.keys))
             return r, j
 
         blocks = self.component_rows()
