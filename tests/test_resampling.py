@@ -584,9 +584,9 @@ def test_the_options_of_a_fit_on_some_poses_reach_its_solve(ur5):
 def test_unobservable_keys_are_refused_unless_dropped(ur5):
     from identification.errors import UnobservableError
 
-    project = _project(ur5, camera=False, poses=8, identify=UNSEPARATED)
+    project = replace(_project(ur5, camera=False, poses=8, identify=UNSEPARATED), path="ur5.toml")
     fitted, held = np.arange(0, 6), np.arange(6, 8)
-    with pytest.raises(UnobservableError):
+    with pytest.raises(UnobservableError, match="^ur5.toml: the data cannot separate"):
         fit_and_predict(project, fitted, held)
     with pytest.raises(UnobservableError):
         solve_with_validation(project, 0.25)
@@ -605,10 +605,32 @@ def test_a_rejected_stated_noise_is_an_error_when_strict(ur5):
         for d in project.measurements))
     fitted, held = np.arange(0, 6), np.arange(6, 8)
     assert fit_and_predict(wrong, fitted, held).solution.misfit
+    assert solve_with_validation(wrong, 0.25).misfit
     with pytest.raises(SolverError, match="--strict: tracker: the residuals say"):
         fit_and_predict(wrong, fitted, held, strict_noise=True)
     with pytest.raises(SolverError, match="--strict: tracker: the residuals say"):
         solve_with_validation(wrong, 0.25, strict_noise=True)
+
+
+def test_the_budget_and_the_restarts_seed_reach_the_fits(ur5, monkeypatch):
+    project = _project(ur5, camera=False, poses=8, max_evaluations=2)
+    fitted, held = np.arange(0, 6), np.arange(6, 8)
+    with pytest.raises(SolverError, match=r"raise \[fit\] max_evaluations \(now 2\)"):
+        fit_and_predict(project, fitted, held)
+    seeds = []
+    real = CalibrationProblem._restart
+
+    def recorded(self, first, restarts, seed, bounds, loss):
+        seeds.append(seed)
+        return real(self, first, restarts, seed, bounds, loss)
+
+    monkeypatch.setattr(CalibrationProblem, "_restart", recorded)
+    project = _project(ur5, camera=False, poses=8)
+    fit_and_predict(project, fitted, held, restarts=1)
+    fit_and_predict(project, fitted, held, restarts=1, seed=4)
+    solve_with_validation(project, 0.25, restarts=1)
+    solve_with_validation(project, 0.25, restarts=1, seed=5)
+    assert seeds == [0, 4, 0, 5]
 
 
 def test_the_options_of_the_hold_out_reach_its_fit(ur5):
@@ -667,8 +689,8 @@ def test_two_folds_their_se_and_the_folds_options(ur5, monkeypatch):
     folds = cv["fold_rms_noise_units"]
     assert len(folds) == 2 and cv["se_noise_units"] == pytest.approx(abs(folds[0] - folds[1]) / 2.0, rel=1e-9)
     calls.clear()
-    default = cross_validate(project, 2)
-    assert default == cross_validate(project, 2, seed=0)
+    default = cross_validate(project, 3)  # (seeds 0 and 1 split 8 poses into the same two folds)
+    assert default == cross_validate(project, 3, seed=0) != cross_validate(project, 3, seed=1)
 
 
 def test_folds_of_one_residual_each(ur5):
@@ -690,8 +712,9 @@ def test_folds_of_one_residual_each(ur5):
 def test_the_bootstrap_refits_with_the_noise_in_use_from_the_solution(ur5, monkeypatch):
     """Noise estimated: each resample weighed by the solution's noise in use, started at its estimate,
     within the project's budget; by default the seed is 0."""
-    project = _project(ur5, stated=False, camera=False)
+    project = _project(ur5, stated=False)
     solution = project.problem().solve()
+    assert len(set(solution.problem.noise_scale.values())) == 3  # three noises, weighed apart
     calls = []
     real = resampling.fit
 
