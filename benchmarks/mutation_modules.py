@@ -1,10 +1,11 @@
-"""Mutation testing of the figures a user reads: mutmut, one module at a time against its own tests.
+"""Mutation testing of the figures a user reads: mutmut, each module against its own tests.
 
 mutmut 3 runs each mutant against the tests that call the mutated function; run over the whole
 suite, a mutant of the fit would wait for every campaign that fits. Here each module runs in its
 own work folder (``mutants/<name>/``) with its own test selection (:data:`MODULES`), the rest of
-the configuration from ``[tool.mutmut]`` in pyproject.toml. Run it from the clone's root, in a
-work tree nobody else edits::
+the configuration from ``[tool.mutmut]`` in pyproject.toml; as many modules at once as there are
+cores (``--jobs``), each running one mutant at a time (``--children``), the longest first. Run it
+from the clone's root, in a work tree nobody else edits::
 
     pip install -e ".[test]"
     python benchmarks/mutation_modules.py                       # every module, then the table
@@ -13,8 +14,7 @@ work tree nobody else edits::
 
 Each module's survivors, with their diffs, go to ``mutants/<name>/survivors.txt``; a survivor not
 listed as equivalent in docs/testing.md is reported as such. docs/testing.md says what the
-figures mean and how to kill a survivor.
-"""
+figures mean and how to kill a survivor."""
 
 from __future__ import annotations
 
@@ -22,7 +22,6 @@ import argparse
 import json
 import os
 import re
-import resource
 import subprocess
 import sys
 import time
@@ -76,6 +75,8 @@ def _target(path: str, functions: tuple[str, ...], tests: tuple[str, ...], desel
 
 _STATISTICS = ("tests/test_fit_statistics.py",)
 _PROJECT = ("tests/test_real_data_noise.py", "tests/test_project_statistics.py")
+#: the fit of Jacobians too large to copy, against the dense one
+_LARGE = ("tests/test_large_jacobians.py",)
 #: campaigns of several seconds each (their figures have faster tests beside them)
 _SLOW = {
     "tests/test_fit_statistics.py": "delta_page",
@@ -83,6 +84,7 @@ _SLOW = {
     "tests/test_model_selection.py": "candidate_equal_to_identify or calibrate_select or resolve_of_a_selected",
     "tests/test_absorption.py": "table_stated_20_mm or tracker_placed_wrong or swapped_columns_are_named",
     "tests/test_report.py": "results_numbers or chromium or identify_report",
+    "tests/test_large_jacobians.py": "holds_few_jacobians",
 }
 
 
@@ -94,29 +96,29 @@ def _slow(*files: str) -> str:
 MODULES: dict[str, Target] = {
     "fit.least_squares": _target(
         "identification/fit/least_squares.py", (),
-        ("tests/test_statistics.py", *_STATISTICS, "tests/test_least_squares.py", "tests/test_fit_threads.py"),
-        _slow(*_STATISTICS)),
+        ("tests/test_statistics.py", *_STATISTICS, "tests/test_least_squares.py", "tests/test_fit_threads.py", *_LARGE),
+        _slow(*_STATISTICS, *_LARGE)),
     "fit.observability": _target(
-        "identification/fit/observability.py", (), ("tests/test_statistics.py", "tests/test_observability.py")),
+        "identification/fit/observability.py", (),
+        ("tests/test_statistics.py", "tests/test_observability.py", *_LARGE), _slow(*_LARGE)),
     "fit.statistics": _target("identification/fit/statistics.py", (), _STATISTICS, _slow(*_STATISTICS)),
     "fit.variance_components": _target(
-        "identification/fit/variance_components.py", (), _STATISTICS, _slow(*_STATISTICS)),
+        "identification/fit/variance_components.py", (), (*_STATISTICS, *_LARGE), _slow(*_STATISTICS, *_LARGE)),
     "project.noise": _target("identification/project/noise.py", (), _PROJECT, _slow(*_PROJECT)),
     "project.problem": _target(
         "identification/project/problem.py",
         ("CalibrationSolution.outliers", "CalibrationProblem.evaluate", "CalibrationProblem._fit_noise",
          "CalibrationProblem.used_noise", "CalibrationProblem.component_rows", "CalibrationProblem.set_noise_scale",
          "unit_rms", "_robust_rows", "Validation.verdict"),
-        _PROJECT, _slow(*_PROJECT)),
+        (*_PROJECT, *_LARGE), _slow(*_PROJECT, *_LARGE)),
     "project.selection": _target(
         "identification/project/selection.py", (), ("tests/test_model_selection.py", "tests/test_resampling.py"),
         _slow("tests/test_model_selection.py")),
     "project.resampling": _target(
-        "identification/project/resampling.py", (), ("tests/test_real_data_noise.py", "tests/test_resampling.py"),
-        _slow("tests/test_real_data_noise.py")),
+        "identification/project/resampling.py", (), ("tests/test_resampling.py",)),
     "project.absorption": _target(
-        "identification/project/absorption.py", (), ("tests/test_absorption.py", *_PROJECT),
-        _slow("tests/test_absorption.py", *_PROJECT)),
+        "identification/project/absorption.py", (), ("tests/test_absorption.py", *_LARGE),
+        _slow("tests/test_absorption.py", *_LARGE)),
     "report.report_page": _target(
         "identification/report/report_page.py",
         ("project_report_data", "_section_parameters", "_section_residuals", "_section_misfit", "_section_noise",
@@ -178,17 +180,34 @@ def _equivalents() -> dict[str, str]:
     return out
 
 
+def _differ(path: str):
+    """A mutant's diff, as mutmut's ``get_diff_for_mutant`` gives it, the mutated file parsed once
+    (mutmut parses it again for each mutant: minutes for a long module)."""
+    from difflib import unified_diff
+
+    import libcst as cst
+    from mutmut.mutation.diff_apply import read_mutant_function, read_mutants_module, read_original_function
+
+    module = read_mutants_module(path)
+
+    def diff(key: str) -> str:
+        functions = (read_original_function(module, key), read_mutant_function(module, key))
+        old, new = (cst.Module([f]).code.strip().split("\n") for f in functions)
+        return "\n".join(unified_diff(old, new, fromfile=path, tofile=path, lineterm=""))
+
+    return diff
+
+
 def _write_survivors(name: str) -> int:
     """``survivors.txt`` of a module's last run: each survivor's status, whether it is listed, its diff."""
-    from mutmut.mutation.diff_apply import get_diff_for_mutant
-
     statuses = _statuses(name)
     equivalent = _equivalents()
     lines = []
+    diff_of = _differ(MODULES[name].path)
     for key in sorted(k for k, v in statuses.items() if v not in KILLED):
         status = statuses[key]
         tag = "equivalent: " + equivalent[key] if key in equivalent else "NOT LISTED AS EQUIVALENT"
-        diff = [line for line in get_diff_for_mutant(key).splitlines()[2:] if line[:1] in "+-"]
+        diff = [line for line in diff_of(key).splitlines()[2:] if line[:1] in "+-"]
         lines += [f"{key}: {status}; {tag}", *(f"    {line}" for line in diff), ""]
     (WORK / name / "survivors.txt").write_text("\n".join(lines))
     return 0
@@ -215,10 +234,22 @@ def _table(names: list[str]) -> str:
     return "\n".join(rows)
 
 
+def _order(names: list[str]) -> list[str]:
+    """The modules, the longest first (by the wall time of their last run, else by their size), so
+    that the last to end is a short one."""
+    def weight(name: str) -> float:
+        last = WORK / name / "wall_s.txt"
+        return float(last.read_text()) if last.exists() else (ROOT / MODULES[name].path).stat().st_size / 100.0
+
+    return sorted(names, key=weight, reverse=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("modules", nargs="*", help=f"modules to run (default: all): {', '.join(MODULES)}")
-    parser.add_argument("--children", type=int, default=os.cpu_count() or 2, help="mutants run at once")
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 2,
+                        help="modules run at once (default: one per core)")
+    parser.add_argument("--children", type=int, default=1, help="mutants run at once by each module (default: 1)")
     parser.add_argument("--table", action="store_true", help="print the table of the last runs and stop")
     parser.add_argument("--work", default="mutants", help="work folder under the clone's root (default: mutants)")
     parser.add_argument("--one", help=argparse.SUPPRESS)
@@ -230,25 +261,36 @@ def main(argv: list[str] | None = None) -> int:
     unknown = sorted(set(args.modules) - set(MODULES))
     if unknown:
         parser.error(f"unknown module(s) {', '.join(unknown)}; valid: {', '.join(MODULES)}")
+    if args.jobs < 1 or args.children < 1:
+        parser.error(f"--jobs {args.jobs} --children {args.children}: both must be at least 1")
     names = args.modules or list(MODULES)
     if args.table:
         print(_table(names))
         return 0
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # mutmut imports the mutated copy
     began = time.perf_counter()
-    failed = []
-    for name in names:
-        start, cpu = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
-        done = subprocess.run([sys.executable, __file__, "--one", name, "--children", str(args.children),
-                               "--work", args.work],
-                              cwd=ROOT, env=env, stdout=subprocess.DEVNULL)
-        used = resource.getrusage(resource.RUSAGE_CHILDREN)
-        print(f"{name}: exit {done.returncode}, wall {time.perf_counter() - start:.0f} s, user+sys "
-              f"{used.ru_utime - cpu.ru_utime + used.ru_stime - cpu.ru_stime:.0f} s", flush=True)
-        if done.returncode:
+    waiting, running, failed, cpu = _order(names), {}, [], 0.0
+    # a module's copy, its test run for coverage and its survivors' diffs use one core: several
+    # modules at once keep both cores busy
+    while waiting or running:
+        while waiting and len(running) < args.jobs:
+            name = waiting.pop(0)
+            child = subprocess.Popen([sys.executable, __file__, "--one", name, "--children", str(args.children),
+                                      "--work", args.work], cwd=ROOT, env=env, stdout=subprocess.DEVNULL)
+            running[child.pid] = (name, child, time.perf_counter())
+        pid, status, usage = os.wait4(-1, 0)
+        if pid not in running:
+            continue
+        name, child, start = running.pop(pid)
+        child.returncode = os.waitstatus_to_exitcode(status)
+        wall, used = time.perf_counter() - start, usage.ru_utime + usage.ru_stime
+        cpu += used
+        (WORK / name).mkdir(parents=True, exist_ok=True)
+        (WORK / name / "wall_s.txt").write_text(f"{wall:.0f}")
+        print(f"{name}: exit {child.returncode}, wall {wall:.0f} s, user+sys {used:.0f} s", flush=True)
+        if child.returncode:
             failed.append(name)
-    used = resource.getrusage(resource.RUSAGE_CHILDREN)
-    print(f"all: wall {time.perf_counter() - began:.0f} s, user+sys {used.ru_utime + used.ru_stime:.0f} s")
+    print(f"all: wall {time.perf_counter() - began:.0f} s, user+sys {cpu:.0f} s")
     print(_table(names))
     return 1 if failed or any(_counts(n)["not_equivalent"] for n in names) else 0
 

@@ -27,8 +27,9 @@ import pinocchio as pin
 import pytest
 
 from conftest import robots_share_path
-from delta_pin import ClosedChainKinematics, robot_parameters, to_si
+from delta_pin import ClosedChainKinematics, robot_parameters, to_si, unit_scale
 from identification.cli import main
+from identification.errors import SolverError
 from identification.measurements import PointMeasurement, PoseMeasurement
 from identification.project.absorption import (
     ABSORBED,
@@ -357,6 +358,78 @@ def test_the_placements_of_the_measured_frame_and_of_the_observer_are_setup_valu
         assert refit.fit.estimates[key] - solution.fit.estimates[key] == pytest.approx(0.01 * shift, rel=0.05)
 
 
+def _held_frame_keys_agree(robot, solution, base) -> set[str]:
+    """Each held placement key's shifts and leftover against its column computed here: the Jacobian
+    column of the same problem identifying it too (same base, same held values, same noise in use
+    per instrument) at the solution, and its least squares on the fitted columns, per key unit."""
+    problem = solution.problem
+    keys = problem.keys
+    scales = np.array([unit_scale(k) for k in keys])
+    x = np.array([solution.fit.estimates[k] * unit_scale(k) for k in keys])
+    held = [a for a in solution.absorbed if " " not in a.value]
+    for a in held:
+        known = {k: v for k, v in problem.known.items() if k != a.value}
+        every = tuple(k for k in dict.fromkeys((*keys, *problem.known, a.value)) if "_k_" not in k)
+        wider = CalibrationProblem(
+            ClosedChainKinematics(robot, robot_parameters(robot, every), base_position=base), problem.data,
+            (*keys, a.value), known, {}, {}, noise_scale=problem.noise_scale)
+        _, jacobian = wider.evaluate(np.append(x, problem.known.get(a.value, 0.0)))
+        column = jacobian[:, -1] * unit_scale(a.value)
+        shift, *_ = np.linalg.lstsq(jacobian[:, :-1], column, rcond=None)
+        assert a.leftover == pytest.approx(np.linalg.norm(column - jacobian[:, :-1] @ shift) / np.linalg.norm(column),
+                                           rel=1e-6, abs=1e-9)
+        assert a.shifts == pytest.approx({k: shift[keys.index(k)] / scales[keys.index(k)] for k in a.shifts},
+                                         rel=1e-6)
+    return {a.value for a in held}
+
+
+def test_a_held_frame_keys_shift_is_the_least_squares_of_its_column_on_the_fitted_ones(ur5):
+    """Two cameras and a marker read from the forearm, one noise estimated and two stated, values held."""
+    solution = _frames_problem(ur5).solve()
+    assert len(set(solution.problem.noise_scale.values())) > 1
+    assert _held_frame_keys_agree(ur5, solution, (0.1, 0.2, 0.0)) >= {"tool0_ry_deg", "forearm_link_px_mm"}
+
+
+def test_a_held_frame_keys_shift_on_a_robot_off_the_origin(ur5):
+    """A laser on the tool reads a floor the robot stands 0.3 m away from: the laser's placement
+    columns depend on where the base is."""
+    from identification.measurements.distance import DistanceMeasurement
+
+    keys = ("d_z_mm", "delta_x_deg", "elbow_joint_off_deg", "wrist_1_joint_off_deg")
+    base = (0.3, -0.2, 0.1)
+    kinematics = ClosedChainKinematics(ur5, robot_parameters(ur5, keys), base_position=base)
+    laser = DistanceMeasurement("laser", "tool0", (0.0, 0.0, -0.2), (0.0, 0.1, 1.0), noise_mm=0.01)
+    rng = np.random.default_rng(7)
+    q = np.array([0.0, -1.3, 1.6, -1.87, 1.5708, 0.0]) + rng.normal(0.0, 0.2, (POSES, 6))
+    model = CalibrationProblem(kinematics, [MeasurementData(laser, q, np.zeros((POSES, 1)), "laser.csv",
+                                                            tuple(range(2, 2 + POSES)))], keys, {}, {}, {})
+    distances = model.raw_residuals(np.zeros(len(keys)))[0]
+    data = [MeasurementData(laser, q, distances + rng.normal(0.0, 0.01e-3, distances.shape), "laser.csv",
+                            tuple(range(2, 2 + POSES)))]
+    solution = CalibrationProblem(kinematics, data, keys, {}, {}, {}).solve()
+    assert _held_frame_keys_agree(ur5, solution, base)
+
+
+def test_a_file_without_set_up_values_first_does_not_hide_the_next(ur5):
+    """A camera reading the forearm's pose (no set-up value of its own, none of the tool's keys) read
+    first: marker A's point is absorbed as without it."""
+    alone = _markers(ur5, 0.01, 0.2).solve()
+    problem = _markers(ur5, 0.01, 0.2)
+    kinematics, q = problem.kinematics, problem.data[0].actuated
+    camera = PoseMeasurement("camera", "forearm_link", noise_mm=0.1, noise_deg=0.05)
+    clean = []
+    for row in q:
+        kinematics.solve(row)
+        clean.append(camera.reading(kinematics, np.zeros(3)))
+    first = MeasurementData(camera, q, np.array(clean), "camera.csv", tuple(range(2, 2 + POSES)))
+    both = CalibrationProblem(kinematics, [first, *problem.data], problem.keys, {}, {}, {}).solve()
+    named = {a.value: a for a in both.absorbed if a.entry == "A"}
+    reference = {a.value: a for a in alone.absorbed if a.entry == "A"}
+    assert set(named) == set(reference) == {"point_mm x", "point_mm y", "point_mm z"}
+    for value, a in named.items():
+        assert a.shifts == pytest.approx(reference[value].shifts, rel=1e-3)
+
+
 def test_a_plane_is_absorbed_by_the_base_that_turns_and_lifts_the_robot_about_the_same_point(ur5):
     """A laser reads the distance to the floor through the base's origin: the floor 1 mm higher is the
     robot 1 mm lower (d_z by -1 mm), the floor tilted 1 deg about x or y the robot tilted -1 deg."""
@@ -441,6 +514,96 @@ def test_a_swap_the_budget_cannot_refit_is_not_named(ur5):
     solution = _tracked(ur5, q).solve()
     solution.problem.max_evaluations = 2  # the swapped refits from the nominal start need more
     assert swapped_columns(solution) == ()
+
+
+def test_a_file_beyond_the_row_limit_is_not_refitted_swapped(ur5, monkeypatch):
+    """The refits cost a fit per pair: a file of more rows than the limit is skipped, one of as many
+    refitted (the limit set to the file's 8 rows, then to 7)."""
+    from identification.project import absorption
+
+    q = np.random.default_rng(4).uniform(-math.pi, math.pi, (8, 6))
+    q[:, 4] = q[:, 3]
+    solution = _tracked(ur5, q).solve()
+    assert absorption._SWAP_ROWS == 5000
+    monkeypatch.setattr(absorption, "_SWAP_ROWS", 8)
+    assert len(swapped_columns(solution)) == 1
+    monkeypatch.setattr(absorption, "_SWAP_ROWS", 7)
+    assert swapped_columns(solution) == ()
+
+
+def test_a_set_up_value_without_effect_or_not_finite_is_skipped(ur5, monkeypatch):
+    """A column of zeros (a value the data do not see), one of NaN and a harmless one (absorbed, but
+    a unit of it moves no key beyond its std), ahead of the others: skipped, and the values after
+    them are judged as without them."""
+    from identification.project import absorption
+
+    solution = _markers(ur5, 0.01, 0.2).solve()
+    reference = absorbed_setup_values(solution)
+    assert reference
+    real = absorption._columns
+
+    def with_blank(problem, x):
+        jacobian, columns = real(problem, x)
+        rows = jacobian.shape[0]
+        faint = ("A", "faint", "mm", 1e-9 * columns[0][3])  # A's point x, absorbed: moves no key by its std
+        return jacobian, [("A", "unseen", "mm", np.zeros(rows)), ("A", "broken", "mm", np.full(rows, np.nan)), faint,
+                          *columns]
+
+    monkeypatch.setattr(absorption, "_columns", with_blank)
+    assert absorbed_setup_values(solution) == reference
+
+
+def test_each_swapped_refit_has_its_own_budget_and_a_failed_one_does_not_end_the_others(ur5, monkeypatch):
+    """The budget of a swapped refit is 30 evaluations per key and 60, within the problem's own; a
+    refit that fails (wrist 1 and 2 swapped) leaves the next pair of the same column (wrist 1 and 3)
+    to be tried."""
+    q = np.random.default_rng(4).uniform(-math.pi, math.pi, (8, 6))
+    q[:, 5] = q[:, 3]
+    solution = _tracked(ur5, q).solve()
+    budgets = []
+    real = CalibrationProblem._fit
+
+    def recorded(self, x0, loss, evaluate=None):
+        budgets.append(self.budget)
+        if np.array_equal(self.data[0].actuated[:, 3], q[:, 4]):
+            raise SolverError("no")
+        return real(self, x0, loss, evaluate)
+
+    monkeypatch.setattr(CalibrationProblem, "_fit", recorded)
+    (note,) = swapped_columns(solution)
+    assert "wrist_1_joint_deg and wrist_3_joint_deg" in note and "wrist_2" not in note
+    assert budgets and set(budgets) == {min(solution.problem.budget, 30 * 3 + 60)}
+    solution.problem.max_evaluations = 100
+    budgets.clear()
+    swapped_columns(solution)
+    assert set(budgets) == {100}
+
+
+def test_a_pair_of_other_units_is_skipped_and_the_next_pair_tried(ur5, monkeypatch):
+    """Wrist 2 read in mm (as a prismatic joint would be): wrist 1 and 2 are not swapped, wrist 1 and 3
+    (same unit, same readings) still are."""
+    from identification.project import measurement_files
+
+    q = np.random.default_rng(4).uniform(-math.pi, math.pi, (8, 6))
+    q[:, 5] = q[:, 3]
+    solution = _tracked(ur5, q).solve()
+    monkeypatch.setattr(measurement_files, "joint_units", lambda robot: ["deg", "deg", "deg", "deg", "mm", "deg"])
+    (note,) = swapped_columns(solution)
+    assert "wrist_1_joint_deg and wrist_3_joint_deg" in note and "wrist_2" not in note
+
+
+def test_the_cost_of_a_swap_is_said_when_it_is_below_one(ur5):
+    """Two poses, the noise stated three times the true one: a weighted cost well below 1, said as
+    it is (the swapped refit of identical columns reaches the same cost)."""
+    q = np.random.default_rng(4).uniform(-math.pi, math.pi, (2, 6))
+    q[:, 4] = q[:, 3]
+    solution = _tracked(ur5, q, stated=0.15).solve()
+    assert not any(e.rejected for e in solution.noise)
+    cost = float(solution.fit.residuals @ solution.fit.residuals)
+    assert cost < 0.9
+    (note,) = swapped_columns(solution)
+    worst = float(re.search(r"weighted cost up to (\S+) against", note).group(1))
+    assert worst == pytest.approx(cost, rel=1e-3, abs=1e-6)
 
 
 def test_files_too_small_to_refit_are_skipped_and_the_others_refitted(ur5):

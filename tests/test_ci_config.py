@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import sys
 import tomllib
 from pathlib import Path
 
@@ -52,6 +53,7 @@ def _mutation_modules():
 
     spec = importlib.util.spec_from_file_location("mutation_modules", ROOT / "benchmarks" / "mutation_modules.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up while being defined
     spec.loader.exec_module(module)
     return module
 

@@ -27,7 +27,7 @@ from identification.project.problem import CalibrationProblem
 def _force_large(monkeypatch) -> None:
     monkeypatch.setattr(large_jacobians, "LARGE_JACOBIAN_BYTES", 0)
     monkeypatch.setattr(problem_module, "LARGE_JACOBIAN_BYTES", 0)
-    monkeypatch.setattr(problem_module, "_PART_ROWS", 64)
+    monkeypatch.setattr(problem_module, "_PART_ROWS", 16)  # several parts per file
 
 
 def test_triangular_factor_leverages_and_least_squares_match_the_dense_ones(monkeypatch):
@@ -102,6 +102,9 @@ def test_a_calibration_solved_the_large_way_is_the_dense_one(monkeypatch, ur5_ur
     for a, b in zip(large.noise, dense.noise):
         assert a.dof == pytest.approx(b.dof, rel=1e-9)
     assert [a.value for a in large.absorbed] == [a.value for a in dense.absorbed]
+    for a, b in zip(large.absorbed, dense.absorbed):
+        assert a.leftover == pytest.approx(b.leftover, rel=1e-6, abs=1e-9)
+        assert a.shifts == pytest.approx(b.shifts, rel=1e-6)
 
 
 def _solve_peak(problem: CalibrationProblem) -> tuple[int, int]:

@@ -202,13 +202,17 @@ def test_the_condition_limit_at_the_solution_on_both_sides(smallest, refused):
         assert result.condition_number == pytest.approx(1.0 / smallest, rel=1e-6)
 
 
-def test_the_start_is_judged_per_key_unit():
-    """Per unit of each key (1 mm, and 1 of a key without a unit) the columns are 1 and 1e-4: a
-    condition of 1e4; in SI over the units it would be 1e10 and refused."""
+@pytest.mark.parametrize("large", [False, True])
+def test_the_start_is_judged_per_key_unit(monkeypatch, large):
+    """Per unit of each key (1 mm, and 1 of a key without a unit) the columns are 1e3 and 1e-4: a
+    condition of 1e7; in SI over the units it would be 1e10 and refused (through the triangular
+    factor of a large Jacobian too)."""
+    if large:
+        _force_large(monkeypatch)
     keys = ("a_mm", "b")
-    jacobian = np.array([[1e3, 0.0], [0.0, 1e-4], [0.0, 0.0]])
-    result = fit(lambda x: (jacobian @ x - np.array([1.0, 1e-4, 0.0]), jacobian), keys)
-    assert result.condition_number == pytest.approx(1e4, rel=1e-9)
+    jacobian = np.array([[1e6, 0.0], [0.0, 1e-4], [0.0, 0.0]])
+    result = fit(lambda x: (jacobian @ x - np.array([1e3, 1e-4, 0.0]), jacobian), keys)
+    assert result.condition_number == pytest.approx(1e7, rel=1e-9)
     assert result.estimates == pytest.approx({"a_mm": 1.0, "b": 1.0}, rel=1e-9)
 
 
@@ -231,7 +235,8 @@ def test_a_start_outside_the_bounds_is_brought_inside():
 
 
 @pytest.mark.parametrize("limit, distance, on_bound", [
-    (2.0, 1.5e-9, True), (2.0, 2.5e-9, False), (0.5, 0.9e-9, True), (0.5, 1.2e-9, False), (0.0, 1.0e-9, True)])
+    (2.0, 1.5e-9, True), (2.0, 2.5e-9, False), (0.5, 0.9e-9, True), (0.5, 1.2e-9, False), (0.0, 1.0e-9, True),
+    (0.0, 1e-9 + 1e-12, True)])  # the last exactly at the tolerance
 def test_the_on_bound_tolerance_is_1e_9_of_the_bound_at_least_of_one_unit(limit, distance, on_bound):
     """|x - limit| <= 1e-9 max(1, |limit|) + 1e-12, in SI, on either side."""
     from identification.fit.least_squares import _on_bound
@@ -413,3 +418,126 @@ def test_fit_problem_reports_only_the_left_out_keys_its_kinematics_has():
     problem = _Problem(_Kinematics({"a_mm", "b_deg"}))
     fit_problem(problem, x0=[1e-3, 0.02], evaluate=lambda x: (calls.append(np.array(x)), problem.evaluate(x))[1])
     np.testing.assert_array_equal(calls[0], [1e-3, 0.02])  # the start given
+
+
+def _exact_edge(bad_at_start: bool):
+    """Residuals ``A x - y`` of two keys without a unit whose Jacobian has singular values exactly 1
+    and 1e-9 (condition exactly at the limit) at the start or everywhere but the start, and 1 and
+    0.5 elsewhere."""
+    edge = np.array([[1.0, 0.0], [0.0, 1e-9], [0.0, 0.0]])
+    good = np.array([[1.0, 0.0], [0.0, 0.5], [0.0, 0.0]])
+    start = np.array([0.25, 0.0])
+
+    def evaluate(x):
+        jacobian = edge if np.array_equal(x, start) == bad_at_start else good
+        return jacobian @ x - np.array([1.0, 0.2, 0.0]), jacobian
+
+    return evaluate, start
+
+
+@pytest.mark.parametrize("bad_at_start", [True, False])
+def test_a_condition_exactly_at_the_limit_is_refused_at_the_start_and_at_the_solution(bad_at_start):
+    """Singular values exactly 1 and 1e-9 (a diagonal Jacobian): condition 1e9 is refused, at the
+    start (then no step is taken) and at the solution alike."""
+    evaluate, start = _exact_edge(bad_at_start)
+    singular = np.linalg.svd(evaluate(start if bad_at_start else start + 1.0)[1], compute_uv=False)
+    assert singular[-1] == singular[0] / RANK_DEFICIENT_CONDITION
+    with pytest.raises(UnobservableError, match="^rank-deficient identification: .* b has no effect on these data"):
+        fit(evaluate, ("a", "b"), start)
+
+
+def _force_large(monkeypatch) -> None:
+    from identification.fit import large_jacobians
+
+    monkeypatch.setattr(large_jacobians, "LARGE_JACOBIAN_BYTES", 0)
+    monkeypatch.setattr(large_jacobians, "_BLOCK_ROWS", 7)
+
+
+@pytest.mark.parametrize("loss, bounded", [("linear", False), ("linear", True), ("soft_l1", False)])
+def test_a_large_jacobian_fits_as_the_dense_one(monkeypatch, loss, bounded):
+    """Levenberg-Marquardt on the reduced rows, the trust region on all of them (a robust loss
+    weighs each row): the estimates, std and singular values per key unit of the dense fit."""
+    rng = np.random.default_rng(21)
+    a = rng.normal(size=(40, 3)) / SCALES * np.array([1.0, 20.0, 0.3])
+    y = a @ np.array([1e-3, 0.01, -1e-3]) + rng.normal(0.0, 1e-3, 40)
+    y[[5, 17]] += [0.05, -0.08]
+    bounds = ([-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]) if bounded else None
+    dense = fit(lambda x: (a @ x - y, a), KEYS, bounds=bounds, loss=loss)
+    _force_large(monkeypatch)
+    large = fit(lambda x: (a @ x - y, a), KEYS, bounds=bounds, loss=loss)
+    for key in KEYS:
+        assert large.estimates[key] == pytest.approx(dense.estimates[key], abs=1e-6 * dense.std[key])
+        assert large.std[key] == pytest.approx(dense.std[key], rel=1e-6)
+    np.testing.assert_allclose(large.singular_values, dense.singular_values, rtol=1e-10)
+    assert large.condition_number == pytest.approx(dense.condition_number, rel=1e-10)
+
+
+def _signed_terms(message: str, sign: int = 1) -> tuple:
+    """The combination of a rank-deficient message, its signs times ``sign`` (the SVD's sign is its
+    own), and the condition number."""
+    import re
+
+    terms = tuple((sign * float(c), k) for c, k in re.findall(r"([+-][0-9.]+) (\w+)", message.split("(")[0]))
+    return terms, message.split("(")[1]
+
+
+@pytest.mark.parametrize("at_start", [True, False])
+def test_a_large_rank_deficient_jacobian_is_named_as_the_dense_one(monkeypatch, at_start):
+    """The weakest direction and the condition number per key unit, through the triangular factor."""
+    bad = _singular_jacobian([1.0, 1e-4, 5e-10], _rotation(np.array([0.04, 0.6, -0.8])), m=12)
+    start = np.array([1e-3, 0.01, 1e-3])
+    evaluate = (lambda x: (bad @ x, bad)) if at_start else _well_at_start(bad, start)
+    with pytest.raises(SolverError) as dense:
+        fit(evaluate, KEYS, start)
+    _force_large(monkeypatch)
+    with pytest.raises(SolverError) as large:
+        fit(evaluate, KEYS, start)
+    assert "condition number 2e+09" in str(dense.value)
+    assert _signed_terms(str(large.value)) in (_signed_terms(str(dense.value)), _signed_terms(str(dense.value), -1))
+
+
+def test_a_tall_jacobian_never_costs_a_square_of_its_rows():
+    """5000 rows of 3 columns: the fit and the naming of its weakest direction hold a few copies
+    of the Jacobian (120 kB), never the 200 MB of a full left singular basis."""
+    import tracemalloc
+
+    rng = np.random.default_rng(22)
+    a = rng.normal(size=(5000, 3)) / SCALES
+    y = a @ np.array([1e-3, 0.01, -1e-3]) + rng.normal(0.0, 1e-3, 5000)
+    direction = _rotation(np.array([0.04, 0.6, -0.8]))
+    left, _ = np.linalg.qr(rng.normal(size=(5000, 3)))
+    bad = left @ np.diag([1.0, 1e-4, 5e-10]) @ direction.T / SCALES
+    tracemalloc.start()
+    try:
+        fit(lambda x: (a @ x - y, a), KEYS)
+        with pytest.raises(SolverError, match="rank-deficient identification: the data cannot separate"):
+            fit(lambda x: (bad @ x, bad), KEYS)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 20 * a.nbytes
+
+
+def test_a_left_out_key_exactly_at_the_limits():
+    """Unit-free keys and an identity Jacobian, so every figure is exact: a shift of exactly 1e-9 is
+    left out of the aliases; an effect of exactly 1e-9 of the largest singular value is one."""
+    a = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    y = np.array([1.0, 2.0, 0.0])
+    column = np.array([[1e-9], [0.5], [0.0]])
+    result = fit(lambda x: (a @ x - y, a), ("a", "b"), alias_jacobian=lambda x: column, alias_keys=("u",))
+    assert result.aliases == {"u": {"b": 0.5}}
+    assert result.warnings == ("u cannot be separated from the identified parameters: 1 unit of it moves b by +0.5",)
+    edge = np.array([[1e-9], [0.0], [0.0]])  # norm 1e-9, the largest singular value 1
+    result = fit(lambda x: (a @ x - y, a), ("a", "b"), alias_jacobian=lambda x: edge, alias_keys=("u",))
+    assert result.warnings == ("u cannot be separated from the identified parameters: 1 unit of it moves nothing",)
+
+
+def test_a_left_out_key_that_moves_every_key_by_less_than_1e_9_moves_nothing():
+    """An effect of 0.9e-9 of each of two keys: 1.27e-9 of the largest singular value (not "no
+    effect"), inside the span (inseparable), every shift below 1e-9 (nothing named)."""
+    a = 1e3 * np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    y = np.array([1.0, 2.0, 0.0])
+    column = a @ np.array([[0.9e-9], [0.9e-9]])
+    result = fit(lambda x: (a @ x - y, a), ("a", "b"), alias_jacobian=lambda x: column, alias_keys=("u",))
+    assert result.aliases == {"u": {}}
+    assert result.warnings == ("u cannot be separated from the identified parameters: 1 unit of it moves nothing",)

@@ -200,6 +200,14 @@ def test_a_negligible_coefficient_is_measured_against_the_largest_one():
     assert combination.absorbed_by == pytest.approx({"a": 4.0})
 
 
+def test_a_coefficient_exactly_1e_6_of_the_largest_is_left_out():
+    """Coefficients 1 and exactly 1e-6 (unit columns, so the least squares are exact): left out."""
+    keys = ("a", "b", "c")
+    jacobian = np.column_stack([np.eye(3)[:, 0], np.eye(3)[:, 1], np.eye(3)[:, 0] + 1e-6 * np.eye(3)[:, 1]])
+    (combination,) = analyse_observability(jacobian, keys).dropped
+    assert combination.absorbed_by == {"a": 1.0}
+
+
 def test_nothing_to_analyse_raises_no_warning():
     with warnings.catch_warnings():
         warnings.simplefilter("error")

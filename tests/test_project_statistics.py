@@ -395,6 +395,7 @@ def test_every_evaluation_of_the_fits_is_reported_once_with_its_cost(ur5, poses)
     solution = problem.solve(callback=states.append)
     assert [s.evaluation for s in states] == list(range(1, len(states) + 1))
     assert solution.fit.evaluations < len(states)  # more than one fit
+    assert {s.keys for s in states} == {tuple(KEYS)}  # the keys of x, in its order
     np.testing.assert_array_equal(states[0].x, np.zeros(len(KEYS)))
     assert sum(not s.x.any() for s in states) == 1  # the refits start from the last estimate, not from zero
     # the first fit weighs by 1 mm, the last by the estimate

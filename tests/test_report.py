@@ -470,6 +470,45 @@ def test_the_parameter_table_shows_each_figure_of_a_row():
     assert ParameterRow("a", 2.0, 0.5, dropped="x").interval_95 is None
 
 
+def test_a_histogram_scales_to_its_tallest_bar_and_an_empty_one_draws_no_bar():
+    """Counts up to 3: the tallest bar reaches the top of the plot, inside the picture, and the axis
+    says 3; a set without a finite residual draws bars of no height on +-1, and no table figure."""
+    text = render_report({"title": "t", "parameters": [], "residuals": [
+        {"name": "a", "unit": "mm", "before": [0.1, 0.11, 0.12, -0.4, 0.4], "after": [math.nan]},
+        {"name": "b", "unit": "mm", "before": [], "after": []}]})
+    svgs = list(_page(text).iter("svg"))
+    drawn, empty = svgs[0], svgs[1]
+    bars = list(drawn.iter("rect"))
+    counts = [int(r.attrs["data-count"]) for r in bars]
+    assert max(counts) == 3
+    (axis,) = list(drawn.iter("line"))
+    y_axis = float(axis.attrs["y1"])
+    heights = [float(r.attrs["height"]) for r in bars]
+    top = y_axis - max(heights)
+    assert 0.0 < top < y_axis / 2  # the tallest bar fills most of the plot, inside the picture
+    assert heights == pytest.approx([max(heights) * c / 3 for c in counts], abs=0.01)
+    labels = [t.text() for t in drawn.iter("text")]
+    assert "3" in labels and "1" not in labels
+    assert empty.attrs["data-residuals"] == "0"
+    assert {float(r.attrs["height"]) for r in empty.iter("rect")} == {0.0}
+    labels = [t.text() for t in empty.iter("text")]
+    assert "-1" in labels and "1" in labels and "0" in labels
+    # before and after in colours of their own
+    fills = [{r.attrs["fill"] for r in svg.iter("rect")} for svg in svgs[:2]]
+    assert len(fills[0]) == len(fills[1]) == 1 and fills[0] != fills[1] and "None" not in fills[0] | fills[1]
+    rows = _cells(text, "residual-table")
+    assert (rows[1]["rms before"], rows[1]["rms after"], rows[1]["max |after|"]) == ("0", "0", "0")
+
+
+def test_a_solution_without_noise_estimates_has_no_noise_in_use():
+    """The report of a client's solution that carries no noise estimates (the Delta 4 stages)."""
+    from types import SimpleNamespace
+
+    from identification.report.report_page import _noise_in_use
+
+    assert _noise_in_use(SimpleNamespace()) == ""
+
+
 def test_the_residual_table_counts_and_its_histograms_scale():
     before = [3.0, -4.0, 0.0, 12.0]
     after = [0.1, -0.2, 0.4, math.nan, math.inf]
@@ -693,6 +732,10 @@ def test_the_report_data_of_a_project_holds_the_solutions_figures(ur5_solutions)
     assert [c.key for c in solution.dropped] == ["delta_z_deg"] and fit.on_bound == ("shoulder_pan_joint_off_deg",)
     data = project_report_data(solution, title="UR5")
     assert data.title == "UR5"
+    import importlib.util
+
+    if importlib.util.find_spec("meshcat"):  # the viewer's extra: the page carries the 3D scene
+        assert data.scene_html and "<" in data.scene_html
     rows = {p.key: p for p in data.parameters}
     assert list(rows)[:len(fit.keys)] == list(fit.keys)
     for k in fit.keys:
@@ -708,6 +751,14 @@ def test_the_report_data_of_a_project_holds_the_solutions_figures(ur5_solutions)
             dropped.absorbed_by.items(), key=lambda kv: -abs(kv[1]))), note="held at 0")
     assert rows["wrist_1_joint_off_deg"] == ParameterRow("wrist_1_joint_off_deg", pytest.approx(0.5),
                                                          note="known: held at this value")
+    # a dropped key held at a value other than 0 is shown in its unit
+    import copy
+    from dataclasses import replace
+
+    held = replace(solution, problem=copy.copy(solution.problem))
+    held.problem.known = {**solution.problem.known, "delta_z_deg": math.radians(0.25)}
+    row = {p.key: p for p in project_report_data(held).parameters}["delta_z_deg"]
+    assert (row.value, row.note) == (pytest.approx(0.25), "held at 0.25")
     # the residuals per file and unit, in mm and deg, with the file's poses and rows
     assert [(r.name, r.unit, r.poses, r.rows) for r in data.residuals] == [
         ("tracker (point)", "mm", 10, 10), ("camera (pose)", "mm", 10, 10), ("camera (pose)", "deg", 10, 10)]

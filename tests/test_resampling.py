@@ -576,6 +576,9 @@ def test_the_options_of_a_fit_on_some_poses_reach_its_solve(ur5):
     reference = project.problem(rows=pose_index(project.measurements).rows_of(fitted)).solve(restarts=2, seed=4)
     assert [m["starts"] for m in restarted.solution.minima] == [m["starts"] for m in reference.minima]
     assert [m["cost"] for m in restarted.solution.minima] == pytest.approx([m["cost"] for m in reference.minima])
+    assert prediction.solution.problem.threads == 1
+    assert fit_and_predict(replace(project, threads=2), fitted, held).solution.problem.threads == 2
+    assert solve_with_validation(replace(project, threads=2), 0.25).problem.threads == 2
     default_seed = fit_and_predict(project, fitted, held, restarts=2)
     seed_zero = project.problem(rows=pose_index(project.measurements).rows_of(fitted)).solve(restarts=2, seed=0)
     assert [m["cost"] for m in default_seed.solution.minima] == pytest.approx([m["cost"] for m in seed_zero.minima])
@@ -723,12 +726,14 @@ def test_the_bootstrap_refits_with_the_noise_in_use_from_the_solution(ur5, monke
         return real(evaluate, keys, x0, **kwargs)
 
     monkeypatch.setattr(resampling, "fit", recorded)
+    solution.problem.threads = 2  # [fit] threads reaches every refit
     result = bootstrap(solution, 3)
     assert result == bootstrap(solution, 3, seed=0)
     estimate = [solution.fit.estimates[k] * unit_scale(k) for k in KEYS]
     for x0, kwargs in calls:
         np.testing.assert_array_equal(x0, estimate)
         assert kwargs["noise_known"] is True and kwargs["max_evaluations"] == solution.problem.budget
+        assert kwargs["threads"] == 2
     rng = np.random.default_rng(0)
     poses = pose_index(project.measurements)
     samples = []

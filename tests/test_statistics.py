@@ -368,6 +368,20 @@ def test_strong_correlation_is_reported_with_its_value():
     assert not any("correlated" in w for w in weak.warnings)
 
 
+@pytest.mark.parametrize("cosine, warned", [(0.96, True), (0.94, False), (-0.96, True)])
+def test_the_correlation_limit_on_both_sides(cosine, warned):
+    """Two columns at an angle of cosine c: the estimates' correlation is -c (the inverse of a 2 x 2
+    Gram matrix), named beyond 0.95 of either sign."""
+    rng = np.random.default_rng(7)
+    u, v = np.linalg.qr(rng.normal(size=(20, 2)))[0].T
+    a = np.column_stack([u, cosine * u + math.sqrt(1.0 - cosine**2) * v])
+    y = a @ np.array([1.0, 2.0]) + rng.normal(0.0, 0.01, 20)
+    result = fit(lambda x: (a @ x - y, a), ("a", "b"))
+    assert result.correlation[0, 1] == pytest.approx(-cosine, rel=1e-9)
+    assert result.warnings == ((f"a and b are strongly correlated ({-cosine:+.3f}): the data barely separates them",)
+                               if warned else ())
+
+
 def test_every_strongly_correlated_pair_is_reported():
     a, y, _ = _linear_problem(m=30)
     a[:, 1] = a[:, 0] * 0.05 + 1e-3 * np.random.default_rng(2).normal(size=30)  # b follows a

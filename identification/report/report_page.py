@@ -289,7 +289,7 @@ def _histogram_svg(values: np.ndarray, title: str, unit: str, color: str) -> str
     scale, which the axis states, so the after-histogram shows its shape instead of one bar.
     """
     values = values[np.isfinite(values)]
-    bins = histogram_bins(values.size)
+    bins = histogram_bins(values.size) or _MIN_BINS  # no finite value: an empty plot, not a numpy error
     top = float(np.max(np.abs(values))) if values.size else 0.0
     top = top if top > 0.0 else 1.0
     counts, edges = np.histogram(values, bins=bins, range=(-top, top))
