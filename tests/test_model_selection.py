@@ -13,9 +13,9 @@ import math
 import numpy as np
 import pytest
 
+from conftest import example_with_data
 from delta_pin import ClosedChainKinematics, robot_parameters, to_si
 from delta_pin.calibration_parameters import expand_keys
-from delta_pin.robots import load_robot
 from identification.errors import SetupError
 from identification.measurements import PointMeasurement
 from identification.project.measurement_files import MeasurementData
@@ -29,8 +29,8 @@ FULL_ITEMS = ("base", "offsets", "geometry")
 
 
 @pytest.fixture(scope="module")
-def ur5(ur5_urdf):
-    return load_robot(ur5_urdf)
+def ur5(ur5_robot):
+    return ur5_robot
 
 
 def _project(robot, truth, poses, noise_mm, seed, identify, candidates):
@@ -128,16 +128,7 @@ def test_a_candidate_equal_to_identify_is_fitted_once_and_scored_alike(ur5):
 @pytest.fixture(scope="module")
 def tracker(tmp_path_factory, ur5_urdf):
     """The UR5 tracker example's data (50 poses, offsets and two placement errors true, 0.01 mm)."""
-    import shutil
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    folder = tmp_path_factory.mktemp("selection") / "ur5"
-    shutil.copytree(Path(__file__).resolve().parents[1] / "examples" / "ur5", folder)
-    subprocess.run([sys.executable, str(folder / "generate_data.py"), "--out", str(folder)], check=True,
-                   capture_output=True)
-    return folder
+    return example_with_data("ur5", tmp_path_factory.mktemp("selection") / "ur5")
 
 
 def _write(folder, candidates: str, name: str = "select.toml"):
