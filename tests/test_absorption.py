@@ -691,3 +691,33 @@ def test_a_swap_fits_as_well_within_five_percent_and_one_unit_of_chi_square(ur5)
         assert (1.0 < other - cost < 1.57) is named
         outcomes.add(named)
     assert outcomes == {True, False}
+
+
+@pytest.mark.parametrize("above", [False, True])
+def test_the_screen_drops_a_refit_still_far_off_and_refits_one_nearer(ur5, monkeypatch, above):
+    """Wrist 1 and 2 read alike, so swapped they fit exactly as well. The screen is made to run out at
+    the nominal start (whose cost, the data being the same, is the solution problem's there): with
+    the hopeless factor just below that cost over the bound the pair is dropped, just above it the
+    refit runs to the end and names the pair."""
+    from identification.project import absorption
+
+    q = np.random.default_rng(4).uniform(-math.pi, math.pi, (8, 6))
+    q[:, 4] = q[:, 3]
+    solution = _tracked(ur5, q).solve()
+    cost = float(solution.fit.residuals @ solution.fit.residuals)
+    bound = cost * (1.0 + SWAP_TOLERANCE) + 1.0
+    r0 = solution.problem.evaluate(np.zeros(3))[0]
+    ratio = float(r0 @ r0) / bound  # the factor is set around it: the rule, not its value, is tested
+    screen = max(absorption._SWAP_SCREEN, solution.fit.evaluations)
+    real = CalibrationProblem._fit
+
+    def screened(self, x0, loss, evaluate=None):
+        if self.budget == screen:
+            evaluate(np.zeros(len(self.keys)))
+            raise SolverError(f"did not converge within its budget of {screen} evaluations")
+        return real(self, x0, loss, evaluate)
+
+    monkeypatch.setattr(CalibrationProblem, "_fit", screened)
+    monkeypatch.setattr(absorption, "_SWAP_HOPELESS", ratio * (1.01 if above else 0.99))
+    named = any("wrist_1_joint_deg and wrist_2_joint_deg" in n for n in swapped_columns(solution))
+    assert named is above
