@@ -698,7 +698,7 @@ def test_the_screen_drops_a_refit_still_far_off_and_refits_one_nearer(ur5, monke
     """Wrist 1 and 2 read alike, so swapped they fit exactly as well. The screen is made to run out at
     the nominal start (whose cost, the data being the same, is the solution problem's there): with
     the hopeless factor just below that cost over the bound the pair is dropped, just above it the
-    refit runs to the end and names the pair."""
+    refit runs to the end, with its whole budget (30 evaluations a key and 60), and names the pair."""
     from identification.project import absorption
 
     q = np.random.default_rng(4).uniform(-math.pi, math.pi, (8, 6))
@@ -711,7 +711,10 @@ def test_the_screen_drops_a_refit_still_far_off_and_refits_one_nearer(ur5, monke
     screen = max(absorption._SWAP_SCREEN, solution.fit.evaluations)
     real = CalibrationProblem._fit
 
+    budgets = []
+
     def screened(self, x0, loss, evaluate=None):
+        budgets.append(self.budget)
         if self.budget == screen:
             evaluate(np.zeros(len(self.keys)))
             raise SolverError(f"did not converge within its budget of {screen} evaluations")
@@ -721,3 +724,31 @@ def test_the_screen_drops_a_refit_still_far_off_and_refits_one_nearer(ur5, monke
     monkeypatch.setattr(absorption, "_SWAP_HOPELESS", ratio * (1.01 if above else 0.99))
     named = any("wrist_1_joint_deg and wrist_2_joint_deg" in n for n in swapped_columns(solution))
     assert named is above
+    assert (min(solution.problem.budget, 30 * 3 + 60) in budgets) is above
+
+
+def test_a_refit_already_within_its_bound_when_the_screen_runs_out_is_named_as_it_stands(ur5, monkeypatch):
+    """The screen runs out at the solution's own estimates (wrist 1 and 2 read alike: swapped, the
+    same cost): the pair is named with that cost, and no refit runs past the screen."""
+    from identification.project import absorption
+
+    q = np.random.default_rng(4).uniform(-math.pi, math.pi, (8, 6))
+    q[:, 4] = q[:, 3]
+    solution = _tracked(ur5, q).solve()
+    cost = float(solution.fit.residuals @ solution.fit.residuals)
+    x = np.array([solution.fit.estimates[k] * unit_scale(k) for k in solution.problem.keys])
+    screen = max(absorption._SWAP_SCREEN, solution.fit.evaluations)
+    budgets = []
+
+    def screened(self, x0, loss, evaluate=None):
+        budgets.append(self.budget)
+        if not np.array_equal(self.data[0].actuated, solution.problem.data[0].actuated):
+            raise SolverError("not this pair")  # a failed refit: the pair is not named
+        evaluate(x)
+        raise SolverError(f"did not converge within its budget of {screen} evaluations")
+
+    monkeypatch.setattr(CalibrationProblem, "_fit", screened)
+    (note,) = swapped_columns(solution)
+    assert "wrist_1_joint_deg and wrist_2_joint_deg" in note
+    assert f"(weighted cost up to {cost:.6g} against {cost:.6g})" in note
+    assert set(budgets) == {screen}
