@@ -23,7 +23,10 @@ its ``BaseCalibration.solve_optimisation`` does, the parameter selection timed a
 process's CPU time (user + system, ``getrusage`` of the children;
 median of ``--processes`` fresh processes each): ``delta-calib calibrate`` on a project written
 here, against a script that imports FIGAROH, reads the same CSV, selects (UR10) and solves. The
-processes run in the default environment: no ``OPENBLAS_NUM_THREADS`` or the like is set.
+processes run in the default environment: no ``OPENBLAS_NUM_THREADS`` or the like is set. Both
+tools run from compiled bytecode, as a user's installed packages do (pip compiles them; a first run
+writes it otherwise): the bytecode goes to a temporary ``PYTHONPYCACHEPREFIX``, written by one
+untimed process of each command, and ``PYTHONDONTWRITEBYTECODE`` is cleared for the processes.
 
 FIGAROH is a benchmark-only comparison, the ``bench`` extra (``pip install figaroh==1.0.2``);
 without it the script prints delta-pin's figures alone.
@@ -72,9 +75,14 @@ def figaroh_available() -> bool:
     return True
 
 
-def default_environment() -> dict[str, str]:
-    """The environment without any BLAS thread variable: what a user who never set one has."""
-    return {k: v for k, v in os.environ.items() if k not in THREAD_VARIABLES}
+def default_environment(bytecode: str | None = None) -> dict[str, str]:
+    """The environment without any BLAS thread variable: what a user who never set one has; with
+    ``bytecode``, the processes' compiled modules go to that folder (and are written there)."""
+    environment = {k: v for k, v in os.environ.items() if k not in THREAD_VARIABLES}
+    if bytecode is not None:
+        environment.pop("PYTHONDONTWRITEBYTECODE", None)
+        environment["PYTHONPYCACHEPREFIX"] = bytecode
+    return environment
 
 
 # ----------------------------------------------------------------- UR10, full geometric model
@@ -237,10 +245,10 @@ joints, model_kind, select = [model.getJointId(j) for j in model.names[1:]], "fu
 ''' + _FIGAROH_TAIL
 
 
-def process_cpu(command: list[str]) -> float:
+def process_cpu(command: list[str], environment: dict[str, str]) -> float:
     """User + system CPU time of one fresh process running ``command``, in [s]."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    done = subprocess.run(command, capture_output=True, text=True, env=default_environment(), check=False)
+    done = subprocess.run(command, capture_output=True, text=True, env=environment, check=False)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(command[:4])} failed: {done.stderr.strip()[-400:]}")
@@ -320,12 +328,17 @@ def main() -> None:
     # whole processes, interleaved
     with tempfile.TemporaryDirectory() as folder:
         commands = write_cases(Path(folder), (q5, p5), (q10, p10))
+        environment = default_environment(bytecode=str(Path(folder) / "bytecode"))
+        for ours_command, theirs_command in commands.values():  # untimed: writes both tools' bytecode
+            process_cpu(ours_command, environment)
+            if have:
+                process_cpu(theirs_command, environment)
         for name, (ours_command, theirs_command) in commands.items():
             cpu_ours, cpu_theirs = [], []
             for _ in range(args.processes):
-                cpu_ours.append(process_cpu(ours_command))
+                cpu_ours.append(process_cpu(ours_command, environment))
                 if have:
-                    cpu_theirs.append(process_cpu(theirs_command))
+                    cpu_theirs.append(process_cpu(theirs_command, environment))
             line = f"{name} whole process: delta-calib calibrate {statistics.median(cpu_ours):.2f} s CPU"
             if have:
                 share = statistics.median(cpu_ours) / statistics.median(cpu_theirs)

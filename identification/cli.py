@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -29,6 +30,29 @@ _COMMANDS = (
     ("identification.commands.compare", "register"),
     ("identification.linear_delta.commands", "register"),
 )
+
+
+#: The variables that set the BLAS libraries' threads; with none of them set, a command starts its
+#: BLAS on one thread (:func:`one_blas_thread_at_load`).
+THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
+                    "BLIS_NUM_THREADS")
+
+
+def one_blas_thread_at_load() -> bool:
+    """Have numpy's and SciPy's OpenBLAS start on one thread, unless a thread variable is set.
+
+    OpenBLAS starts one thread per core when it is loaded, and they spin while the command goes on
+    importing: a quarter of a second of CPU on two cores, for threads the fit does not use (it
+    runs on ``[fit] threads``, default 1, and grows the pool when asked for more). The variable
+    is set for the command's process and the processes it starts (a study's workers).
+
+    Returns:
+        Whether the variable was set (not when the user set one, or numpy is already loaded).
+    """
+    if "numpy" in sys.modules or any(name in os.environ for name in THREAD_VARIABLES):
+        return False
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    return True
 
 
 class _Parser(argparse.ArgumentParser):
@@ -59,6 +83,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from identification.errors import exit_status
     from identification.outputs.atomic_output import Terminated, signals_raise
 
+    one_blas_thread_at_load()  # before the parser: its commands' modules load numpy
     args = _parser().parse_args(argv)
     args.argv = ["delta-calib", *(sys.argv[1:] if argv is None else argv)]
     try:

@@ -55,3 +55,51 @@ def test_fit_threads_is_read_and_checked(tmp_path: Path):
     for bad in (0, 1.5, True, "2"):
         with pytest.raises(SetupError, match="fit.threads"):
             _read_fit(reader, {"threads": bad})
+
+
+_LOADED_THREADS = """
+import json, sys
+from identification.cli import main
+status = main(sys.argv[1:])
+import numpy, scipy.linalg
+from threadpoolctl import threadpool_info
+from identification.fit.least_squares import blas_threads
+loaded = sorted(lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas")
+with blas_threads(2):
+    grown = sorted(lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas")
+print(json.dumps([status, loaded, grown]))
+"""
+
+
+def _command_threads(environment: dict[str, str], tmp_path: Path) -> tuple[int, list[int], list[int]]:
+    """A fresh process runs a command that stops before numpy loads (a missing project), then
+    loads numpy and SciPy: their BLAS threads as threadpoolctl finds them, and under ``blas_threads(2)``."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from identification.cli import THREAD_VARIABLES
+
+    clean = {k: v for k, v in os.environ.items() if k not in THREAD_VARIABLES}
+    done = subprocess.run(
+        [sys.executable, "-c", _LOADED_THREADS, "calibrate", str(tmp_path / "missing.toml")],
+        env={**clean, **environment}, capture_output=True, text=True, check=True, cwd=tmp_path,
+    )
+    return tuple(json.loads(done.stdout.strip().splitlines()[-1]))
+
+
+@pytest.mark.skipif((__import__("os").cpu_count() or 1) < 2, reason="one core: OpenBLAS starts one thread anyway")
+def test_a_command_starts_the_blas_on_one_thread_and_the_fit_can_grow_it(tmp_path: Path):
+    """Without a thread variable, OpenBLAS would start one thread per core; the command starts both
+    libraries (numpy's and SciPy's) on one, and ``--threads 2`` still gets two."""
+    status, loaded, grown = _command_threads({}, tmp_path)
+    assert status == 2  # the missing project, refused before anything loads
+    assert loaded and set(loaded) == {1}, loaded
+    assert set(grown) == {2}, grown
+
+
+@pytest.mark.skipif((__import__("os").cpu_count() or 1) < 2, reason="one core: OpenBLAS starts one thread anyway")
+def test_a_thread_variable_the_user_set_is_left_alone(tmp_path: Path):
+    _, loaded, _ = _command_threads({"OMP_NUM_THREADS": "2"}, tmp_path)
+    assert loaded and set(loaded) == {2}, loaded

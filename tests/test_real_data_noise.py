@@ -270,3 +270,47 @@ def test_a_far_start_gives_the_keys_and_values_of_a_near_start(ur5):
         assert far.parameters[k] == pytest.approx(near.parameters[k], abs=1e-7)
         if k in far.fit.keys:
             assert far.parameters[k] == pytest.approx(truth[k], abs=5 * far.std[k])
+
+
+def test_a_kept_set_that_moves_at_the_solution_refits_from_the_absorbed_values(monkeypatch):
+    """A UR10's full geometric model, errors on the keys the nominal model separates: at the
+    solution the data separate the elbow's px instead of its rz, so the solve fits a second time.
+    That fit starts from the first one's values, each key it now holds moved onto the keys that
+    absorb it; started instead from the held keys' nominal values (the path before), it reaches
+    the same minimum, in more evaluations."""
+    from conftest import robots_share_path
+    from delta_pin import expand_keys
+    from delta_pin.robots import load_robot
+
+    share = robots_share_path()
+    if share is None:
+        pytest.skip("example-robot-data is not installed")
+    robot = load_robot(share / "example-robot-data/robots/ur_description/urdf/ur10_robot.urdf")
+    keys = expand_keys(robot, ("base", "offsets", "geometry"))
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-math.pi, math.pi, (80, 6))
+    marker = PointMeasurement("tracker", "tool0", (0.05, 0.02, 0.10), noise_mm=0.01)
+    kept = CalibrationProblem(_kinematics(robot, keys), [_data(marker, q, np.zeros((80, 3)))], keys, {}, {}, {}
+                              ).observability().kept
+    truth = {k: rng.normal(0.0, 0.3) for k in kept}
+    clean = _clean(_kinematics(robot, kept), [marker], q, truth)["tracker"]
+    data = [_data(marker, q, clean + rng.normal(0.0, 1e-5, clean.shape))]
+
+    def solve():
+        counted = []
+        problem = CalibrationProblem(_kinematics(robot, keys), data, keys, {}, {}, {})
+        return problem.solve(drop_unobservable=True, callback=counted.append), len(counted)
+
+    mapped, mapped_evaluations = solve()
+    assert set(mapped.fit.keys) != set(kept)  # the kept set moved: two fits
+    monkeypatch.setattr(CalibrationProblem, "_absorbed_start", lambda self, report, x: x)
+    nominal, nominal_evaluations = solve()
+    assert nominal.fit.keys == mapped.fit.keys
+    assert mapped.fit.chi_square == pytest.approx(nominal.fit.chi_square, rel=1e-9)
+    for k in mapped.fit.keys:
+        assert mapped.parameters[k] == pytest.approx(nominal.parameters[k], abs=1e-6 * mapped.std[k]), k
+    assert mapped_evaluations < nominal_evaluations
+    # the fitted model puts the marker where the true one does (noise 0.01 mm a coordinate)
+    fitted = {k: mapped.parameters[k] for k in mapped.fit.keys}
+    predicted = _clean(_kinematics(robot, mapped.fit.keys), [marker], q, fitted)["tracker"]
+    assert np.abs(predicted - clean).max() < 3e-5

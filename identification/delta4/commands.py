@@ -12,10 +12,12 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from identification.errors import StrictError, UsageError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["DEMO_NOISE", "DEMO_TRUTH", "register"]
 
@@ -169,6 +171,8 @@ def _report_page(result, setup, plane, edges, **options) -> str:
 
 
 def _workspace_targets(setup) -> np.ndarray:
+    import numpy as np
+
     x0, y0, _ = setup.base_position
     grid = setup.grid
     z_mid = grid.height if grid is not None else -0.55
@@ -200,6 +204,8 @@ def _with_stated_noise(setup, noise_mm: float, edge_noise_deg: float, noise_kind
 
 
 def _simulate(setup, truth_mm_deg: dict, out: Path | None, seed: int, noise_mm: float, edge_noise_deg: float, noise_kind: str = "uniform"):
+    import numpy as np
+
     from delta_pin.calibration_parameters import to_si
     from identification.delta4.noise_models import NoiseModel
     from identification.delta4.plane_stage import PLANE_KEYS
@@ -484,6 +490,8 @@ _MAX_TARGET_MM = 1e5
 
 
 def _cmd_fk(args) -> int:
+    import numpy as np
+
     setup, _, kinematics = _result_kinematics(args.result)
     readings = np.radians([args.t1, args.t2, args.t3, args.theta4])
     if np.any(np.abs(np.degrees(readings)) > _MAX_JOINT_DEG):
@@ -502,6 +510,8 @@ def _cmd_fk(args) -> int:
 
 
 def _cmd_ik(args) -> int:
+    import numpy as np
+
     from delta_pin.robots.delta4 import DeltaGeometry, delta_closed_form_ik
     from identification.delta4.procedure import compensated_commands
 
@@ -527,6 +537,8 @@ def _cmd_ik(args) -> int:
 
 
 def _cmd_plan(args) -> int:
+    import numpy as np
+
     if args.project:
         from identification.commands.project import plan_project
 
