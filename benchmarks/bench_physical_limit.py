@@ -8,9 +8,11 @@ script prints, against it:
 
 * one residual + Jacobian evaluation of ``CalibrationProblem.evaluate`` (new parameter values
   each time, so nothing is cached);
+* one iteration of the fit: the last fit's own time (its start check and the solver, as
+  ``FitResult.time_s`` reports it) over its evaluations;
 * the whole ``CalibrationProblem.solve`` (observability at the start and at the solution, the
   fit, the statistics, the outlier test and the absorption analysis) divided by the solver's
-  evaluations.
+  evaluations, and by all the evaluations the solve makes.
 
 The bound is the faster of two ways of doing the unavoidable work: a plain Python loop over the
 poses calling Pinocchio (``computeJointJacobians``, ``updateFramePlacement``, ``getFrameJacobian``:
@@ -192,13 +194,16 @@ def measure(name: str, problem: CalibrationProblem, repeat: int, profile: bool) 
     x_fit = np.array([solution.fit.estimates[k] * unit_scale(k) for k in fitted.keys])
     calls = max(1, int(round(2000 / poses)))  # a few ms of work per figure and round
     # interleaved rounds, so that the machine's load hits every figure alike; medians over rounds
-    figures: dict[str, list[float]] = {key: [] for key in (*bounds, "evaluate", "solve")}
+    figures: dict[str, list[float]] = {key: [] for key in (*bounds, "evaluate", "iteration", "solve")}
     for i in range(repeat):
         for label, run in bounds.items():
             figures[label].append(_per_call(run, calls))
         figures["evaluate"].append(_per_call(lambda k: fitted.evaluate(x_fit * (1.0 + 1e-9 * (i * calls + k + 1))),
                                              calls))
-        figures["solve"].append(_per_call(lambda _: problem.solve(drop_unobservable=True), 1))
+        start = time.perf_counter()
+        fit = problem.solve(drop_unobservable=True).fit
+        figures["solve"].append(time.perf_counter() - start)
+        figures["iteration"].append(fit.time_s / fit.evaluations)
     med = {key: statistics.median(values) for key, values in figures.items()}
     label = min(bounds, key=med.get)
     bound = med[label]
@@ -210,6 +215,8 @@ def measure(name: str, problem: CalibrationProblem, repeat: int, profile: bool) 
         print(f"  bound, {key:<15} {med[key] * 1e6:9.0f} us ({med[key] / poses * 1e6:.2f} us a pose)"
               + ("  <- the bound" if key == label else ""))
     print(f"  one evaluation          {med['evaluate'] * 1e6:9.0f} us  {med['evaluate'] / bound:6.2f} x the bound")
+    print(f"  one fit iteration       {med['iteration'] * 1e6:9.0f} us  {med['iteration'] / bound:6.2f} x the bound "
+          "(the last fit's time over its evaluations)")
     per = med["solve"] / evaluations
     print(f"  solve / evaluations     {per * 1e6:9.0f} us  {per / bound:6.2f} x the bound "
           f"(solve {med['solve'] * 1e3:.2f} ms over the solver's {evaluations}; "
@@ -223,7 +230,7 @@ def measure(name: str, problem: CalibrationProblem, repeat: int, profile: bool) 
         out = io.StringIO()
         pstats.Stats(profiler, stream=out).sort_stats("tottime").print_stats(15)
         print("\n".join(line for line in out.getvalue().splitlines()[6:] if line.strip()))
-    return {"evaluate": med["evaluate"] / bound, "solve": per / bound}
+    return {"evaluate": med["evaluate"] / bound, "iteration": med["iteration"] / bound, "solve": per / bound}
 
 
 def main() -> None:
