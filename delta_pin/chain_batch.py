@@ -34,7 +34,7 @@ _EYE3.flags.writeable = False
 
 _BATCH_ITERATIONS = 8  # Newton iterations of a batch before its slow rows are solved one by one
 _BATCH_ROWS = 8  # rows from which a batch without warm starts is solved together
-_BATCH_BLOCK = 512  # rows solved together at most
+_BATCH_BLOCK = 1024  # rows solved together at most
 _STORED_BATCHES = 16  # batches whose solutions are kept as warm starts
 _NEARBY_BATCHES = _STORED_BATCHES  # latest batches searched for a new batch's starts
 _COARSE_ROWS = 64  # rows from which a batch far from known solutions is first solved coarsely

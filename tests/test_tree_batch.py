@@ -353,3 +353,23 @@ def test_warm_starts_from_another_kinematics_give_the_cold_solutions():
     other, _ = _kinematics("linear_delta")
     with pytest.raises(InvalidInputError, match="joints differ"):
         other.warm_starts_from(first)
+
+
+def test_a_batch_longer_than_a_block_gives_each_row_and_names_a_bad_row_by_its_index():
+    """Rows are solved in blocks of ``_BATCH_BLOCK``: a row of the second block is what one
+    ``solve`` gives, and a row there that cannot close is named by its index in the whole batch."""
+    from delta_pin.chain_batch import _BATCH_BLOCK
+
+    kinematics, keys = _kinematics("delta4")
+    rng = np.random.default_rng(11)
+    readings = kinematics.home_readings + rng.uniform(-0.05, 0.05, (_BATCH_BLOCK + 76, 4))
+    positions, _ = kinematics.frame_placements_many("laser", readings)
+    for row in (0, _BATCH_BLOCK - 1, _BATCH_BLOCK, _BATCH_BLOCK + 75):
+        alone = ClosedChainKinematics(kinematics.robot, kinematics.parameters)
+        alone.solve(readings[row])
+        assert np.allclose(positions[row], alone.frame_placement("laser").translation, atol=1e-11)
+    bad = readings.copy()
+    bad[_BATCH_BLOCK + 26] = (3.1, 0.0, 0.0, 0.0)  # beyond the reach of the first arm's loop
+    with pytest.raises(RowError) as caught:
+        kinematics.frame_placements_many("laser", bad)
+    assert caught.value.row == _BATCH_BLOCK + 26
