@@ -206,7 +206,7 @@ def test_the_swap_screen_names_what_the_full_refits_name_at_a_fraction_of_their_
     assert screened == full
     if example == "ur5":
         assert screened == ()
-        assert screened_calls <= 15 * (absorption._SWAP_SCREEN + 2) < full_calls
+        assert screened_calls <= 15 * (max(absorption._SWAP_SCREEN, solution.fit.evaluations + 2) + 2) < full_calls
     else:
         (note,) = screened
         assert note.count(" and carriage_") == 3
@@ -617,7 +617,7 @@ def test_each_swapped_refit_has_its_own_budget_and_a_failed_one_does_not_end_the
     from identification.project import absorption
 
     full = min(solution.problem.budget, 30 * 3 + 60)
-    screen = min(full, max(absorption._SWAP_SCREEN, solution.fit.evaluations))
+    screen = min(full, max(absorption._SWAP_SCREEN, solution.fit.evaluations + 2))
     assert budgets and budgets[0] == screen and set(budgets) <= {screen, full}
     solution.problem.max_evaluations = 100
     budgets.clear()
@@ -708,7 +708,7 @@ def test_the_screen_drops_a_refit_still_far_off_and_refits_one_nearer(ur5, monke
     bound = cost * (1.0 + SWAP_TOLERANCE) + 1.0
     r0 = solution.problem.evaluate(np.zeros(3))[0]
     ratio = float(r0 @ r0) / bound  # the factor is set around it: the rule, not its value, is tested
-    screen = max(absorption._SWAP_SCREEN, solution.fit.evaluations)
+    screen = max(absorption._SWAP_SCREEN, solution.fit.evaluations + 2)
     real = CalibrationProblem._fit
 
     budgets = []
@@ -737,7 +737,7 @@ def test_a_refit_already_within_its_bound_when_the_screen_runs_out_is_named_as_i
     solution = _tracked(ur5, q).solve()
     cost = float(solution.fit.residuals @ solution.fit.residuals)
     x = np.array([solution.fit.estimates[k] * unit_scale(k) for k in solution.problem.keys])
-    screen = max(absorption._SWAP_SCREEN, solution.fit.evaluations)
+    screen = max(absorption._SWAP_SCREEN, solution.fit.evaluations + 2)
     budgets = []
 
     def screened(self, x0, loss, evaluate=None):

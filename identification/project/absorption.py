@@ -196,12 +196,13 @@ def absorbed_setup_values(solution: CalibrationSolution) -> tuple[Absorption, ..
 SWAP_TOLERANCE = 0.05
 #: Files with more rows than this are not refitted swapped (the check costs one fit per pair).
 _SWAP_ROWS = 5000
-#: A swapped refit first gets this many evaluations (or as many as the solution's last fit took,
-#: if more); if its cost is then still more than
-#: :data:`_SWAP_HOPELESS` times the bound it must reach, the pair is not followed further (a wrong
-#: order the data can tell converges nowhere near the solution's cost: on a tracked UR5 it stays
-#: at 1e8 times it for the 60 to 100 evaluations a full refit spends).
-_SWAP_SCREEN = 10
+#: A swapped refit first gets this many evaluations, or two more than the solution's last fit took
+#: if that is more (a swap the data cannot tell from the solution converges as the solution did,
+#: from the same start: a mirrored printer's refit takes the very same steps); if its cost is then
+#: still more than :data:`_SWAP_HOPELESS` times the bound it must reach, the pair is not followed
+#: further (a wrong order the data can tell converges nowhere near the solution's cost: on a
+#: tracked UR5 it stays at 1e8 times it for the 60 to 100 evaluations a full refit spends).
+_SWAP_SCREEN = 6
 _SWAP_HOPELESS = 10.0
 
 
@@ -224,8 +225,8 @@ def swapped_columns(solution: CalibrationSolution) -> tuple[str, ...]:
     columns = [robot.actuated_joints.index(j) for j in robot.read_joints]
     cost = float(solution.fit.residuals @ solution.fit.residuals)
     bound = cost * (1.0 + SWAP_TOLERANCE) + 1.0
-    # a swap that fits as well may need as many evaluations from the nominal start as the solution did
-    screen = max(_SWAP_SCREEN, int(solution.fit.evaluations))
+    # a swap that fits as well needs about as many evaluations from the nominal start as the solution did
+    screen = max(_SWAP_SCREEN, int(solution.fit.evaluations) + 2)
     # a kinematics of its own: the swapped rows' solutions must not warm-start the solution's
     kinematics = ClosedChainKinematics(robot, problem.kinematics.parameters,
                                        base_position=problem.kinematics.base_position)
