@@ -63,8 +63,9 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 def configurations(problem: CalibrationProblem) -> list[tuple[str, np.ndarray]]:
-    """Per file, its measured frame and the full configurations (P, nq) of its rows, solved by the
-    problem's kinematics at the nominal parameters (closed loops included)."""
+    """Per measured frame, the full configurations (P, nq) of the rows of every file that measures
+    it (one batch: the fastest way to do the work), solved by the problem's kinematics at the
+    nominal parameters (closed loops included)."""
     kinematics = problem.kinematics
     kinematics.set_parameters(problem._robot_values(np.zeros(len(problem.keys))))
     out = []
@@ -78,7 +79,8 @@ def configurations(problem: CalibrationProblem) -> list[tuple[str, np.ndarray]]:
                 solved[:, :7] = pin.SE3ToXYZQUAT(kinematics.base_placement())
             solved[:, kinematics._act_q] = data.actuated
         out.append((data.measurement.frame, solved))
-    return out
+    frames = dict.fromkeys(frame for frame, _ in out)
+    return [(frame, np.concatenate([q for f, q in out if f == frame])) for frame in frames]
 
 
 def pinocchio_loop(problem: CalibrationProblem, cases: list[tuple[str, np.ndarray]]) -> Callable[[int], None]:
