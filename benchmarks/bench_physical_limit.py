@@ -27,7 +27,7 @@ crossings, base and offsets).
 Medians of ``--repeat`` runs; on a shared machine only the ratios are worth reading.
 ``--profile`` adds where a solve's time goes (cProfile, by own time).
 
-    python benchmarks/bench_physical_limit.py [--repeat 15] [--poses 80 1000] [--profile] [--no-delta]
+    python benchmarks/bench_physical_limit.py [--repeat 15] [--poses 80 1000] [--profile] [--no-delta | --no-ur10]
 """
 
 from __future__ import annotations
@@ -242,9 +242,10 @@ def main() -> None:
                         help="UR10 marker poses, one case each (default %(default)s)")
     parser.add_argument("--profile", action="store_true", help="where a solve's time goes (cProfile)")
     parser.add_argument("--no-delta", action="store_true", help="the UR10 only")
+    parser.add_argument("--no-ur10", action="store_true", help="the Delta 4 only")
     args = parser.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-    for poses in args.poses:
+    for poses in () if args.no_ur10 else args.poses:
         measure("UR10 full geometric model", ur10_problem(poses), args.repeat, args.profile)
     if not args.no_delta:
         with tempfile.TemporaryDirectory() as folder:

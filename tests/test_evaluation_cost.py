@@ -10,6 +10,8 @@ planted dependence).
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -186,3 +188,68 @@ def test_closed_chain_placements_alone_are_those_of_the_derivatives(delta_robot)
     alone = measurement.placements_at(kinematics, readings)
     np.testing.assert_allclose(alone.position, full.position, atol=1e-13)
     np.testing.assert_allclose(alone.rotation, full.rotation, atol=1e-13)
+
+
+@pytest.fixture(scope="module")
+def delta4_project(tmp_path_factory):
+    from conftest import example_with_data
+    from identification.project.project_file import load_project
+
+    folder = example_with_data("delta4_laser", tmp_path_factory.mktemp("delta4") / "delta4_laser")
+    return load_project(folder / "calibration.toml")
+
+
+def _batches(monkeypatch) -> list[int]:
+    """The rows of every batch the closed chains solve from here on."""
+    from delta_pin.chain_batch import ChainBatch
+
+    rows: list[int] = []
+    solve_together = ChainBatch.solve_together
+
+    def counted(self, k, fids, targets, readings, derivatives):
+        rows.append(len(readings))
+        return solve_together(self, k, fids, targets, readings, derivatives)
+
+    monkeypatch.setattr(ChainBatch, "solve_together", counted)
+    return rows
+
+
+def test_files_measuring_one_frame_are_solved_in_one_batch_as_each_alone(delta4_project, monkeypatch):
+    """The Delta 4's plane distances and rim crossings both measure the laser: one batch of all
+    their rows gives the residuals and Jacobian that a batch per file gives."""
+    together = delta4_project.problem()
+    alone = delta4_project.problem()
+    sizes = [len(d) for d in together.data]
+    assert len(sizes) == 2 and len({d.measurement.frame for d in together.data}) == 1
+    x, y = np.random.default_rng(6).normal(0.0, 1e-4, (2, len(together.keys)))
+    together.evaluate(np.zeros(len(x)))  # from home once: then every row starts from its last solution
+    rows = _batches(monkeypatch)
+    r, j = together.evaluate(x)
+    raw = together.raw_residuals(y)  # not x: its values would be the evaluation's, kept
+    assert rows == [sum(sizes), sum(sizes)]
+    monkeypatch.setattr(CalibrationProblem, "_together", lambda self, files, keys: {})
+    alone.evaluate(np.zeros(len(x)))
+    rows.clear()
+    r_alone, j_alone = alone.evaluate(x)
+    raw_alone = alone.raw_residuals(y)
+    assert rows == [*sizes, *sizes]
+    assert np.allclose(r, r_alone, rtol=0.0, atol=1e-9) and np.allclose(j, j_alone, rtol=1e-9, atol=1e-9)
+    for a, b in zip(raw, raw_alone):
+        assert np.allclose(a, b, rtol=0.0, atol=1e-12)
+
+
+def test_a_row_that_cannot_close_in_a_shared_batch_is_named_by_its_own_file_and_row(delta4_project):
+    from dataclasses import replace
+
+    from identification.errors import SolverError
+
+    problem = delta4_project.problem()
+    plane, edges = problem.data
+    actuated = np.array(edges.actuated)
+    actuated[5] = (2.8, 0.0, 0.0, 0.0)  # the first arm near its reach: 10 deg more and the loop cannot close
+    problem = CalibrationProblem(problem.kinematics, [plane, replace(edges, actuated=actuated)], problem.keys,
+                                 {}, {}, {}, problem.source)
+    x = np.where(np.array(problem.keys) == "theta1_off_deg", np.radians(10.0), 0.0)
+    for call in (problem.evaluate, problem.raw_residuals):
+        with pytest.raises(SolverError, match="^" + re.escape(f"{edges.where(5)}: loops do not close")):
+            call(x)

@@ -35,7 +35,7 @@ import numpy as np
 from scipy.special import chdtr, chdtrc, chdtri
 
 from delta_pin import ClosedChainKinematics, unit_scale
-from delta_pin.closed_chain import RowError
+from delta_pin.closed_chain import FrameDerivativesBatch, RowError
 from delta_pin.joint_compliance import compliance_joint, generalized_gravity, is_compliance_key
 from identification.errors import SolverError, UnobservableError
 from identification.fit.large_jacobians import LARGE_JACOBIAN_BYTES, is_large
@@ -233,10 +233,55 @@ class CalibrationProblem:
         except RowError as err:
             raise SolverError(f"{data.where(err.row)}: {err.cause}") from err
 
-    def _residual_parts(self, data: MeasurementData, keys: Sequence[str], columns: int):
-        """``(rows, residual)`` of a file: the whole file at once, or, when its Jacobian would be large
+    def _together(self, files: Sequence[MeasurementData], keys: Sequence[str] | None) -> dict[int, FrameDerivativesBatch]:
+        """The measuring frames of the files that share one (the same frame seen by the same
+        observer), solved in one batch per frame: ``{file index: its rows of the batch}``.
+
+        A closed chain's batch costs a fixed part whatever its rows (the Newton passes, the
+        regularity test, the derivatives through the loops): the Delta 4's 32 rim crossings no
+        longer pay for one of their own beside its 600 plane distances. Robots without loops
+        evaluate each file as before (a tree's batch has no fixed part worth sharing, and a large
+        file goes in blocks of rows). ``keys`` None: the placements alone (``placements_at``).
+        """
+        if not self.kinematics.robot.loops:
+            return {}
+        groups: dict[tuple, list[int]] = {}
+        for index, data in enumerate(files):
+            m = data.measurement
+            groups.setdefault((m.frame, m.observer, type(m).frames_at, type(m).placements_at), []).append(index)
+        out: dict[int, FrameDerivativesBatch] = {}
+        for indices in groups.values():
+            if len(indices) < 2:
+                continue
+            readings = np.concatenate([files[i].actuated for i in indices])
+            measurement = files[indices[0]].measurement
+            try:
+                if keys is None:
+                    frames = measurement.placements_at(self.kinematics, readings)
+                else:
+                    frames = measurement.frames_at(self.kinematics, readings, keys)
+            except RowError as err:
+                row = err.row
+                for i in indices:
+                    if row < len(files[i]):
+                        raise SolverError(f"{files[i].where(row)}: {err.cause}") from err
+                    row -= len(files[i])
+                raise
+            at = 0
+            for i in indices:
+                out[i] = _rows_of(frames, slice(at, at + len(files[i])))
+                at += len(files[i])
+        return out
+
+    def _residual_parts(self, data: MeasurementData, keys: Sequence[str], columns: int,
+                        frames: FrameDerivativesBatch | None = None):
+        """``(rows, residual)`` of a file: the whole file at once (from ``frames`` when its frames were
+        solved with another file's, :meth:`_together`), or, when its Jacobian would be large
         and the robot has no loops (nothing to warm-start row by row), blocks of rows, so that the
         frames' derivatives of one block only are alive beside the stacked Jacobian."""
+        if frames is not None:
+            yield slice(0, len(data)), data.measurement.residuals(frames, data.observed)
+            return
         step = _PART_ROWS
         if self.kinematics.robot.loops or len(data) * data.measurement.rows * columns * 8 <= LARGE_JACOBIAN_BYTES:
             step = max(len(data), 1)
@@ -266,8 +311,11 @@ class CalibrationProblem:
             return [block.copy() for block in memo[3]]
         self.kinematics.set_parameters(self._robot_values(x))
         values = self.values(x)
+        sagged = [self._sagged(i, values) for i in range(len(self.data))]
+        together = self._together(sagged, None)
         return [
-            d.measurement.residuals(self._placements(self._sagged(i, values)), d.observed).value + self._bias(d, values)
+            d.measurement.residuals(together[i] if i in together else self._placements(sagged[i]), d.observed).value
+            + self._bias(d, values)
             for i, d in enumerate(self.data)
         ]
 
@@ -313,14 +361,16 @@ class CalibrationProblem:
         r = np.empty(sum(sizes) + len(self.prior))
         j = np.empty((r.size, len(keys)))
         raw, at = [], 0
+        sagged_files = [self._sagged(index, all_values) for index in range(len(self.data))]
+        together = self._together(sagged_files, robot_keys)
         for index, (data, sigma) in enumerate(zip(self.data, self._sigma)):
             shape = (len(data), data.measurement.rows)
             rows = slice(at, at + sizes[index])
             at += sizes[index]
             weighted, target = r[rows].reshape(shape), j[rows].reshape(*shape, len(keys))
             value = np.empty(shape)
-            sagged = self._sagged(index, all_values)
-            for part, residual in self._residual_parts(sagged, robot_keys, len(keys)):
+            sagged = sagged_files[index]
+            for part, residual in self._residual_parts(sagged, robot_keys, len(keys), together.pop(index, None)):
                 value[part] = residual.value + self._bias(data, all_values)
                 np.divide(value[part], sigma[part], out=weighted[part])
                 if every_column:
@@ -615,6 +665,15 @@ class CalibrationProblem:
                 note += "; the first fit had stopped in a local minimum"
         return best, minima, note
 
+
+
+def _rows_of(frames: FrameDerivativesBatch, part: slice) -> FrameDerivativesBatch:
+    """Some rows of a batch of frames (views of its arrays)."""
+    return FrameDerivativesBatch(
+        frames.position[part], frames.rotation[part], frames.d_position_d_parameters[part],
+        frames.d_rotation_d_parameters[part], frames.d_position_d_actuated[part], frames.d_rotation_d_actuated[part],
+        frames.keys,
+    )
 
 
 def _robust_rows(residuals: np.ndarray, jacobian: np.ndarray, loss: str) -> tuple[np.ndarray, np.ndarray]:
