@@ -314,3 +314,52 @@ def test_a_kept_set_that_moves_at_the_solution_refits_from_the_absorbed_values(m
     fitted = {k: mapped.parameters[k] for k in mapped.fit.keys}
     predicted = _clean(_kinematics(robot, mapped.fit.keys), [marker], q, fitted)["tracker"]
     assert np.abs(predicted - clean).max() < 3e-5
+
+
+@pytest.mark.parametrize("seed, absorbed", [(1, False), (3, True)])
+def test_a_refit_that_crawls_from_the_absorbed_values_starts_again_from_the_nominal_ones(ur5, seed, absorbed,
+                                                                                         monkeypatch):
+    """A UR5's full model from 30 poses of 0.5 mm, offsets the only errors: the kept set moves at
+    the solution. From the absorbed values the second fit converges within its budget (seed 3) or
+    does not (seed 1: large coefficients of a near-degenerate combination throw it where it
+    crawls); then the round starts from the nominal values, as without the absorbed start, and
+    reaches what that start reaches. Either way the solution keeps the project's budget."""
+    from delta_pin import expand_keys
+    from identification.project import problem as module
+
+    truth = {"d_z_mm": 0.5, "shoulder_lift_joint_off_deg": 0.2, "elbow_joint_off_deg": -0.3,
+             "wrist_1_joint_off_deg": 0.25, "wrist_2_joint_off_deg": 0.15}
+    keys = expand_keys(ur5, ("base", "offsets", "geometry"))
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-math.pi, math.pi, (30, 6))
+    marker = PointMeasurement("tracker", "tool0", (0.05, 0.0, 0.1), noise_mm=0.5)
+    clean = _clean(_kinematics(ur5, tuple(truth)), [marker], q, truth)["tracker"]
+    data = [_data(marker, q, clean + rng.normal(0.0, 5e-4, clean.shape))]
+    attempts = []
+    real = CalibrationProblem._absorbed_round
+
+    def recorded(self, *args):
+        attempts.append(real(self, *args))
+        return attempts[-1]
+
+    def solve(counted):
+        problem = CalibrationProblem(_kinematics(ur5, keys), data, keys, {}, {}, {})
+        return problem.solve(drop_unobservable=True, callback=counted.append)
+
+    monkeypatch.setattr(CalibrationProblem, "_absorbed_round", recorded)
+    with_absorbed = []
+    solution = solve(with_absorbed)
+    assert len(attempts) == 1 and (attempts[0] is not None) is absorbed
+    monkeypatch.setattr(CalibrationProblem, "_absorbed_round", lambda self, *args: None)
+    nominal = []
+    reference = solve(nominal)
+    assert solution.fit.keys == reference.fit.keys
+    assert solution.problem.max_evaluations is None and solution.problem.budget == reference.problem.budget
+    if absorbed:
+        assert len(with_absorbed) < len(nominal)
+        assert solution.fit.chi_square == pytest.approx(reference.fit.chi_square, rel=1e-8)
+    else:
+        # the plain round is the nominal start's, bit for bit, after the attempt's evaluations
+        assert solution.parameters == reference.parameters
+        # the attempt spent its whole budget, at least _ABSORBED_LEAST evaluations, before the plain round
+        assert len(with_absorbed) - len(nominal) >= module._ABSORBED_LEAST

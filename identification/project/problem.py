@@ -65,6 +65,10 @@ _PART_ROWS = 4096
 _NOISE_ITERATIONS = 30
 #: Refits at most while bringing back keys the solution separates but the start did not.
 _OBSERVABILITY_ROUNDS = 4
+#: A round after the kept set moved first fits from the absorbed values on this many times the last
+#: fit's evaluations, and at least this many (:meth:`CalibrationProblem._absorbed_round`).
+_ABSORBED_BUDGET = 4
+_ABSORBED_LEAST = 20
 #: A row is an outlier when its squared residual in noise units exceeds the chi-square quantile
 #: ``1 - OUTLIER_PROBABILITY`` of its dimension (300 rows of pure noise: 0.03 false flags).
 OUTLIER_PROBABILITY = 1e-4
@@ -452,10 +456,14 @@ class CalibrationProblem:
         report = self.observability(x_start)
         count = [0]
         problem, result, estimates, noise_notes = self, None, (), []
+        absorbed = None
         for _ in range(_OBSERVABILITY_ROUNDS):
-            problem = self._kept(report)
-            x0 = np.array([x_start[self.keys.index(k)] for k in problem.keys])
-            result, estimates, noise_notes = problem._fit_noise(x0, loss, callback, count)
+            fitted = None if absorbed is None else self._absorbed_round(report, absorbed, result, loss, callback, count)
+            if fitted is None:
+                problem = self._kept(report)
+                x0 = np.array([x_start[self.keys.index(k)] for k in problem.keys])
+                fitted = problem, problem._fit_noise(x0, loss, callback, count)
+            problem, (result, estimates, noise_notes) = fitted
             x_start = self._full_x(problem, result)
             self.set_noise_scale(problem.noise_scale)
             # whether the kept set moved needs the walk alone; the combinations only when it did
@@ -463,7 +471,9 @@ class CalibrationProblem:
             moved = separable_keys(jacobian, self.keys) != report.kept
             if moved:
                 report = analyse_observability(jacobian, self.keys)
-                x_start = self._absorbed_start(report, x_start)
+                absorbed = self._absorbed_start(report, x_start)
+                if np.array_equal(absorbed, x_start):
+                    absorbed = None  # nothing the new set drops had moved: the plain start is the same
             del jacobian  # not held through the rest of the solve
             if not moved:
                 break
@@ -515,13 +525,31 @@ class CalibrationProblem:
             noise_scale=self.noise_scale, max_evaluations=self.max_evaluations, threads=self.threads,
         )
 
-    def _absorbed_start(self, report: ObservabilityReport, x: np.ndarray) -> np.ndarray:
-        """``x`` (SI) with each dropped key's value moved onto the kept keys that absorb it.
+    def _absorbed_round(self, report: ObservabilityReport, x: np.ndarray, last: FitResult, loss: str, callback,
+                        count: list[int]):
+        """The next round's fit started from :meth:`_absorbed_start` ``x``, on a budget of
+        :data:`_ABSORBED_BUDGET` times the last fit's evaluations (at least
+        :data:`_ABSORBED_LEAST`): ``(problem, _fit_noise's result)``, or None when it does not
+        converge within that (the round then starts from the keys' nominal values, as without it).
 
-        To first order that is the same model, so the next round's fit starts where the last one
-        ended rather than from the nominal values of the keys it now holds: on a UR10 whose kept
-        set moved at the solution, 6 evaluations instead of 28 to the same minimum.
+        On a UR10 whose kept set moved at the solution, the second fit reaches the same minimum in
+        6 evaluations instead of 28; on a UR5's full model from 30 poses of 0.5 mm, in 5 to 11
+        instead of 110 to 990 in 8 seeds of 10. Near-degenerate combinations have large
+        coefficients, though, which can throw the start where the fit crawls: hence the budget.
         """
+        trial = self._kept(report)
+        trial.max_evaluations = min(trial.budget, max(_ABSORBED_LEAST, _ABSORBED_BUDGET * int(last.evaluations)))
+        x0 = np.array([x[self.keys.index(k)] for k in trial.keys])
+        try:
+            fitted = trial._fit_noise(x0, loss, callback, count)
+        except SolverError:
+            return None
+        trial.max_evaluations = self.max_evaluations
+        return trial, fitted
+
+    def _absorbed_start(self, report: ObservabilityReport, x: np.ndarray) -> np.ndarray:
+        """``x`` (SI) with each dropped key's value moved onto the kept keys that absorb it: to first
+        order the same model."""
         x = np.array(x, dtype=float)
         for combination in report.dropped:
             value = x[self.keys.index(combination.key)] / unit_scale(combination.key)
