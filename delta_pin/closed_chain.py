@@ -46,6 +46,7 @@ from .loop_assembly import (
     system_rank,
 )
 from .robot_model import RobotModel
+from .tree_derivatives import TreeFrameDerivatives
 
 __all__ = ["ClosedChainKinematics", "FrameDerivatives", "FrameDerivativesBatch", "RowError"]
 
@@ -327,6 +328,7 @@ class ClosedChainKinematics:
         self._pair_constants_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._screw_groups: dict[bytes, list[tuple[int, np.ndarray]]] = {}
         self._loop_plan_cache: dict[tuple, tuple[np.ndarray, ...]] = {}
+        self._tree_plans: dict[tuple, TreeFrameDerivatives] = {}  # a tree's frames, per frame and keys
         # many rows solved together: the tree evaluator and the latest batches' solutions
         self._batch = ChainBatch(model, self._passive_q is not None)
         self._build_constraints()  # sets _cmodels, _cdatas
@@ -943,15 +945,8 @@ class ClosedChainKinematics:
         cache = self._pair_constants_cache
         entry = cache.get((fids, keys))
         if entry is None:
-            targets, target_of, coefficients, (_, pair_effect, _, _) = affected
-            relative_rotation, relative_translation, local_jacobian, world_jacobian, axes = self._target_constants(targets)
-            c = coefficients
-            turn = ((relative_rotation @ local_jacobian)[target_of] @ c[:, 3:6, None]
-                    + world_jacobian[target_of] @ c[:, 6:9, None])[..., 0]
-            t = relative_translation[target_of]
-            # g x t by rolled components, as np.cross computes them, without its overhead
-            shift = (axes[target_of] @ c[:, :3, None])[..., 0] - (turn[:, _NEXT] * t[:, _AFTER] - turn[:, _AFTER] * t[:, _NEXT])
-            per_effect = np.stack([shift, turn], axis=2)
+            _, target_of, _, (_, pair_effect, _, _) = affected
+            per_effect = np.stack(self._effect_screws(affected), axis=2)
             groups, order, back = self._screw_plan(target_of[pair_effect])
             # (3, pairs, 2), the pairs of one placement side by side
             by_target = per_effect[pair_effect][order].transpose(1, 0, 2)
@@ -959,6 +954,18 @@ class ClosedChainKinematics:
                       for target, first, last in groups]
             entry = cache[(fids, keys)] = (blocks, back, target_of[pair_effect])
         return entry
+
+    def _effect_screws(self, affected) -> tuple[np.ndarray, np.ndarray]:
+        """Per effect, the matrix ``[c_d - g x t_rel | g]`` of :meth:`_pair_constants`, as its two
+        columns (E, 3) each: the effect's motion about its parent joint's origin, in that joint's frame."""
+        targets, target_of, c, _ = affected
+        relative_rotation, relative_translation, local_jacobian, world_jacobian, axes = self._target_constants(targets)
+        turn = ((relative_rotation @ local_jacobian)[target_of] @ c[:, 3:6, None]
+                + world_jacobian[target_of] @ c[:, 6:9, None])[..., 0]
+        t = relative_translation[target_of]
+        # g x t by rolled components, as np.cross computes them, without its overhead
+        shift = (axes[target_of] @ c[:, :3, None])[..., 0] - (turn[:, _NEXT] * t[:, _AFTER] - turn[:, _AFTER] * t[:, _NEXT])
+        return shift, turn
 
     def _screw_plan(self, pair_target: np.ndarray) -> tuple[list[tuple[int, int, int]], np.ndarray, np.ndarray]:
         """The pairs grouped by placement: ``(placement, first, last)`` in the order ``order`` (stable),
@@ -1271,6 +1278,48 @@ class ClosedChainKinematics:
             rotations[row] = placement.rotation
         return positions, rotations
 
+    def _tree_derivatives(self, fids, keys, affected, readings: np.ndarray) -> FrameDerivativesBatch | None:
+        """:meth:`frame_derivatives_many` of a tree without loops, every row in one product
+        (:class:`~delta_pin.tree_derivatives.TreeFrameDerivatives`); None where the general path
+        must run: loops, a joint the batch evaluator cannot do, no rows, readings it must report."""
+        if self._loop_frames or not len(readings) or readings.ndim != 2 or readings.shape[1] != self._act_q.size \
+                or not np.isfinite(readings).all():
+            return None
+        tree = self._batch.tree()
+        if tree is None:
+            return None
+        # kept with the pairs' constants: until the parameter values change
+        cache = self._pair_constants_cache
+        entry = cache.get(("tree", fids, keys))
+        if entry is None:
+            plan = self._tree_plans.get((fids, keys))
+            targets, target_of, _, (_, pair_effect, gather, _) = affected
+            if plan is None:
+                columns = gather if gather.ndim == 1 else np.argmax(gather, axis=1)
+                parents = np.array([targets[t][3] for t in target_of[pair_effect]], dtype=int)
+                plan = self._tree_plans[(fids, keys)] = TreeFrameDerivatives(
+                    tree, fids[0], parents, columns, len(keys), self.actuated_joint_ids)
+            shift, turn = self._effect_screws(affected)
+            base = self._base_q if self.robot.free_flyer else None
+            entry = cache[("tree", fids, keys)] = (plan, plan.constants(shift[pair_effect], turn[pair_effect], base))
+        plan, constants = entry
+        q = np.array(np.broadcast_to(self._home, (len(readings), self.model.nq)))
+        if self.robot.free_flyer:
+            q[:, :7] = self._base_q
+        q[:, self._act_q] = readings
+        point, rotation, derivatives = plan.evaluate(q, constants)
+        # the kinematics is left at the last row, as after the general path
+        self._last = q[-1].copy()
+        self._sensitivity_at = None
+        self._fresh = False
+        pin.computeJointJacobians(self.model, self.data, self._last)
+        n = len(keys)
+        return FrameDerivativesBatch(
+            position=point, rotation=rotation, d_position_d_parameters=derivatives[:, :3, :n],
+            d_rotation_d_parameters=derivatives[:, 3:, :n], d_position_d_actuated=derivatives[:, :3, n:],
+            d_rotation_d_actuated=derivatives[:, 3:, n:], keys=keys,
+        )
+
     def frame_derivatives_many(
         self, frame: str, readings: np.ndarray, keys: Sequence[str] | None = None
     ) -> FrameDerivativesBatch:
@@ -1290,6 +1339,9 @@ class ClosedChainKinematics:
         fids, keys = self._checked(frame, keys)
         affected = self._affected(fids, keys)
         readings = np.asarray(readings, dtype=float)
+        on_tree = self._tree_derivatives(fids, keys, affected, readings)
+        if on_tree is not None:
+            return on_tree
         blocks = self._batch.solve_together(self, fids, affected[0], readings, derivatives=True)
         if blocks is not None:
             if len(blocks) == 1:

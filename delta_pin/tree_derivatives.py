@@ -1,0 +1,213 @@
+"""A frame's pose and derivatives on a tree without loops (a serial arm), for many configurations at once.
+
+On a tree, a calibration parameter's effect on a placement moves everything the placement
+carries rigidly: in the frame of the placement's parent joint ``b`` (world rotation ``R_b``,
+origin ``o_b``) it is a constant screw ``(s, g)`` (translation about ``o_b``, then rotation,
+per SI unit of the key; the closed-chain kinematics computes them), so a carried point ``p``
+moves by
+
+    dp = R_b s + (R_b g) x (p - o_b) = R_b s - [p - o_b]x R_b g,    dw = R_b g.
+
+An actuated joint ``a`` that carries the frame is the same with ``(s, g) = (0, u_a)`` for a
+revolute axis ``u_a`` and ``(u_a, 0)`` for a prismatic one (its Jacobian column). So a row's six
+derivative rows are, per joint, the motion matrix ``A_b = [[R_b, -[p - o_b]x R_b], [0, R_b]]``
+times that joint's screws (6 x its columns), which change only with the parameter values.
+
+:class:`TreeFrameDerivatives` walks the frame's chain (its ancestors only) for all rows at
+once, rows last: each joint's world rotation is kept column by column as a (3, 3 R) array, so
+a joint's placement is one BLAS product ``[M^T; m^T] [columns of R_parent]`` (its rotation's
+columns and its origin's offset together) and its own rotation four products on contiguous
+rows; then the motion matrices of every joint at once and one small product per joint. The
+figures are those of Pinocchio's (``updateFramePlacement``, ``getFrameJacobian``) to rounding.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from .tree_batch import TreeBatch
+
+__all__ = ["TreeFrameDerivatives"]
+
+_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])  # (u x d)_i = u_j d_k - u_k d_j
+_OTHERS = ((1, 2), (2, 0), (0, 1))  # the two other columns of a rotation about axis i, right-handed
+_dot = np.dot
+
+
+def _skew(u: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+
+
+class TreeFrameDerivatives:
+    """One frame's world pose and its derivatives by parameter keys and actuated readings on a tree.
+
+    Args:
+        tree: The batch evaluator of the kinematics' model: its kinds of joints and its copies
+            of the placements (kept up to date by the kinematics).
+        frame: The frame's id.
+        pair_parents: Per (effect, frame) pair that moves the frame, the joint its placement is
+            expressed in (0 for the world), (P,).
+        pair_columns: Per pair, its key's column, (P,).
+        keys: How many key columns.
+        actuated: The actuated joints' ids, in the readings' order.
+    """
+
+    def __init__(self, tree: TreeBatch, frame: int, pair_parents: np.ndarray, pair_columns: np.ndarray,
+                 keys: int, actuated: Sequence[int]) -> None:
+        model = tree.model
+        self.tree = tree
+        self.frame = frame
+        self.keys = keys
+        chain = []  # the frame's joint and its ancestors, the universe first
+        joint = model.frames[frame].parentJoint
+        while joint:
+            chain.append(joint)
+            joint = model.parents[joint]
+        self._chain = (0, *reversed(chain))
+        self._index = {j: i for i, j in enumerate(self._chain)}
+        self._steps = []  # per joint after the universe: kind, axis index, unit axis, parent's index
+        revolute, prismatic = [], []
+        for j in self._chain[1:]:
+            kind, axis, unit = tree._kinds[j]
+            if kind == "R":
+                revolute.append(model.joints[j].idx_q)
+            elif kind == "P":
+                prismatic.append(model.joints[j].idx_q)
+            self._steps.append((j, kind, axis, unit, self._index[int(model.parents[j])],
+                                len(revolute) - 1 if kind == "R" else len(prismatic) - 1))
+        self._joint_ids = self._chain[1:]
+        self._root = next((j for j in self._joint_ids if tree._kinds[j][0] == "root"), None)
+        self._revolute_q = np.array(revolute, dtype=int)
+        self._prismatic_q = np.array(prismatic, dtype=int)
+        carrying = set(chain)
+        moving = [(keys + k, a) for k, a in enumerate(actuated) if a in carrying]
+        columns = [(int(b), int(c)) for b, c in zip(pair_parents, pair_columns)] + [(a, c) for c, a in moving]
+        self.joints = tuple(dict.fromkeys(b for b, _ in columns))  # whose motion matrices are read
+        self._joint_rows = np.array([self._index[b] for b in self.joints], dtype=int)
+        block = {b: i for i, b in enumerate(self.joints)}
+        # per joint, the distinct columns it moves: the products come out grouped by joint
+        per_joint = [sorted({c for b, c in columns if b == joint}) for joint in self.joints]
+        edges = np.cumsum([0] + [len(c) for c in per_joint]).tolist()
+        self._groups = tuple(zip(edges[:-1], edges[1:]))
+        grouped = [c for cols in per_joint for c in cols]
+        where = {c: i for i, c in enumerate(grouped)}
+        # every column, also those nothing moves: those read the zero row after the grouped ones
+        self._back = np.array([where.get(c, len(grouped)) for c in range(keys + len(actuated))], dtype=int)
+        # where each pair's screw goes: its joint's six rows, its grouped column
+        self._pair_rows = 6 * np.array([block[int(b)] for b in pair_parents], dtype=int)[:, None] + np.arange(6)
+        self._pair_columns = np.array([where[int(c)] for c in pair_columns], dtype=int)[:, None]
+        # the readings' columns do not depend on the parameters: a joint's axis in its own frame
+        self._fixed = np.zeros((6 * len(self.joints), len(grouped)))
+        for c, a in moving:
+            kind, _, unit = tree._kinds[a]
+            rows = 6 * block[a] + (3 if kind == "R" else 0)
+            self._fixed[rows:rows + 3, where[c]] = unit
+
+    def constants(self, shift: np.ndarray, turn: np.ndarray, base: np.ndarray | None) -> tuple:
+        """What :meth:`evaluate` needs of the current parameter values: the chain's placements and,
+        per joint, its screws (its columns x 6).
+
+        Args:
+            shift: Per pair, the translation about its joint's origin ``s`` (P, 3), in [m] per SI unit.
+            turn: Per pair, the rotation ``g`` (P, 3), in [rad] per SI unit.
+            base: The free-flyer root's configuration (7,) (position, quaternion), or None.
+        """
+        tree = self.tree
+        stacked = self._fixed.copy()
+        # add, not assign: two placements of a combined key may share a joint and a column
+        np.add.at(stacked, (self._pair_rows, self._pair_columns), np.concatenate([shift, turn], axis=1))
+        # per joint its (columns, 6) block: slices of one transposed copy (BLAS reads them in place)
+        stacked = stacked.T.copy()
+        screws = tuple(stacked[first:last, 6 * b:6 * b + 6] for b, (first, last) in enumerate(self._groups))
+        # each joint's placement in its parent as [M^T; m^T] (4, 3): one product gives the columns
+        # of R_parent M and R_parent m
+        placements = np.empty((len(self._steps) + 1, 4, 3))
+        arrays = [tree.placement_arrays("joint", j) for j in self._joint_ids]
+        arrays.append(tree.placement_arrays("frame", self.frame))
+        placements[:, :3] = np.array([rotation for rotation, _ in arrays]).transpose(0, 2, 1)
+        placements[:, 3] = [translation for _, translation in arrays]
+        if self._root is not None:
+            # the held base, the same for every row: its world placement (its parent is the world)
+            world = tree._joints[self._root][0] * (pin.SE3.Identity() if base is None else pin.XYZQUATToSE3(base))
+            placements[0, :3] = world.rotation.T
+            placements[0, 3] = world.translation
+        return screws, placements
+
+    def evaluate(self, q: np.ndarray, constants: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The frame's world points, rotations and derivatives at configurations ``q`` (R, nq).
+
+        Args:
+            q: The configurations, the free-flyer root (if any) the same in every row.
+            constants: :meth:`constants` under the current parameter values.
+
+        Returns:
+            Points (R, 3) in [m], rotations (R, 3, 3), and the derivatives (R, 6, keys + readings),
+            a view: the position's rows, then the world angular displacement's (LOCAL_WORLD_ALIGNED),
+            per SI unit.
+        """
+        screws, placements = constants
+        frame = placements[-1]
+        rows = len(q)
+        # per chain joint, its world rotation's columns (column k, row i, the rows) and its origin
+        # (row i, the rows)
+        columns = np.empty((len(self._chain), 3, 3, rows))
+        origins = np.empty((len(self._chain), 3, rows))
+        columns[0] = np.eye(3)[..., None]
+        origins[0] = 0.0
+        angles = q[:, self._revolute_q].T
+        cosines, sines = np.cos(angles), np.sin(angles)
+        shifts = q[:, self._prismatic_q].T
+        scratch = np.empty((3, rows))
+        for (j, kind, axis, unit, parent, index), placement in zip(self._steps, placements):
+            at = self._index[j]
+            out = columns[at]
+            if kind == "root":
+                out[:] = placement[:3, :, None]
+                origins[at] = placement[3, :, None]
+                continue
+            # (4, 3, R): the columns of R_parent M, then R_parent m
+            both = _dot(placement, columns[parent].reshape(3, -1)).reshape(4, 3, rows)
+            np.add(origins[parent], both[3], out=origins[at])
+            if kind == "R":
+                c, s = cosines[index], sines[index]
+                if axis is not None:
+                    u, w = _OTHERS[axis]
+                    out[axis] = both[axis]
+                    # a_u c + a_w s and a_w c - a_u s, each product written where it goes
+                    np.multiply(both[u], c, out=out[u])
+                    out[u] += np.multiply(both[w], s, out=scratch)
+                    np.multiply(both[w], c, out=out[w])
+                    out[w] -= np.multiply(both[u], s, out=scratch)
+                else:
+                    # R Rot(u, q) = R (I + s K + (1 - c) K^2), column by column
+                    k = _skew(unit)
+                    turned = np.tensordot(k.T, both[:3], axes=1)
+                    out[:] = both[:3] + s * turned + (1.0 - c) * np.tensordot(k.T, turned, axes=1)
+            else:
+                out[:] = both[:3]
+                direction = both[axis] if axis is not None else np.tensordot(unit, both[:3], axes=1)
+                origins[at] += direction * shifts[index]
+        at = self._index[self._chain[-1]]
+        both = _dot(frame, columns[at].reshape(3, -1)).reshape(4, 3, rows)
+        point = origins[at] + both[3]
+        rotation = both[:3].transpose(2, 1, 0)
+        # the motion matrices as (column k, joint, row i, R): each joint's (6, 6 R) block is one
+        # product's operand
+        count = len(self.joints)
+        motion = np.empty((6, count, 6, rows))
+        turning = motion[:3, :, :3]
+        turning[:] = np.take(columns, self._joint_rows, axis=0).transpose(1, 0, 2, 3)
+        arm = point - np.take(origins, self._joint_rows, axis=0)
+        motion[3:, :, 3:] = turning
+        motion[:3, :, 3:] = 0.0
+        # -[d]x R: column k is R e_k x d, by rolled components (np.cross costs more)
+        np.multiply(turning[:, :, _NEXT], arm[:, _AFTER], out=motion[3:, :, :3])
+        motion[3:, :, :3] -= turning[:, :, _AFTER] * arm[:, _NEXT]
+        # one small product per joint (its columns only), each below the size at which BLAS starts threads
+        parts = [_dot(block, motion[:, b].reshape(6, -1)) for b, block in enumerate(screws)]
+        parts.append(np.zeros((1, 6 * rows)))
+        derivatives = np.take(np.concatenate(parts), self._back, axis=0).reshape(-1, 6, rows).transpose(2, 1, 0)
+        return point.T.copy(), np.ascontiguousarray(rotation), derivatives
