@@ -1266,6 +1266,9 @@ class ClosedChainKinematics:
         """
         fids = (self.robot.frame_id(frame), *self._anchor_list)
         readings = np.asarray(readings, dtype=float)
+        on_tree = self._on_tree(fids, (), self._affected(fids, ()), readings, derivatives=False)
+        if on_tree is not None:
+            return on_tree[:2]
         blocks = self._batch.solve_together(self, fids, (), readings, derivatives=False)
         if blocks is not None:
             return (np.concatenate([b[0][:, 0] for b in blocks]),
@@ -1278,10 +1281,12 @@ class ClosedChainKinematics:
             rotations[row] = placement.rotation
         return positions, rotations
 
-    def _tree_derivatives(self, fids, keys, affected, readings: np.ndarray) -> FrameDerivativesBatch | None:
-        """:meth:`frame_derivatives_many` of a tree without loops, every row in one product
-        (:class:`~delta_pin.tree_derivatives.TreeFrameDerivatives`); None where the general path
-        must run: loops, a joint the batch evaluator cannot do, no rows, readings it must report."""
+    def _on_tree(self, fids, keys, affected, readings: np.ndarray,
+                 derivatives: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
+        """The measured frame of a tree without loops at every row, in one walk down its chain
+        (:class:`~delta_pin.tree_derivatives.TreeFrameDerivatives`): points, rotations and, with
+        ``derivatives``, the (R, 6, keys + readings) derivatives; None where the general path must
+        run: loops, a joint the batch evaluator cannot do, no rows, readings it must report."""
         if self._loop_frames or not len(readings) or readings.ndim != 2 or readings.shape[1] != self._act_q.size \
                 or not np.isfinite(readings).all():
             return None
@@ -1307,18 +1312,13 @@ class ClosedChainKinematics:
         if self.robot.free_flyer:
             q[:, :7] = self._base_q
         q[:, self._act_q] = readings
-        point, rotation, derivatives = plan.evaluate(q, constants)
+        out = plan.evaluate(q, constants, derivatives)
         # the kinematics is left at the last row, as after the general path
         self._last = q[-1].copy()
         self._sensitivity_at = None
         self._fresh = False
         pin.computeJointJacobians(self.model, self.data, self._last)
-        n = len(keys)
-        return FrameDerivativesBatch(
-            position=point, rotation=rotation, d_position_d_parameters=derivatives[:, :3, :n],
-            d_rotation_d_parameters=derivatives[:, 3:, :n], d_position_d_actuated=derivatives[:, :3, n:],
-            d_rotation_d_actuated=derivatives[:, 3:, n:], keys=keys,
-        )
+        return out
 
     def frame_derivatives_many(
         self, frame: str, readings: np.ndarray, keys: Sequence[str] | None = None
@@ -1339,9 +1339,15 @@ class ClosedChainKinematics:
         fids, keys = self._checked(frame, keys)
         affected = self._affected(fids, keys)
         readings = np.asarray(readings, dtype=float)
-        on_tree = self._tree_derivatives(fids, keys, affected, readings)
+        on_tree = self._on_tree(fids, keys, affected, readings)
         if on_tree is not None:
-            return on_tree
+            point, rotation, derivatives = on_tree
+            n = len(keys)
+            return FrameDerivativesBatch(
+                position=point, rotation=rotation, d_position_d_parameters=derivatives[:, :3, :n],
+                d_rotation_d_parameters=derivatives[:, 3:, :n], d_position_d_actuated=derivatives[:, :3, n:],
+                d_rotation_d_actuated=derivatives[:, 3:, n:], keys=keys,
+            )
         blocks = self._batch.solve_together(self, fids, affected[0], readings, derivatives=True)
         if blocks is not None:
             if len(blocks) == 1:

@@ -85,26 +85,35 @@ class TreeFrameDerivatives:
         carrying = set(chain)
         moving = [(keys + k, a) for k, a in enumerate(actuated) if a in carrying]
         columns = [(int(b), int(c)) for b, c in zip(pair_parents, pair_columns)] + [(a, c) for c, a in moving]
-        self.joints = tuple(dict.fromkeys(b for b, _ in columns))  # whose motion matrices are read
-        self._joint_rows = np.array([self._index[b] for b in self.joints], dtype=int)
-        block = {b: i for i, b in enumerate(self.joints)}
-        # per joint, the distinct columns it moves: the products come out grouped by joint
-        per_joint = [sorted({c for b, c in columns if b == joint}) for joint in self.joints]
+        # per chain joint, the distinct columns its motion matrix moves: the products come out
+        # grouped by joint
+        per_joint = [sorted({c for b, c in columns if b == joint}) for joint in self._chain]
         edges = np.cumsum([0] + [len(c) for c in per_joint]).tolist()
-        self._groups = tuple(zip(edges[:-1], edges[1:]))
-        grouped = [c for cols in per_joint for c in cols]
-        where = {c: i for i, c in enumerate(grouped)}
-        # every column, also those nothing moves: those read the zero row after the grouped ones
-        self._back = np.array([where.get(c, len(grouped)) for c in range(keys + len(actuated))], dtype=int)
+        self._groups = tuple((b, first, last) for b, (first, last) in enumerate(zip(edges[:-1], edges[1:]))
+                             if last > first)
+        grouped = [(self._chain[b], c) for b, cols in enumerate(per_joint) for c in cols]
+        where = {entry: i for i, entry in enumerate(grouped)}
+        width = keys + len(actuated)
+        column_of = np.array([c for _, c in grouped], dtype=int)
+        if np.unique(column_of).size == column_of.size:
+            # every column from one joint (or none: those read the zero row after the grouped ones)
+            back = np.full(width, len(grouped))
+            back[column_of] = np.arange(len(grouped))
+            self._back, self._sum = back, None
+        else:
+            # a key of several placements under different joints: their rows add
+            self._back, self._sum = None, np.zeros((width, len(grouped)))
+            self._sum[column_of, np.arange(len(grouped))] = 1.0
         # where each pair's screw goes: its joint's six rows, its grouped column
-        self._pair_rows = 6 * np.array([block[int(b)] for b in pair_parents], dtype=int)[:, None] + np.arange(6)
-        self._pair_columns = np.array([where[int(c)] for c in pair_columns], dtype=int)[:, None]
+        self._pair_rows = 6 * np.array([self._index[int(b)] for b in pair_parents], dtype=int)[:, None] + np.arange(6)
+        self._pair_columns = np.array([where[(int(b), int(c))] for b, c in zip(pair_parents, pair_columns)],
+                                      dtype=int)[:, None]
         # the readings' columns do not depend on the parameters: a joint's axis in its own frame
-        self._fixed = np.zeros((6 * len(self.joints), len(grouped)))
+        self._fixed = np.zeros((6 * len(self._chain), len(grouped)))
         for c, a in moving:
             kind, _, unit = tree._kinds[a]
-            rows = 6 * block[a] + (3 if kind == "R" else 0)
-            self._fixed[rows:rows + 3, where[c]] = unit
+            rows = 6 * self._index[a] + (3 if kind == "R" else 0)
+            self._fixed[rows:rows + 3, where[(a, c)]] = unit
 
     def constants(self, shift: np.ndarray, turn: np.ndarray, base: np.ndarray | None) -> tuple:
         """What :meth:`evaluate` needs of the current parameter values: the chain's placements and,
@@ -121,7 +130,7 @@ class TreeFrameDerivatives:
         np.add.at(stacked, (self._pair_rows, self._pair_columns), np.concatenate([shift, turn], axis=1))
         # per joint its (columns, 6) block: slices of one transposed copy (BLAS reads them in place)
         stacked = stacked.T.copy()
-        screws = tuple(stacked[first:last, 6 * b:6 * b + 6] for b, (first, last) in enumerate(self._groups))
+        screws = tuple((b, stacked[first:last, 6 * b:6 * b + 6]) for b, first, last in self._groups)
         # each joint's placement in its parent as [M^T; m^T] (4, 3): one product gives the columns
         # of R_parent M and R_parent m
         placements = np.empty((len(self._steps) + 1, 4, 3))
@@ -136,26 +145,30 @@ class TreeFrameDerivatives:
             placements[0, 3] = world.translation
         return screws, placements
 
-    def evaluate(self, q: np.ndarray, constants: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def evaluate(self, q: np.ndarray, constants: tuple,
+                 derivatives: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """The frame's world points, rotations and derivatives at configurations ``q`` (R, nq).
 
         Args:
             q: The configurations, the free-flyer root (if any) the same in every row.
             constants: :meth:`constants` under the current parameter values.
+            derivatives: Whether to compute the derivatives (else None).
 
         Returns:
             Points (R, 3) in [m], rotations (R, 3, 3), and the derivatives (R, 6, keys + readings),
-            a view: the position's rows, then the world angular displacement's (LOCAL_WORLD_ALIGNED),
-            per SI unit.
+            a view (None without ``derivatives``): the position's rows, then the world angular
+            displacement's (LOCAL_WORLD_ALIGNED), per SI unit.
         """
         screws, placements = constants
         frame = placements[-1]
         rows = len(q)
-        # per chain joint, its world rotation's columns (column k, row i, the rows) and its origin
-        # (row i, the rows)
-        columns = np.empty((len(self._chain), 3, 3, rows))
+        # per chain joint its motion matrix, rows last, as (column k, joint, row i, R): each joint's
+        # (6, 6 R) block is one product's operand, and its top left block, the columns of the
+        # joint's world rotation, what the walk down the chain computes
+        motion = np.empty((6, len(self._chain), 6, rows))
+        columns = motion[:3, :, :3]
         origins = np.empty((len(self._chain), 3, rows))
-        columns[0] = np.eye(3)[..., None]
+        columns[:, 0] = np.eye(3)[..., None]
         origins[0] = 0.0
         angles = q[:, self._revolute_q].T
         cosines, sines = np.cos(angles), np.sin(angles)
@@ -163,13 +176,13 @@ class TreeFrameDerivatives:
         scratch = np.empty((3, rows))
         for (j, kind, axis, unit, parent, index), placement in zip(self._steps, placements):
             at = self._index[j]
-            out = columns[at]
+            out = columns[:, at]
             if kind == "root":
                 out[:] = placement[:3, :, None]
                 origins[at] = placement[3, :, None]
                 continue
             # (4, 3, R): the columns of R_parent M, then R_parent m
-            both = _dot(placement, columns[parent].reshape(3, -1)).reshape(4, 3, rows)
+            both = _dot(placement, columns[:, parent].reshape(3, -1)).reshape(4, 3, rows)
             np.add(origins[parent], both[3], out=origins[at])
             if kind == "R":
                 c, s = cosines[index], sines[index]
@@ -190,24 +203,24 @@ class TreeFrameDerivatives:
                 out[:] = both[:3]
                 direction = both[axis] if axis is not None else np.tensordot(unit, both[:3], axes=1)
                 origins[at] += direction * shifts[index]
-        at = self._index[self._chain[-1]]
-        both = _dot(frame, columns[at].reshape(3, -1)).reshape(4, 3, rows)
+        at = len(self._chain) - 1
+        both = _dot(frame, columns[:, at].reshape(3, -1)).reshape(4, 3, rows)
         point = origins[at] + both[3]
         rotation = both[:3].transpose(2, 1, 0)
-        # the motion matrices as (column k, joint, row i, R): each joint's (6, 6 R) block is one
-        # product's operand
-        count = len(self.joints)
-        motion = np.empty((6, count, 6, rows))
-        turning = motion[:3, :, :3]
-        turning[:] = np.take(columns, self._joint_rows, axis=0).transpose(1, 0, 2, 3)
-        arm = point - np.take(origins, self._joint_rows, axis=0)
-        motion[3:, :, 3:] = turning
+        if not derivatives:
+            return point.T.copy(), np.ascontiguousarray(rotation), None
+        arm = np.subtract(point, origins, out=origins)
+        motion[3:, :, 3:] = columns
         motion[:3, :, 3:] = 0.0
         # -[d]x R: column k is R e_k x d, by rolled components (np.cross costs more)
-        np.multiply(turning[:, :, _NEXT], arm[:, _AFTER], out=motion[3:, :, :3])
-        motion[3:, :, :3] -= turning[:, :, _AFTER] * arm[:, _NEXT]
+        np.multiply(columns[:, :, _NEXT], arm[:, _AFTER], out=motion[3:, :, :3])
+        motion[3:, :, :3] -= columns[:, :, _AFTER] * arm[:, _NEXT]
         # one small product per joint (its columns only), each below the size at which BLAS starts threads
-        parts = [_dot(block, motion[:, b].reshape(6, -1)) for b, block in enumerate(screws)]
-        parts.append(np.zeros((1, 6 * rows)))
-        derivatives = np.take(np.concatenate(parts), self._back, axis=0).reshape(-1, 6, rows).transpose(2, 1, 0)
+        parts = [_dot(block, motion[:, b].reshape(6, -1)) for b, block in screws]
+        if self._sum is not None:
+            grouped = _dot(self._sum, np.concatenate(parts)) if parts else np.zeros((len(self._sum), 6 * rows))
+        else:
+            parts.append(np.zeros((1, 6 * rows)))
+            grouped = np.take(np.concatenate(parts), self._back, axis=0)
+        derivatives = grouped.reshape(-1, 6, rows).transpose(2, 1, 0)
         return point.T.copy(), np.ascontiguousarray(rotation), derivatives
