@@ -95,15 +95,19 @@ class TreeFrameDerivatives:
         where = {entry: i for i, entry in enumerate(grouped)}
         width = keys + len(actuated)
         column_of = np.array([c for _, c in grouped], dtype=int)
+        self._width = width
         if np.unique(column_of).size == column_of.size:
             # every column from one joint (or none: those read the zero row after the grouped ones)
             back = np.full(width, len(grouped))
             back[column_of] = np.arange(len(grouped))
-            self._back, self._sum = back, None
+            self._back, self._summed = back, None
         else:
             # a key of several placements under different joints: their rows add
-            self._back, self._sum = None, np.zeros((width, len(grouped)))
-            self._sum[column_of, np.arange(len(grouped))] = 1.0
+            self._back, self._summed = None, column_of
+        # rows evaluated together at most: each joint's product stays below the size from which
+        # BLAS starts threads (65536 x 4 multiply-adds), whose start costs more than the product
+        widest = max((last - first for _, first, last in self._groups), default=1)
+        self._block = max(8, min(512, 200_000 // (36 * widest)))
         # where each pair's screw goes: its joint's six rows, its grouped column
         self._pair_rows = 6 * np.array([self._index[int(b)] for b in pair_parents], dtype=int)[:, None] + np.arange(6)
         self._pair_columns = np.array([where[(int(b), int(c))] for b, c in zip(pair_parents, pair_columns)],
@@ -155,10 +159,20 @@ class TreeFrameDerivatives:
             derivatives: Whether to compute the derivatives (else None).
 
         Returns:
-            Points (R, 3) in [m], rotations (R, 3, 3), and the derivatives (R, 6, keys + readings),
-            a view (None without ``derivatives``): the position's rows, then the world angular
+            Points (R, 3) in [m], rotations (R, 3, 3), and the derivatives (R, 6, keys + readings)
+            (None without ``derivatives``): the position's rows, then the world angular
             displacement's (LOCAL_WORLD_ALIGNED), per SI unit.
         """
+        block = self._block
+        if len(q) <= block:
+            return self._evaluate(q, constants, derivatives)
+        parts = [self._evaluate(q[first:first + block], constants, derivatives) for first in range(0, len(q), block)]
+        return (np.concatenate([part[0] for part in parts]), np.concatenate([part[1] for part in parts]),
+                np.concatenate([part[2] for part in parts]) if derivatives else None)
+
+    def _evaluate(self, q: np.ndarray, constants: tuple,
+                  derivatives: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """:meth:`evaluate` of one block of rows; the derivatives a view."""
         screws, placements = constants
         frame = placements[-1]
         rows = len(q)
@@ -217,8 +231,9 @@ class TreeFrameDerivatives:
         motion[3:, :, :3] -= columns[:, :, _AFTER] * arm[:, _NEXT]
         # one small product per joint (its columns only), each below the size at which BLAS starts threads
         parts = [_dot(block, motion[:, b].reshape(6, -1)) for b, block in screws]
-        if self._sum is not None:
-            grouped = _dot(self._sum, np.concatenate(parts)) if parts else np.zeros((len(self._sum), 6 * rows))
+        if self._summed is not None:
+            grouped = np.zeros((self._width, 6 * rows))
+            np.add.at(grouped, self._summed, np.concatenate(parts))
         else:
             parts.append(np.zeros((1, 6 * rows)))
             grouped = np.take(np.concatenate(parts), self._back, axis=0)
