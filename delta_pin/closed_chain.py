@@ -1300,6 +1300,8 @@ class ClosedChainKinematics:
             plan = self._tree_plans.get((fids, keys))
             targets, target_of, _, (_, pair_effect, gather, _) = affected
             if plan is None:
+                if len(self._tree_plans) > 64:
+                    self._tree_plans.clear()
                 columns = gather if gather.ndim == 1 else np.argmax(gather, axis=1)
                 parents = np.array([targets[t][3] for t in target_of[pair_effect]], dtype=int)
                 plan = self._tree_plans[(fids, keys)] = TreeFrameDerivatives(

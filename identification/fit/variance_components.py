@@ -27,6 +27,9 @@ __all__ = ["NOISE_SIGNIFICANCE", "BlockVariance", "block_variances", "hat_diagon
 
 #: A stated noise is rejected when the residuals' chi-square falls in either tail, 1 % in all.
 NOISE_SIGNIFICANCE = 0.01
+# a block's leverage sums its rows' to about 1e-15 each: degrees of freedom within this of zero
+# are none (a key that fits the block's one row alone), whatever the rounding left
+_NO_DOF = 1e-9
 
 
 @dataclass(frozen=True)
@@ -80,7 +83,8 @@ def block_variances(residuals: np.ndarray, jacobian: np.ndarray, blocks: Sequenc
         rows = np.asarray(rows, dtype=int)
         statistic = float(residuals[rows] @ residuals[rows])
         dof = float(rows.size - leverage[rows].sum())
-        if dof <= 0.0:
+        if dof <= _NO_DOF:
+            dof = min(dof, 0.0)
             out.append(BlockVariance(np.nan, statistic, dof, int(rows.size), np.nan, np.nan))
             continue
         out.append(BlockVariance(
