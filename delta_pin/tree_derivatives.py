@@ -68,7 +68,9 @@ class TreeFrameDerivatives:
             joint = model.parents[joint]
         self._chain = (0, *reversed(chain))
         self._index = {j: i for i, j in enumerate(self._chain)}
-        self._steps = []  # per joint after the universe: kind, axis index, unit axis, parent's index
+        # per joint after the universe: its id, kind, axis index, unit axis, its parent's index in the chain
+        # and its own among the revolute (or prismatic) joints
+        self._steps = []
         revolute, prismatic = [], []
         for j in self._chain[1:]:
             kind, axis, unit = tree._kinds[j]
