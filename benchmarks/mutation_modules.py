@@ -110,7 +110,7 @@ MODULES: dict[str, Target] = {
         ("CalibrationSolution.outliers", "CalibrationProblem.evaluate", "CalibrationProblem._fit_noise",
          "CalibrationProblem.used_noise", "CalibrationProblem.component_rows", "CalibrationProblem.set_noise_scale",
          "unit_rms", "_robust_rows", "Validation.verdict"),
-        (*_PROJECT, *_LARGE), _slow(*_PROJECT, *_LARGE)),
+        (*_PROJECT, *_LARGE, "tests/test_evaluation_cost.py"), _slow(*_PROJECT, *_LARGE)),
     "project.selection": _target(
         "identification/project/selection.py", (), ("tests/test_model_selection.py", "tests/test_resampling.py"),
         _slow("tests/test_model_selection.py")),

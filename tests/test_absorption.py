@@ -623,6 +623,12 @@ def test_each_swapped_refit_has_its_own_budget_and_a_failed_one_does_not_end_the
     budgets.clear()
     swapped_columns(solution)
     assert budgets[0] == min(100, screen) and set(budgets) <= {min(100, screen), 100}
+    # a solution whose own fit took 9 evaluations: each refit's screen is two more than those
+    from dataclasses import replace
+
+    budgets.clear()
+    swapped_columns(replace(solution, fit=replace(solution.fit, evaluations=9)))
+    assert budgets[0] == 11 > absorption._SWAP_SCREEN
 
 
 def test_a_pair_of_other_units_is_skipped_and_the_next_pair_tried(ur5, monkeypatch):

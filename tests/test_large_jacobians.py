@@ -127,3 +127,16 @@ def test_a_large_solve_holds_few_jacobians_at_once(monkeypatch, ur5_urdf):
     # holds the solver's copies too
     assert large_peak < 5.0 * jacobian
     assert dense_peak > 2.0 * large_peak
+
+
+def test_a_large_jacobian_is_evaluated_again_at_the_same_point(monkeypatch, ur5_urdf):
+    """A large Jacobian is not kept between evaluations (a second copy of it): evaluated twice at the
+    same point, the second call computes it again, and gives what the first gave."""
+    _force_large(monkeypatch)
+    problem = _arm_problem(60, ur5_urdf)
+    x = np.full(len(problem.keys), 1e-4)
+    first = problem.evaluate(x)
+    assert problem._memo[2] is None  # the residuals kept, the Jacobian not
+    again = problem.evaluate(x)
+    for a, b in zip(first, again):
+        assert a is not b and np.array_equal(a, b)
