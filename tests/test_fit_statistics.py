@@ -333,6 +333,27 @@ def test_a_block_without_degrees_of_freedom_has_no_factor_and_the_next_block_sti
     assert half.factor == pytest.approx(math.sqrt(0.0625 / 0.5))
 
 
+@pytest.mark.parametrize("limit, tested", [(1.0, False), (1.0 - 1e-9, True)])
+def test_degrees_of_freedom_at_most_the_limit_are_none_and_said_as_zero(monkeypatch, limit, tested):
+    """A block's degrees of freedom within ``_NO_DOF`` of zero are none (the rounding of its rows'
+    leverage decides nothing): a block of one row of leverage 1/2 (dof 1/2), the limit set at its
+    computed dof and just below it (the rule, not the value, is tested)."""
+    from identification.fit import variance_components
+    from identification.fit.variance_components import block_variances
+
+    jacobian = np.zeros((2, 1))
+    jacobian[:, 0] = 1.0
+    residuals = np.array([0.25, -0.25])
+    (free,) = block_variances(residuals, jacobian, [[0]])
+    assert free.dof == pytest.approx(0.5)
+    monkeypatch.setattr(variance_components, "_NO_DOF", free.dof * limit)
+    (half,) = block_variances(residuals, jacobian, [[0]])
+    if tested:
+        assert half.dof == free.dof and half.factor == pytest.approx(math.sqrt(0.0625 / 0.5))
+    else:
+        assert half.dof == 0.0 and math.isnan(half.factor) and math.isnan(half.p_above)
+
+
 def test_block_variances_take_float_row_indices_and_integer_residuals():
     """Row indices computed as floats are indices; int8 residuals are squared without wrapping."""
     from identification.fit.variance_components import block_variances
