@@ -67,7 +67,7 @@ _NOISE_ITERATIONS = 30
 _OBSERVABILITY_ROUNDS = 4
 #: A round after the kept set moved first fits from the absorbed values on this many times the last
 #: fit's evaluations, and at least this many (:meth:`CalibrationProblem._absorbed_round`).
-_ABSORBED_BUDGET = 4
+_ABSORBED_BUDGET = 10
 _ABSORBED_LEAST = 20
 #: A row is an outlier when its squared residual in noise units exceeds the chi-square quantile
 #: ``1 - OUTLIER_PROBABILITY`` of its dimension (300 rows of pure noise: 0.03 false flags).
