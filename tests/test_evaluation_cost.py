@@ -253,3 +253,34 @@ def test_a_row_that_cannot_close_in_a_shared_batch_is_named_by_its_own_file_and_
     for call in (problem.evaluate, problem.raw_residuals):
         with pytest.raises(SolverError, match="^" + re.escape(f"{edges.where(5)}: loops do not close")):
             call(x)
+
+
+@pytest.mark.parametrize("robot", ["ur5", "delta4"])
+def test_the_residuals_before_are_the_nominal_models(robot, ur5, delta4_project):
+    """From the nominal start, a tree's residuals "before" come from the solve's first evaluation: what
+    a fresh problem's residuals at the nominal values are, bit for bit (a closed chain's are computed
+    at the end, from other solutions: the same to Newton's tolerance)."""
+    if robot == "ur5":
+        arm, keys = ur5
+        rng = np.random.default_rng(12)
+        q = rng.uniform(-np.pi, np.pi, (30, 6))
+        kinematics = ClosedChainKinematics(arm, robot_parameters(arm, keys))
+        kinematics.set_parameters(_values(keys, rng))
+        points = kinematics.frame_placements_many("tool0", q)[0] + rng.normal(0.0, 1e-5, (30, 3))
+        measurement = PointMeasurement("tracker", "tool0", noise_mm=0.01)
+        data = [MeasurementData(measurement, q, points, "tracker.csv", tuple(range(2, 32)))]
+
+        def fresh():
+            return CalibrationProblem(ClosedChainKinematics(arm, robot_parameters(arm, keys)), data, keys, {}, {}, {})
+    else:
+        def fresh():
+            return delta4_project.problem()
+    solution = fresh().solve(drop_unobservable=True)
+    reference = fresh().raw_residuals(np.zeros(len(fresh().keys)))
+    started = fresh().solve(drop_unobservable=True, start={"d_x_mm": 0.01})  # not from the nominal values
+    for before, elsewhere, nominal in zip(solution.before, started.before, reference, strict=True):
+        assert np.allclose(elsewhere, nominal, rtol=0.0, atol=1e-12)
+        if robot == "ur5":
+            assert np.array_equal(before, nominal)
+        else:
+            assert np.allclose(before, nominal, rtol=0.0, atol=1e-12)

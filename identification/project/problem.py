@@ -454,6 +454,10 @@ class CalibrationProblem:
         began = time.perf_counter()
         x_start = np.array([(start or {}).get(k, 0.0) * unit_scale(k) for k in self.keys])
         report = self.observability(x_start)
+        # from the nominal start that evaluation is the nominal model's: the residuals "before" of a
+        # tree (a closed chain's would start its Newton from other solutions: the same to its tolerance)
+        reuse = not np.any(x_start) and not self.kinematics.robot.loops
+        nominal = [block.copy() for block in self._memo[3]] if reuse else None
         count = [0]
         problem, result, estimates, noise_notes = self, None, (), []
         absorbed = None
@@ -488,7 +492,7 @@ class CalibrationProblem:
             result, minima, note = problem._restart(result, restarts, seed, problem._bounds(), loss)
             if note:
                 warnings.append(note)
-        before = problem.raw_residuals(np.zeros(len(problem.keys)))
+        before = nominal if nominal is not None else problem.raw_residuals(np.zeros(len(problem.keys)))
         x = np.array([result.estimates[k] * unit_scale(k) for k in problem.keys])
         after = problem.raw_residuals(x)
         problem.kinematics.set_parameters(problem._robot_values(x))
