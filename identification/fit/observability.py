@@ -156,6 +156,7 @@ def _walk(scaled: np.ndarray, keys: tuple[str, ...], tolerance: float,
     rows = np.zeros((len(keys), scaled.shape[0]))
     kept: list[int] = []
     dropped: list[Combination] = []
+    combined: list[tuple[int, int, int]] = []  # (place in dropped, column, columns kept before it)
     for k, key in enumerate(keys):
         column = scaled[:, k]
         if norms[k] <= tolerance * largest or norms[k] == 0.0:
@@ -167,13 +168,23 @@ def _walk(scaled: np.ndarray, keys: tuple[str, ...], tolerance: float,
             v = v - (basis @ v) @ basis
         distance = float(np.linalg.norm(v))
         if distance <= tolerance:
-            absorbed = {}
             if combinations:
-                coefficients, *_ = np.linalg.lstsq(scaled[:, kept], column, rcond=None)
-                threshold = 1e-6 * np.abs(coefficients).max()
-                absorbed = {keys[j]: float(c) for j, c in zip(kept, coefficients) if abs(c) > threshold}
-            dropped.append(Combination(key, absorbed))
+                combined.append((len(dropped), k, len(kept)))
+            dropped.append(Combination(key))
             continue
         rows[len(kept)] = v / distance
         kept.append(k)
+    if combined:
+        # the least squares on the first m kept columns, for every dropped key at once: one QR of
+        # the kept columns (in order, so its first m columns span the first m kept ones), then a
+        # triangular solve each (a least squares each cost a third of a full analysis on a UR10)
+        from scipy.linalg import solve_triangular
+
+        q, r = np.linalg.qr(scaled[:, kept])
+        projections = q.T @ scaled[:, [k for _, k, _ in combined]]
+        for (place, k, m), projection in zip(combined, projections.T):
+            coefficients = solve_triangular(r[:m, :m], projection[:m])
+            threshold = 1e-6 * np.abs(coefficients).max()
+            absorbed = {keys[j]: float(c) for j, c in zip(kept, coefficients) if abs(c) > threshold}
+            dropped[place] = Combination(keys[k], absorbed)
     return kept, dropped
