@@ -40,3 +40,16 @@ def test_separable_keys_drop_the_planted_dependence(rows):
 def test_separable_keys_keep_every_independent_column():
     jacobian = np.random.default_rng(9).normal(size=(30, 6))
     assert separable_keys(jacobian, KEYS) == KEYS
+
+
+@pytest.mark.parametrize("rows", [12, 40])
+def test_an_analysis_given_the_walk_is_the_analysis_that_walks(rows):
+    """``analyse_observability(..., walked=separable_keys(...))`` skips the walk: the same kept keys,
+    combinations and singular values as the analysis that walks, on a Jacobian with planted
+    dependences (and a column of no effect)."""
+    jacobian = _planted(rows)
+    walking = analyse_observability(jacobian, KEYS)
+    given = analyse_observability(jacobian, KEYS, walked=separable_keys(jacobian, KEYS))
+    assert given.kept == walking.kept and given.dropped == walking.dropped
+    assert [(c.key, bool(c.absorbed_by)) for c in walking.dropped] == [("d_mm", True), ("f_deg", False)]
+    np.testing.assert_array_equal(given.singular_values, walking.singular_values)

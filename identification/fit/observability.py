@@ -101,7 +101,8 @@ class ObservabilityReport:
 
 
 def analyse_observability(
-    jacobian: np.ndarray, keys: Sequence[str], tolerance: float = DEPENDENCE_TOLERANCE
+    jacobian: np.ndarray, keys: Sequence[str], tolerance: float = DEPENDENCE_TOLERANCE,
+    walked: Sequence[str] | None = None,
 ) -> ObservabilityReport:
     """Separate the keys of a Jacobian (SI columns) into kept and dropped, in key order.
 
@@ -109,10 +110,13 @@ def analyse_observability(
         jacobian: (m, n) derivatives of the weighted residuals by the keys, SI.
         keys: The keys of the columns (their suffix gives the unit).
         tolerance: Relative distance below which a column counts as dependent.
+        walked: The keys :func:`separable_keys` kept on this Jacobian with this tolerance, when
+            already known: the walk is not repeated.
     """
     keys = tuple(keys)
     scaled = _scaled(jacobian, keys)
-    kept, dropped = _walk(scaled, keys, tolerance, combinations=True)
+    known = None if walked is None else {keys.index(k) for k in walked}
+    kept, dropped = _walk(scaled, keys, tolerance, combinations=True, known=known)
     singular = np.linalg.svd(scaled, compute_uv=False) if scaled.size else np.zeros(0)
     condition = float(singular[0] / singular[-1]) if singular.size and singular[-1] > 0 else float("inf")
     return ObservabilityReport(
@@ -146,10 +150,11 @@ def _scaled(jacobian: np.ndarray, keys: tuple[str, ...]) -> np.ndarray:
     return triangular_factor(jacobian, scales) if is_large(jacobian) else jacobian * scales
 
 
-def _walk(scaled: np.ndarray, keys: tuple[str, ...], tolerance: float,
-          combinations: bool) -> tuple[list[int], list[Combination]]:
+def _walk(scaled: np.ndarray, keys: tuple[str, ...], tolerance: float, combinations: bool,
+          known: set[int] | None = None) -> tuple[list[int], list[Combination]]:
     """The kept columns' indices and the dropped keys, in key order (each dropped key's
-    combination found by least squares on the columns kept before it when ``combinations``)."""
+    combination found by least squares on the columns kept before it when ``combinations``);
+    ``known``: the kept columns of an earlier walk of the same columns, taken as they are."""
     norms = np.linalg.norm(scaled, axis=0)
     largest = float(norms.max()) if norms.size else 0.0
     # the orthonormal basis of the kept columns, one row each (filled as they are kept)
@@ -160,6 +165,14 @@ def _walk(scaled: np.ndarray, keys: tuple[str, ...], tolerance: float,
     for k, key in enumerate(keys):
         column = scaled[:, k]
         if norms[k] <= tolerance * largest or norms[k] == 0.0:
+            dropped.append(Combination(key))
+            continue
+        if known is not None:
+            if k in known:
+                kept.append(k)
+                continue
+            if combinations:
+                combined.append((len(dropped), k, len(kept)))
             dropped.append(Combination(key))
             continue
         v = column / norms[k]
@@ -183,7 +196,8 @@ def _walk(scaled: np.ndarray, keys: tuple[str, ...], tolerance: float,
         q, r = np.linalg.qr(scaled[:, kept])
         projections = q.T @ scaled[:, [k for _, k, _ in combined]]
         for (place, k, m), projection in zip(combined, projections.T):
-            coefficients = solve_triangular(r[:m, :m], projection[:m])
+            # one right-hand side each: a solve of several would call a BLAS that may start threads
+            coefficients = solve_triangular(r[:m, :m], projection[:m], check_finite=False)
             threshold = 1e-6 * np.abs(coefficients).max()
             absorbed = {keys[j]: float(c) for j, c in zip(kept, coefficients) if abs(c) > threshold}
             dropped[place] = Combination(keys[k], absorbed)

@@ -472,9 +472,10 @@ class CalibrationProblem:
             self.set_noise_scale(problem.noise_scale)
             # whether the kept set moved needs the walk alone; the combinations only when it did
             _, jacobian = self.evaluate(x_start)
-            moved = separable_keys(jacobian, self.keys) != report.kept
+            walked = separable_keys(jacobian, self.keys)
+            moved = walked != report.kept
             if moved:
-                report = analyse_observability(jacobian, self.keys)
+                report = analyse_observability(jacobian, self.keys, walked=walked)
                 absorbed = self._absorbed_start(report, x_start)
                 if np.array_equal(absorbed, x_start):
                     absorbed = None  # nothing the new set drops had moved: the plain start is the same
