@@ -197,7 +197,7 @@ def _walk(scaled: np.ndarray, keys: tuple[str, ...], tolerance: float, combinati
         projections = q.T @ scaled[:, [k for _, k, _ in combined]]
         for (place, k, m), projection in zip(combined, projections.T):
             # one right-hand side each: a solve of several would call a BLAS that may start threads
-            coefficients = solve_triangular(r[:m, :m], projection[:m], check_finite=False)
+            coefficients = solve_triangular(r[:m, :m], projection[:m])
             threshold = 1e-6 * np.abs(coefficients).max()
             absorbed = {keys[j]: float(c) for j, c in zip(kept, coefficients) if abs(c) > threshold}
             dropped[place] = Combination(keys[k], absorbed)
