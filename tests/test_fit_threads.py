@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -75,7 +76,6 @@ def _command_threads(environment: dict[str, str], tmp_path: Path) -> tuple[int, 
     """A fresh process runs a command that stops before numpy loads (a missing project), then
     loads numpy and SciPy: their BLAS threads as threadpoolctl finds them, and under ``blas_threads(2)``."""
     import json
-    import os
     import subprocess
     import sys
 
@@ -89,7 +89,7 @@ def _command_threads(environment: dict[str, str], tmp_path: Path) -> tuple[int, 
     return tuple(json.loads(done.stdout.strip().splitlines()[-1]))
 
 
-@pytest.mark.skipif((__import__("os").cpu_count() or 1) < 2, reason="one core: OpenBLAS starts one thread anyway")
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: OpenBLAS starts one thread anyway")
 def test_a_command_starts_the_blas_on_one_thread_and_the_fit_can_grow_it(tmp_path: Path):
     """Without a thread variable, OpenBLAS would start one thread per core; the command starts both
     libraries (numpy's and SciPy's) on one, and ``--threads 2`` still gets two."""
@@ -99,7 +99,7 @@ def test_a_command_starts_the_blas_on_one_thread_and_the_fit_can_grow_it(tmp_pat
     assert set(grown) == {2}, grown
 
 
-@pytest.mark.skipif((__import__("os").cpu_count() or 1) < 2, reason="one core: OpenBLAS starts one thread anyway")
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: OpenBLAS starts one thread anyway")
 def test_a_thread_variable_the_user_set_is_left_alone(tmp_path: Path):
     _, loaded, _ = _command_threads({"OMP_NUM_THREADS": "2"}, tmp_path)
     assert loaded and set(loaded) == {2}, loaded

@@ -82,6 +82,16 @@ def _project(robot, *, stated=True, camera=True, seed=1, identify=KEYS, candidat
     )
 
 
+def _drawn(project, seed: int, draws: int):
+    """The files of each bootstrap draw, written here: ``POSES`` poses drawn with replacement by the
+    seed's generator, each with all its rows in every file."""
+    rng = np.random.default_rng(seed)
+    poses = pose_index(project.measurements)
+    for _ in range(draws):
+        rows = poses.rows_of(rng.integers(0, POSES, POSES))
+        yield [d.subset(rows[i]) for i, d in enumerate(project.measurements)]
+
+
 def _fold_residuals(project, keys, fitted, held):
     """The held-out rows' raw residuals under a fit of ``keys`` on the fitted poses, and that fit."""
     poses = pose_index(project.measurements)
@@ -273,12 +283,8 @@ def test_the_bootstrap_refits_the_poses_the_seed_draws(ur5):
     project = _project(ur5)
     solution = project.problem().solve()
     result = bootstrap(solution, 6, seed=3)
-    rng = np.random.default_rng(3)
-    poses = pose_index(project.measurements)
     samples = []
-    for _ in range(6):
-        rows = poses.rows_of(rng.integers(0, POSES, POSES))
-        data = [d.subset(rows[i]) for i, d in enumerate(project.measurements)]
+    for data in _drawn(project, seed=3, draws=6):
         # weighed by the solution's noise in use (stated), from the nominal start
         refit = fit(CalibrationProblem(project.kinematics(), data, KEYS, {}, {}, {}).evaluate, KEYS, noise_known=True)
         samples.append([refit.estimates[k] for k in KEYS])
@@ -734,12 +740,8 @@ def test_the_bootstrap_refits_with_the_noise_in_use_from_the_solution(ur5, monke
         np.testing.assert_array_equal(x0, estimate)
         assert kwargs["noise_known"] is True and kwargs["max_evaluations"] == solution.problem.budget
         assert kwargs["threads"] == 2
-    rng = np.random.default_rng(0)
-    poses = pose_index(project.measurements)
     samples = []
-    for _ in range(3):
-        rows = poses.rows_of(rng.integers(0, POSES, POSES))
-        data = [d.subset(rows[i]) for i, d in enumerate(project.measurements)]
+    for data in _drawn(project, seed=0, draws=3):
         resampled = CalibrationProblem(project.kinematics(), data, KEYS, {}, {}, {},
                                        noise_scale=solution.problem.noise_scale)
         samples.append([real(resampled.evaluate, KEYS, noise_known=True).estimates[k] for k in KEYS])
