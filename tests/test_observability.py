@@ -215,3 +215,70 @@ def test_nothing_to_analyse_raises_no_warning():
         rows = analyse_observability(np.zeros((0, 2)), ("a", "b"))
     assert zero.condition_number == rows.condition_number == math.inf
     assert rows.dropped == (Combination("a"), Combination("b")) and rows.singular_values.size == 0
+
+
+# ---- the walk's decisions, against a walk written here ------------------------------------------
+
+
+def _reference_walk(per_unit: np.ndarray, tolerance: float = DEPENDENCE_TOLERANCE) -> list[int]:
+    """The kept columns by definition: each column, in order, against the span of the columns kept
+    before it (an orthonormal basis of them from numpy's Householder QR, the projection taken twice:
+    a least-squares residual is only as accurate as the basis is well conditioned), kept when its
+    relative distance exceeds the tolerance."""
+    norms = np.linalg.norm(per_unit, axis=0)
+    kept: list[int] = []
+    for k in range(per_unit.shape[1]):
+        if norms[k] <= tolerance * norms.max() or norms[k] == 0.0:
+            continue
+        column = per_unit[:, k] / norms[k]
+        if kept:
+            basis = np.linalg.qr(per_unit[:, kept])[0]
+            for _ in range(2):
+                column = column - basis @ (basis.T @ column)
+        if np.linalg.norm(column) > tolerance:
+            kept.append(k)
+    return kept
+
+
+def test_a_dropped_column_does_not_hide_a_later_one():
+    """b is a with 1e-10 of e2 added (dropped: within the tolerance of a), c is e2 itself: c lies in
+    the span of a and b, but not in the span of the kept a, so c is kept and b absorbed by a."""
+    keys = ("a", "b", "c")
+    e = np.eye(3)
+    jacobian = np.column_stack([e[:, 0], e[:, 0] + 1e-10 * e[:, 1], e[:, 1] + 0.5 * e[:, 2]])
+    report = analyse_observability(jacobian, keys)
+    assert report.kept == ("a", "c")
+    assert report.dropped == (Combination("b", {"a": pytest.approx(1.0)}),)
+    assert _reference_walk(jacobian) == [0, 2]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_kept_keys_and_combinations_are_those_of_the_definition(seed):
+    """Random Jacobians (rows fewer and more than columns) with planted combinations of earlier
+    columns, some nudged off their span by 1e-11 (dropped) or 1e-7 (kept), and a column of no effect:
+    the kept keys are the reference walk's, and each dropped key's coefficients reproduce it from
+    the kept keys before it (up to the coefficients left out as negligible)."""
+    rng = np.random.default_rng(seed)
+    rows, count = (40, 12) if seed % 2 else (7, 12)
+    per_unit = rng.normal(size=(rows, count)) * rng.uniform(0.1, 10.0, size=count)
+    for k in rng.choice(np.arange(2, count), size=5, replace=False):
+        sources = rng.choice(k, size=2, replace=False)
+        per_unit[:, k] = per_unit[:, sources] @ rng.normal(size=2) + rng.choice([0.0, 1e-11, 1e-7]) * rng.normal(size=rows)
+    per_unit[:, rng.integers(count)] = 0.0
+    keys = tuple(f"k{i}" for i in range(count))
+    report = analyse_observability(per_unit, keys)
+    assert report.kept == tuple(keys[k] for k in _reference_walk(per_unit))
+    assert len(report.kept) + len(report.dropped) == count
+    for combination in report.dropped:
+        k = keys.index(combination.key)
+        if not combination.absorbed_by:
+            assert np.linalg.norm(per_unit[:, k]) <= DEPENDENCE_TOLERANCE * np.linalg.norm(per_unit, axis=0).max()
+            continue
+        assert all(keys.index(j) < k for j in combination.absorbed_by)
+        rebuilt = sum(value * per_unit[:, keys.index(j)] for j, value in combination.absorbed_by.items())
+        # what the left-out coefficients (each below 1e-6 of the largest) may leave, and the
+        # column's own distance to the span (below the tolerance)
+        before = [keys.index(j) for j in report.kept if keys.index(j) < k]
+        left_out = 1e-6 * max(map(abs, combination.absorbed_by.values())) * np.linalg.norm(per_unit[:, before],
+                                                                                           axis=0).sum()
+        assert np.linalg.norm(rebuilt - per_unit[:, k]) <= left_out + 1e-8 * np.linalg.norm(per_unit[:, k])

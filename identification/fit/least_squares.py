@@ -12,11 +12,9 @@ at all.
 
 from __future__ import annotations
 
-import contextlib
-import functools
 import math
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -26,6 +24,7 @@ from scipy.optimize import least_squares
 from delta_pin.calibration_parameters import unit_scale
 from identification.errors import SolverError, UnobservableError
 from identification.fit import LOSSES
+from identification.fit.blas import blas_threads
 from identification.fit.large_jacobians import is_large, triangular_factor
 from identification.fit.observability import analyse_observability
 from identification.fit.statistics import ChiSquareTest, chi_square_test, least_squares_covariance
@@ -191,32 +190,6 @@ def _combination(vector: np.ndarray, keys: Sequence[str]) -> str:
     order = np.argsort(-np.abs(vector))
     terms = [f"{vector[k]:+.3f} {keys[k]}" for k in order if abs(vector[k]) > 0.05]
     return " ".join(terms)
-
-
-@functools.cache
-def _threadpools():
-    # inspecting the loaded BLAS libraries takes a while: once, after numpy's and scipy's are loaded
-    from threadpoolctl import ThreadpoolController
-
-    return ThreadpoolController()
-
-
-@contextlib.contextmanager
-def blas_threads(threads: int | None) -> Iterator[None]:
-    """Run the block with the BLAS and LAPACK (numpy's and scipy's) on ``threads`` threads.
-
-    A fit's matrices are small (hundreds to a few thousand rows, tens of columns): there a
-    multithreaded BLAS only adds overhead, large on a busy machine, so the fit runs on one thread
-    unless told otherwise.
-
-    Args:
-        threads: Threads, at least 1; None leaves the BLAS as the caller set it.
-    """
-    if threads is None:
-        yield
-        return
-    with _threadpools().limit(limits=threads, user_api="blas"):
-        yield
 
 
 def fit(

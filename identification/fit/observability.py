@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from delta_pin.calibration_parameters import unit_scale
+from identification.fit.blas import blas_threads
 from identification.fit.large_jacobians import is_large, triangular_factor
 
 __all__ = ["Combination", "ObservabilityReport", "analyse_observability", "separable_keys"]
@@ -114,10 +115,11 @@ def analyse_observability(
             already known: the walk is not repeated.
     """
     keys = tuple(keys)
-    scaled = _scaled(jacobian, keys)
     known = None if walked is None else {keys.index(k) for k in walked}
-    kept, dropped = _walk(scaled, keys, tolerance, combinations=True, known=known)
-    singular = np.linalg.svd(scaled, compute_uv=False) if scaled.size else np.zeros(0)
+    with blas_threads(1):  # small factorisations: threads cost more than they save
+        scaled = _scaled(jacobian, keys)
+        kept, dropped = _walk(scaled, keys, tolerance, combinations=True, known=known)
+        singular = np.linalg.svd(scaled, compute_uv=False) if scaled.size else np.zeros(0)
     condition = float(singular[0] / singular[-1]) if singular.size and singular[-1] > 0 else float("inf")
     return ObservabilityReport(
         keys=keys,
@@ -138,7 +140,8 @@ def separable_keys(jacobian: np.ndarray, keys: Sequence[str], tolerance: float =
         tolerance: Relative distance below which a column counts as dependent.
     """
     keys = tuple(keys)
-    kept, _ = _walk(_scaled(jacobian, keys), keys, tolerance, combinations=False)
+    with blas_threads(1):
+        kept, _ = _walk(_scaled(jacobian, keys), keys, tolerance, combinations=False)
     return tuple(keys[k] for k in kept)
 
 
@@ -157,48 +160,88 @@ def _walk(scaled: np.ndarray, keys: tuple[str, ...], tolerance: float, combinati
     ``known``: the kept columns of an earlier walk of the same columns, taken as they are."""
     norms = np.linalg.norm(scaled, axis=0)
     largest = float(norms.max()) if norms.size else 0.0
-    # the orthonormal basis of the kept columns, one row each (filled as they are kept)
-    rows = np.zeros((len(keys), scaled.shape[0]))
-    kept: list[int] = []
-    dropped: list[Combination] = []
-    combined: list[tuple[int, int, int]] = []  # (place in dropped, column, columns kept before it)
-    for k, key in enumerate(keys):
-        column = scaled[:, k]
-        if norms[k] <= tolerance * largest or norms[k] == 0.0:
-            dropped.append(Combination(key))
-            continue
-        if known is not None:
-            if k in known:
-                kept.append(k)
-                continue
-            if combinations:
-                combined.append((len(dropped), k, len(kept)))
-            dropped.append(Combination(key))
-            continue
-        v = column / norms[k]
-        basis = rows[:len(kept)]
-        for _ in range(2):  # Gram-Schmidt twice: orthogonal to rounding
-            v = v - (basis @ v) @ basis
-        distance = float(np.linalg.norm(v))
-        if distance <= tolerance:
-            if combinations:
-                combined.append((len(dropped), k, len(kept)))
-            dropped.append(Combination(key))
-            continue
-        rows[len(kept)] = v / distance
-        kept.append(k)
-    if combined:
+    live = [k for k in range(len(keys)) if not (norms[k] <= tolerance * largest or norms[k] == 0.0)]
+    factor = None
+    if known is not None:
+        kept = [k for k in live if k in known]
+    else:
+        found = _kept_by_one_factorisation(scaled, norms, live, tolerance)
+        if found is None:
+            kept = _kept_one_by_one(scaled, norms, live, tolerance)
+        else:
+            kept, factor = found
+    chosen = set(kept)
+    dependent = [k for k in live if k not in chosen]
+    dropped = {k: Combination(keys[k]) for k in range(len(keys)) if k not in chosen}
+    if combinations and dependent:
         # the least squares on the first m kept columns, for every dropped key at once: one QR of
-        # the kept columns (in order, so its first m columns span the first m kept ones), then a
-        # triangular solve each (a least squares each cost a third of a full analysis on a UR10)
+        # the kept columns (in order, so its first m columns span the first m kept ones), then
+        # one triangular solve of all the right-hand sides, each cut to its first m rows (the
+        # rows below are zero, so are their unknowns: the upper m x m block solves alone)
         from scipy.linalg import solve_triangular
 
-        q, r = np.linalg.qr(scaled[:, kept])
-        projections = q.T @ scaled[:, [k for _, k, _ in combined]]
-        for (place, k, m), projection in zip(combined, projections.T):
-            # one right-hand side each: a solve of several would call a BLAS that may start threads
-            coefficients = solve_triangular(r[:m, :m], projection[:m])
-            threshold = 1e-6 * np.abs(coefficients).max()
-            absorbed = {keys[j]: float(c) for j, c in zip(kept, coefficients) if abs(c) > threshold}
-            dropped[place] = Combination(keys[k], absorbed)
-    return kept, dropped
+        q, r, projections, before = factor if factor is not None else _projections(scaled, kept, dependent)
+        coefficients = solve_triangular(r, projections)
+        for k, m, column in zip(dependent, before, coefficients.T):
+            column = column[:m]
+            threshold = 1e-6 * np.abs(column).max()
+            dropped[k] = Combination(keys[k], {keys[j]: float(c) for j, c in zip(kept, column) if abs(c) > threshold})
+    return kept, [dropped[k] for k in sorted(dropped)]
+
+
+def _projections(scaled: np.ndarray, kept: list[int], dependent: list[int]) -> tuple[np.ndarray, ...]:
+    """The reduced QR of the kept columns, the dependent columns' components on its basis cut to
+    the kept columns before each (zero below), and how many those are."""
+    q, r = np.linalg.qr(scaled[:, kept])
+    before = np.searchsorted(kept, dependent)
+    projections = q.T @ scaled[:, dependent]
+    projections[np.arange(len(kept))[:, None] >= before] = 0.0
+    return q, r, projections, before
+
+
+def _kept_by_one_factorisation(scaled: np.ndarray, norms: np.ndarray, live: list[int],
+                               tolerance: float) -> tuple[list[int], tuple[np.ndarray, ...] | None] | None:
+    """The walk's kept columns from QR factorisations, or None when they cannot tell.
+
+    A column's distance to the span of every column before it (the diagonal of R, of the columns
+    in order) is at most its distance to the span of the kept ones before it, so a column above
+    the tolerance there is kept by the walk, and the walk drops only columns at or below it. Those
+    candidates are then measured against the kept columns before each, on the QR of the kept
+    columns (the factor the combinations need): if every one lies within the tolerance, the walk,
+    dropping each in turn, keeps exactly the others; if one does not (a dropped column's own
+    direction had hidden a later one), None, and the walk runs column by column.
+    """
+    if not live:
+        return [], None
+    columns = scaled[:, live]
+    diagonal = np.zeros(len(live))
+    r = np.linalg.qr(columns, mode="r")
+    square = min(r.shape)
+    diagonal[:square] = np.abs(np.diagonal(r))
+    candidate = diagonal <= tolerance * norms[live]
+    kept = [k for k, c in zip(live, candidate) if not c]
+    dependent = [k for k, c in zip(live, candidate) if c]
+    if not dependent:
+        return kept, None
+    q, r, projections, before = factor = _projections(scaled, kept, dependent)
+    distance = np.linalg.norm(scaled[:, dependent] - q @ projections, axis=0) / norms[dependent]
+    if not (distance <= tolerance).all():
+        return None
+    return kept, factor
+
+
+def _kept_one_by_one(scaled: np.ndarray, norms: np.ndarray, live: list[int], tolerance: float) -> list[int]:
+    """The walk itself: each column against the orthonormal basis of the columns kept before it
+    (Gram-Schmidt twice: orthogonal to rounding)."""
+    rows = np.zeros((len(live), scaled.shape[0]))
+    kept: list[int] = []
+    for k in live:
+        v = scaled[:, k] / norms[k]
+        basis = rows[:len(kept)]
+        for _ in range(2):
+            v = v - (basis @ v) @ basis
+        distance = float(np.linalg.norm(v))
+        if distance > tolerance:
+            rows[len(kept)] = v / distance
+            kept.append(k)
+    return kept
