@@ -269,6 +269,15 @@ class ParameterSet:
 
     def check(self, values: Mapping[str, float], where: str = "") -> dict[str, float]:
         """Validate a mapping of values: known keys, finite numbers. Returns a float copy."""
+        # a fit checks its values at every evaluation: known keys and finite floats in one pass of
+        # numpy each, the loop below only to name what is wrong (or for values numpy cannot read)
+        if values.keys() <= self._index.keys():
+            try:
+                array = np.fromiter(values.values(), dtype=float, count=len(values))
+            except (TypeError, ValueError):
+                array = None
+            if array is not None and np.isfinite(array).all():
+                return dict(zip(values, array.tolist()))
         out = {}
         for key, value in values.items():
             if key not in self._index:

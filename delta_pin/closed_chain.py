@@ -146,6 +146,7 @@ class FrameDerivativesBatch:
 
 
 _rpy_to_matrix = pin.rpy.rpyToMatrix
+_RPY_USED = np.array([0, 1, 4, 5])  # of own-frame (roll, pitch, yaw) then parent-axis angles, those the Jacobians use
 
 
 def _rpy_jacobians(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -157,8 +158,11 @@ def _rpy_jacobians(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``J_world = [[cp cy, -sy, 0], [cp sy, cy, 0], [-sp, 0, 1]]``.
     """
     count = len(angles)
-    sr, cr = np.sin(angles[:, 0]), np.cos(angles[:, 0])
-    sp, cp = np.sin(angles[:, 1]), np.cos(angles[:, 1])
+    # the four angles' sines and cosines in one call each: (T, 4) of roll, pitch, pitch, yaw
+    used = angles[:, _RPY_USED]
+    sines, cosines = np.sin(used), np.cos(used)
+    sr, cr = sines[:, 0], cosines[:, 0]
+    sp, cp = sines[:, 1], cosines[:, 1]
     local = np.zeros((count, 3, 3))
     local[:, 0, 0] = 1.0
     local[:, 0, 2] = -sp
@@ -166,8 +170,8 @@ def _rpy_jacobians(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     local[:, 1, 2] = sr * cp
     local[:, 2, 1] = -sr
     local[:, 2, 2] = cr * cp
-    sp, cp = np.sin(angles[:, 4]), np.cos(angles[:, 4])
-    sy, cy = np.sin(angles[:, 5]), np.cos(angles[:, 5])
+    sp, cp = sines[:, 2], cosines[:, 2]
+    sy, cy = sines[:, 3], cosines[:, 3]
     world = np.zeros((count, 3, 3))
     world[:, 0, 0] = cp * cy
     world[:, 0, 1] = -sy
@@ -407,7 +411,8 @@ class ClosedChainKinematics:
         self._target_constants_cache = {}
         self._pair_constants_cache = {}
         self._batch.refresh(joints, frames)
-        if ("base", "") in changed:
+        if ("base", "") in changed and self.robot.free_flyer:
+            # the free-flyer root's held configuration (a fixed base reads the placement itself)
             self._base_q = pin.SE3ToXYZQUAT(self._base_placement())
         if anchors_moved:
             self._build_constraints()
@@ -905,7 +910,8 @@ class ClosedChainKinematics:
             world = np.empty((count, 3, 3))
             # the axes a placement's errors are in, in its parent joint's frame: the joint's
             # own, or a declared frame's parent frame
-            axes = np.broadcast_to(_EYE3, (count, 3, 3)).copy()
+            axes = np.empty((count, 3, 3))
+            axes[:] = _EYE3
             tree = self._batch._tree  # its copies of the placements, read at every change (or None)
             angles = np.zeros((count, 6))
             moved = np.zeros(count, dtype=bool)
@@ -1310,7 +1316,8 @@ class ClosedChainKinematics:
             base = self._base_q if self.robot.free_flyer else None
             entry = cache[("tree", fids, keys)] = (plan, plan.constants(shift[pair_effect], turn[pair_effect], base))
         plan, constants = entry
-        q = np.array(np.broadcast_to(self._home, (len(readings), self.model.nq)))
+        q = np.empty((len(readings), self.model.nq))
+        q[:] = self._home
         if self.robot.free_flyer:
             q[:, :7] = self._base_q
         q[:, self._act_q] = readings

@@ -258,7 +258,9 @@ def test_calibrates_progress_line_ends_on_the_evaluations_its_summary_counts(tmp
     assert main(["calibrate", str(folder / "probe.toml"), "--drop-unobservable"]) == 0
     captured = capsys.readouterr()
     shown = int(re.findall(r"evaluation (\d+): cost", captured.err)[-1])
-    said = re.search(r"^fit: .*?, (\d+) model evaluations \(the last fit's solver: (\d+) of", captured.out, re.M)
+    # the count of every fit, beside the last fit's solver's; one figure when they are the same
+    said = re.search(r"^fit: .*?, (\d+) model evaluations \(the last fit's solver: (\d+) of", captured.out, re.M) \
+        or re.search(r"^fit: .*?, ((\d+)) of \d+ evaluations \(", captured.out, re.M)
     assert said and int(said.group(1)) == shown, captured.out[-600:]
     # counted apart: the same solve with a callback of the test's own
     calls = []

@@ -284,3 +284,68 @@ def test_the_residuals_before_are_the_nominal_models(robot, ur5, delta4_project)
             assert np.array_equal(before, nominal)
         else:
             assert np.allclose(before, nominal, rtol=0.0, atol=1e-12)
+
+
+def _simulated(robot, keys, poses=30, seed=21):
+    """A UR5 tracker campaign whose model is off in every key (0.5 mm or so), 0.01 mm of noise."""
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-np.pi, np.pi, (poses, 6))
+    truth = ClosedChainKinematics(robot, robot_parameters(robot, keys))
+    truth.set_parameters(_values(keys, rng, 5e-4))
+    positions, rotations = truth.frame_placements_many("tool0", q)
+    points = positions + rotations @ MARKER + rng.normal(0.0, 1e-5, (poses, 3))
+    measurement = PointMeasurement("tracker", "tool0", MARKER, noise_mm=0.01)
+    return [MeasurementData(measurement, q, points, "tracker.csv", tuple(range(2, poses + 2)))]
+
+
+def test_a_fit_evaluates_no_point_twice(ur5):
+    """The solver asks for the residuals at trial points and for the Jacobian at its best point,
+    which after a rejected trial is the point before: no parameter values are evaluated twice."""
+    from identification.fit.least_squares import fit
+
+    robot, keys = ur5
+    kept = ("d_x_mm", "d_y_mm", "delta_z_deg", "shoulder_lift_joint_off_deg", "elbow_joint_off_deg")
+    problem = CalibrationProblem(ClosedChainKinematics(robot, robot_parameters(robot, kept)),
+                                 _simulated(robot, kept), kept, {}, {}, {})
+    seen = []
+
+    def evaluate(x):
+        seen.append(np.array(x))
+        return problem.evaluate(x)
+
+    result = fit(evaluate, kept, np.full(len(kept), 0.05), noise_known=True)
+    assert result.evaluations >= 3
+    assert len({x.tobytes() for x in seen}) == len(seen)
+    # the solution the result carries is the solver's own point, the estimates those values in units
+    np.testing.assert_array_equal(result.x(), result.solution_si)
+    np.testing.assert_allclose(result.x(), [result.estimates[k] * (1e-3 if k.endswith("_mm") else np.pi / 180)
+                                            for k in kept], rtol=1e-15)
+
+
+def test_the_kept_problem_starts_from_the_analysed_evaluation_and_weights_keep_or_drop_it(ur5):
+    """The kept keys' problem at the point the observability was analysed at reads that evaluation's
+    columns: what a fresh problem on the kept keys computes there. Setting the same weights keeps an
+    evaluation; other weights evaluate again, with them."""
+    robot, keys = ur5
+    data = _simulated(robot, keys)
+    problem = CalibrationProblem(ClosedChainKinematics(robot, robot_parameters(robot, keys)), data, keys, {}, {}, {})
+    report = problem.observability()
+    assert report.dropped
+    kept = problem._kept(report)
+    r, j = kept.evaluate(np.zeros(len(kept.keys)))
+    fresh = CalibrationProblem(ClosedChainKinematics(robot, robot_parameters(robot, keys)), data, report.kept,
+                               {c.key: 0.0 for c in report.dropped}, {}, {})
+    r_fresh, j_fresh = fresh.evaluate(np.zeros(len(fresh.keys)))
+    np.testing.assert_allclose(r, r_fresh, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(j, j_fresh, rtol=1e-12, atol=1e-9 * np.abs(j_fresh).max())
+    # the same weights: the evaluation kept is returned as it was
+    x = np.full(len(kept.keys), 1e-4)
+    first = kept.evaluate(x)[0]
+    memo = kept._memo
+    kept.set_noise_scale(dict(kept.noise_scale))
+    assert kept._memo is memo
+    np.testing.assert_array_equal(kept.evaluate(x)[0], first)
+    # twice the noise: half the weighted residuals, from a new evaluation
+    kept.set_noise_scale({key: 2.0 for key in kept.noise_scale})
+    assert "_memo" not in kept.__dict__
+    np.testing.assert_allclose(kept.evaluate(x)[0], first / 2.0, rtol=1e-15)

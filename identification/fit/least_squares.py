@@ -65,6 +65,8 @@ class FitResult:
         aliases: For each parameter left out: ``{estimated key: shift per unit}`` (key units).
         max_evaluations: The evaluation budget the solver had (:data:`CRITERIA` are its
             convergence criteria; ``message`` says which one was met).
+        solution_si: The solution in SI (m, rad), in the keys' order, as the solver returned it
+            (the estimates are these over their units; :meth:`x` gives it).
     """
 
     keys: tuple[str, ...]
@@ -92,6 +94,15 @@ class FitResult:
     on_bound: tuple[str, ...] = ()
     loss: str = "linear"
     max_evaluations: int = 200
+    solution_si: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    def x(self) -> np.ndarray:
+        """The solution in SI (m, rad), in the keys' order: the solver's own values, so that the
+        model evaluated there is the one the fit ended on, bit for bit (the estimates times their
+        units may differ from it in the last bit)."""
+        if self.solution_si is not None:
+            return np.array(self.solution_si, dtype=float)
+        return np.array([self.estimates[k] * unit_scale(k) for k in self.keys])
 
     @property
     def chi_square_test(self) -> ChiSquareTest | None:
@@ -134,19 +145,32 @@ class FitResult:
 
 
 class _Cached:
-    """Evaluates residuals and Jacobian once per x (the solver asks for them separately)."""
+    """Evaluates residuals and Jacobian once per x (the solver asks for them separately).
+
+    It keeps the last evaluation and, while the Jacobian is not large, the one before: the solver
+    comes back to its best point after a trial step it rejects.
+    """
 
     def __init__(self, evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]) -> None:
         self._evaluate = evaluate
         self._x: np.ndarray | None = None
         self._value: tuple[np.ndarray, np.ndarray] | None = None
+        self._before: tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None
 
     def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self._x is None or not np.array_equal(x, self._x):
-            # the last Jacobian goes before the next is built: one fewer alive at once
-            self._x = self._value = None
-            self._value = self._evaluate(np.array(x, dtype=float))
-            self._x = np.array(x, dtype=float)
+        if self._x is not None and np.array_equal(x, self._x):
+            return self._value
+        before = self._before
+        if before is not None and np.array_equal(x, before[0]):
+            self._before = None if self._x is None else (self._x, self._value)
+            self._x, self._value = before
+            return self._value
+        # a large Jacobian goes before the next is built: one fewer alive at once
+        kept = self._x is not None and not is_large(self._value[1])
+        self._before = (self._x, self._value) if kept else None
+        self._x = self._value = None
+        self._value = self._evaluate(np.array(x, dtype=float))
+        self._x = np.array(x, dtype=float)
         return self._value
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
@@ -278,6 +302,7 @@ def _fit(evaluate, keys, x0, alias_jacobian, alias_keys, max_evaluations, noise_
     return FitResult(
         keys=keys,
         estimates={k: float(v / s) for k, v, s in zip(keys, solution.x, scales)},
+        solution_si=np.array(solution.x, dtype=float),
         std={k: float(v / s) for k, v, s in zip(keys, std_si, scales)},
         covariance=covariance,
         correlation=correlation,

@@ -163,7 +163,7 @@ def absorbed_setup_values(solution: CalibrationSolution) -> tuple[Absorption, ..
     keys: Sequence[str] = problem.keys
     if not keys:
         return ()
-    x = np.array([solution.fit.estimates[k] * unit_scale(k) for k in keys])
+    x = solution.fit.x()
     jacobian, columns = _columns(problem, x)
     stds = {k: solution.fit.std[k] for k in keys}
     scales = np.array([unit_scale(k) for k in keys])

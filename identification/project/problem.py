@@ -190,8 +190,12 @@ class CalibrationProblem:
         sigma = [np.array(b, dtype=float) for b in self._base_sigma]
         for c in self.components:
             sigma[c.entry][:, list(c.columns)] *= self.noise_scale[c.key]
+        previous = self.__dict__.get("_sigma")
+        if previous is not None and all(np.array_equal(a, b) for a, b in zip(previous, sigma)):
+            return  # the same weights: the evaluations kept still hold
         self._sigma = sigma
         self.__dict__.pop("_memo", None)
+        self.__dict__.pop("_memo_before", None)
 
     @property
     def sigma(self) -> tuple[np.ndarray, ...]:
@@ -310,8 +314,8 @@ class CalibrationProblem:
 
     def raw_residuals(self, x: np.ndarray) -> list[np.ndarray]:
         """Unweighted residuals per measurement file, (N, rows) each, SI."""
-        memo = self.__dict__.get("_memo")
-        if memo is not None and np.array_equal(memo[0], x):
+        memo = self._remembered(x)
+        if memo is not None:
             return [block.copy() for block in memo[3]]
         self.kinematics.set_parameters(self._robot_values(x))
         values = self.values(x)
@@ -348,15 +352,13 @@ class CalibrationProblem:
 
     def evaluate(self, x: np.ndarray, keys: Sequence[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Weighted residuals and their Jacobian by ``keys`` (default: the identified ones)."""
-        memo = self.__dict__.get("_memo")
-        if keys is None and memo is not None and memo[2] is not None and np.array_equal(memo[0], x):
+        memo = self._remembered(x) if keys is None else None
+        if memo is not None and memo[2] is not None:
             return memo[1].copy(), memo[2].copy()
         own = keys is None
         keys = self.keys if keys is None else tuple(keys)
         compliance = self.compliance_keys
-        robot_keys = tuple(k for k in keys if k not in self.measurement_keys and k not in compliance)
-        columns = [keys.index(k) for k in robot_keys]
-        every_column = columns == list(range(len(keys)))
+        robot_keys, columns, every_column = self._robot_columns(keys, compliance)
         self.kinematics.set_parameters(self._robot_values(x))
         all_values = self.values(x)
         # every block written straight into the stacked residuals and Jacobian: no copies of the
@@ -399,6 +401,9 @@ class CalibrationProblem:
             if key in keys:
                 j[row, keys.index(key)] = 1.0 / std
         if own:
+            # the evaluation before is kept too (the solver comes back to its best point after a
+            # trial step it rejects), its Jacobian only when that is small
+            self._memo_before = self.__dict__.get("_memo")
             if is_large(j):
                 # not kept: a second copy of a large Jacobian costs more memory than its evaluation
                 self._memo = (np.array(x, dtype=float), r.copy(), None, raw)
@@ -406,6 +411,26 @@ class CalibrationProblem:
             self._memo = (np.array(x, dtype=float), r, j, raw)
             return r.copy(), j.copy()
         return r, j
+
+    def _remembered(self, x: np.ndarray) -> tuple | None:
+        """The last or the one-before-last evaluation of :meth:`evaluate` when it was at ``x``
+        (``(x, weighted residuals, Jacobian or None, raw residuals)``), else None."""
+        for name in ("_memo", "_memo_before"):
+            memo = self.__dict__.get(name)
+            if memo is not None and np.array_equal(memo[0], x):
+                return memo
+        return None
+
+    def _robot_columns(self, keys: tuple[str, ...], compliance: dict[str, int]) -> tuple[tuple[str, ...], list[int], bool]:
+        """The robot's keys among ``keys`` (the measurements' own and the compliances left out),
+        their columns, and whether they are every column (kept per keys: read at every evaluation)."""
+        token = (keys, tuple(self.measurement_keys), tuple(compliance))
+        cached = self.__dict__.get("_robot_columns_cache")
+        if cached is None or cached[0] != token:
+            robot_keys = tuple(k for k in keys if k not in self.measurement_keys and k not in compliance)
+            columns = [keys.index(k) for k in robot_keys]
+            cached = self._robot_columns_cache = (token, robot_keys, columns, columns == list(range(len(keys))))
+        return cached[1], list(cached[2]), cached[3]
 
     def observability(self, x: np.ndarray | None = None) -> ObservabilityReport:
         """What the data can separate at ``x`` (default: the nominal start)."""
@@ -494,7 +519,7 @@ class CalibrationProblem:
             if note:
                 warnings.append(note)
         before = nominal if nominal is not None else problem.raw_residuals(np.zeros(len(problem.keys)))
-        x = np.array([result.estimates[k] * unit_scale(k) for k in problem.keys])
+        x = result.x()
         after = problem.raw_residuals(x)
         problem.kinematics.set_parameters(problem._robot_values(x))
         warnings = list(result.warnings) + warnings
@@ -525,10 +550,19 @@ class CalibrationProblem:
         if report.separable:
             return self
         held = {**self.known, **{c.key: 0.0 for c in report.dropped}}
-        return CalibrationProblem(
+        kept = CalibrationProblem(
             self.kinematics, self.data, report.kept, held, self.prior, self.bounds, self.source,
             noise_scale=self.noise_scale, max_evaluations=self.max_evaluations, threads=self.threads,
         )
+        # this problem's last evaluation, where it holds the dropped keys at 0, is the kept
+        # problem's at the same point, its columns those of the kept keys (the first fit's start
+        # from the nominal values is the point the observability was analysed at)
+        memo = self.__dict__.get("_memo")
+        if memo is not None and memo[2] is not None \
+                and all(memo[0][self.keys.index(c.key)] == 0.0 for c in report.dropped):
+            columns = [self.keys.index(k) for k in kept.keys]
+            kept._memo = (memo[0][columns], memo[1].copy(), memo[2][:, columns], [b.copy() for b in memo[3]])
+        return kept
 
     def _absorbed_round(self, report: ObservabilityReport, x: np.ndarray, last: FitResult, loss: str, callback,
                         count: list[int]):
@@ -564,7 +598,7 @@ class CalibrationProblem:
 
     def _full_x(self, problem: CalibrationProblem, result: FitResult) -> np.ndarray:
         """Every key's value (SI) from a fit of some of them, the rest as ``problem`` holds them."""
-        values = {**problem.known, **{k: result.estimates[k] * unit_scale(k) for k in problem.keys}}
+        values = {**problem.known, **dict(zip(problem.keys, result.x().tolist()))}
         return np.array([values[k] for k in self.keys])
 
     def _bounds(self):
@@ -612,7 +646,7 @@ class CalibrationProblem:
         settled = False
         for _ in range(_NOISE_ITERATIONS):
             result = self._fit(x, loss, evaluate)
-            x = np.array([result.estimates[k] * unit_scale(k) for k in self.keys])
+            x = result.x()
             variances = block_variances(*_robust_rows(result.residuals, result.jacobian, loss), blocks)
             for i, (c, v) in enumerate(zip(self.components, variances)):
                 if c.stated is not None and i not in rejected and v.rejected:
