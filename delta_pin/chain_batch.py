@@ -75,11 +75,12 @@ class ChainBatch:
             self._tree_built = True
         return self._tree
 
-    def refresh(self, joints: Sequence[int] | None = None, frames: Sequence[int] | None = None) -> None:
+    def refresh(self, joints: Sequence[int] | None = None, frames: Sequence[int] | None = None,
+                given: dict | None = None) -> None:
         """Read the model's placements again, after the parameters moved them (only those of
-        ``joints`` and ``frames`` when given)."""
+        ``joints`` and ``frames`` when given; ``given``: see :meth:`TreeBatch.refresh`)."""
         if self._tree is not None:
-            self._tree.refresh(joints, frames)
+            self._tree.refresh(joints, frames, given)
 
     def forget(self) -> None:
         """Drop the stored solutions: the next batch starts from home."""

@@ -189,11 +189,16 @@ def _perturbed(nominal: pin.SE3, e: np.ndarray) -> pin.SE3:
 
 def _perturbed_arrays(rotation0: np.ndarray, translation0: np.ndarray, e: np.ndarray) -> pin.SE3:
     """:func:`_perturbed` of a nominal placement given as its rotation and translation."""
+    return pin.SE3(*_perturbed_parts(rotation0, translation0, e))
+
+
+def _perturbed_parts(rotation0: np.ndarray, translation0: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation and translation of :func:`_perturbed_arrays`, as arrays."""
     angles = e[3:].tolist()
     rotation = rotation0 @ _rpy_to_matrix(angles[0], angles[1], angles[2])
     if angles[3] or angles[4] or angles[5]:
         rotation = _rpy_to_matrix(angles[3], angles[4], angles[5]) @ rotation
-    return pin.SE3(rotation, translation0 + e[:3])
+    return rotation, translation0 + e[:3]
 
 
 class ClosedChainKinematics:
@@ -270,6 +275,8 @@ class ClosedChainKinematics:
         self._error_targets: tuple = ()
         self._summed_errors = np.zeros((0, 9))
         self._base_cache: tuple[np.ndarray, pin.SE3] | None = None
+        self._joint_ids: dict[str, int] = {}
+        self._identity_axes: dict[int, tuple[np.ndarray, bool]] = {}
         self._base_q = pin.SE3ToXYZQUAT(self.base_placement())
         # whether Newton's buffers hold the loop Jacobian of the configuration in self.data
         self._fresh = False
@@ -386,13 +393,18 @@ class ClosedChainKinematics:
         anchors_moved = False
         joints, frames = [], []
         nominal = self._nominal_arrays
+        given = {}
         for kind, name in changed:
             e = errors.get((kind, name), zero)
             if kind == "joint":
-                jid = model.getJointId(name)
+                jid = self._joint_ids.get(name)
+                if jid is None:
+                    jid = self._joint_ids[name] = model.getJointId(name)
                 if jid not in nominal:
                     nominal[jid] = (self._nominal_joint[jid].rotation, self._nominal_joint[jid].translation)
-                model.jointPlacements[jid] = _perturbed_arrays(*nominal[jid], e)
+                rotation, translation = _perturbed_parts(*nominal[jid], e)
+                placement = model.jointPlacements[jid] = pin.SE3(rotation, translation)
+                given[jid] = (placement, rotation, translation)
                 joints.append(jid)
             elif kind == "frame":
                 fid = model.getFrameId(name)
@@ -410,7 +422,7 @@ class ClosedChainKinematics:
         self._fresh = False
         self._target_constants_cache = {}
         self._pair_constants_cache = {}
-        self._batch.refresh(joints, frames)
+        self._batch.refresh(joints, frames, given)
         if ("base", "") in changed and self.robot.free_flyer:
             # the free-flyer root's held configuration (a fixed base reads the placement itself)
             self._base_q = pin.SE3ToXYZQUAT(self._base_placement())
@@ -906,15 +918,11 @@ class ClosedChainKinematics:
             count = len(targets)
             rotation = np.empty((count, 3, 3))
             translation = np.empty((count, 3))
-            local = np.empty((count, 3, 3))
-            world = np.empty((count, 3, 3))
-            # the axes a placement's errors are in, in its parent joint's frame: the joint's
-            # own, or a declared frame's parent frame
-            axes = np.empty((count, 3, 3))
-            axes[:] = _EYE3
+            axes, declared = self._target_axes(targets)
             tree = self._batch._tree  # its copies of the placements, read at every change (or None)
             angles = np.zeros((count, 6))
             moved = np.zeros(count, dtype=bool)
+            errors = self._errors
             for t, (kind, name, a, _) in enumerate(targets):
                 if kind == "base":
                     placement = self._base_placement()
@@ -926,19 +934,42 @@ class ClosedChainKinematics:
                     placement = model.jointPlacements[a] if kind == "joint" else model.frames[a].placement
                     rotation[t] = placement.rotation
                     translation[t] = placement.translation
-                e = self._errors.get((kind, name))
+                e = errors.get((kind, name))
                 if e is not None:
                     angles[t] = e[3:]
                     moved[t] = True
-                parent = self._declared_parent.get(a) if kind == "frame" else None
-                if parent is not None:
-                    axes[t] = model.frames[parent].placement.rotation
+            local = np.empty((count, 3, 3))
+            world = np.empty((count, 3, 3))
             local[:] = _EYE3
             world[:] = _EYE3
-            if moved.any():
+            if moved.all():
+                local, world = _rpy_jacobians(angles)
+            elif moved.any():
                 local[moved], world[moved] = _rpy_jacobians(angles[moved])
-            entry = cache[targets] = (rotation, translation, local, axes @ world, axes)
+            entry = cache[targets] = (rotation, translation, local, axes @ world if declared else world, axes)
         return entry
+
+    def _target_axes(self, targets) -> tuple[np.ndarray, bool]:
+        """Per placement, the axes its errors are in, in its parent joint's frame: the joint's own
+        (the identity), or a declared frame's parent frame; and whether any is not the identity
+        (read again at every change of the parameters: a declared frame's parent may move)."""
+        if not self._declared_parent:
+            entry = self._identity_axes.get(len(targets))
+            if entry is None:
+                axes = np.empty((len(targets), 3, 3))
+                axes[:] = _EYE3
+                axes.flags.writeable = False
+                entry = self._identity_axes[len(targets)] = (axes, False)
+            return entry
+        axes = np.empty((len(targets), 3, 3))
+        axes[:] = _EYE3
+        declared = False
+        for t, (kind, _, a, _) in enumerate(targets):
+            parent = self._declared_parent.get(a) if kind == "frame" else None
+            if parent is not None:
+                axes[t] = self.model.frames[parent].placement.rotation
+                declared = True
+        return axes, declared
 
     def _pair_constants(self, fids, keys, affected) -> tuple[list[tuple[int, np.ndarray]], np.ndarray, np.ndarray]:
         """Per placement carrying moving (frame, effect) pairs, the (3, 2 x its pairs) block of the

@@ -81,12 +81,15 @@ class TreeBatch:
         self._support_cache: dict[tuple[int, ...], tuple] = {}
         self.refresh()
 
-    def refresh(self, joints: Sequence[int] | None = None, frames: Sequence[int] | None = None) -> None:
+    def refresh(self, joints: Sequence[int] | None = None, frames: Sequence[int] | None = None,
+                given: dict[int, tuple[pin.SE3, np.ndarray, np.ndarray]] | None = None) -> None:
         """Read the model's joint and frame placements again (after they changed).
 
         Args:
             joints: The joints whose placements changed (default: every joint).
             frames: The frames whose placements changed (default: every frame).
+            given: Per joint, its new placement as set in the model with its rotation and
+                translation as arrays (not to be changed): not read back from the model.
         """
         model = self.model
         self._root = None
@@ -94,10 +97,14 @@ class TreeBatch:
             self._joints = [None] * model.njoints
             self._frames = [None] * model.nframes
             joints, frames = range(model.njoints), range(model.nframes)
+        given = given or {}
         for j in joints:
-            placement = model.jointPlacements[j]
-            rotation = np.array(placement.rotation)
-            self._joints[j] = (placement, rotation, np.array(placement.translation), rotation.tobytes() == _EYE_BYTES)
+            if j in given:
+                placement, rotation, translation = given[j]
+            else:
+                placement = model.jointPlacements[j]
+                rotation, translation = np.array(placement.rotation), np.array(placement.translation)
+            self._joints[j] = (placement, rotation, translation, rotation.tobytes() == _EYE_BYTES)
         for f in frames:
             frame = model.frames[f]
             placement = frame.placement

@@ -35,6 +35,7 @@ __all__ = ["TreeFrameDerivatives"]
 _NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])  # (u x d)_i = u_j d_k - u_k d_j
 _OTHERS = ((1, 2), (2, 0), (0, 1))  # the two other columns of a rotation about axis i, right-handed
 _dot = np.dot
+_EYE_COLUMNS = np.eye(3)[..., None]  # the world's rotation, column by column, for every row
 
 
 def _skew(u: np.ndarray) -> np.ndarray:
@@ -81,6 +82,7 @@ class TreeFrameDerivatives:
             self._steps.append((j, kind, axis, unit, self._index[int(model.parents[j])],
                                 len(revolute) - 1 if kind == "R" else len(prismatic) - 1))
         self._joint_ids = self._chain[1:]
+        self._placement_ids = (*(("joint", j) for j in self._joint_ids), ("frame", frame))
         self._root = next((j for j in self._joint_ids if tree._kinds[j][0] == "root"), None)
         self._revolute_q = np.array(revolute, dtype=int)
         self._prismatic_q = np.array(prismatic, dtype=int)
@@ -114,6 +116,10 @@ class TreeFrameDerivatives:
         self._pair_rows = 6 * np.array([self._index[int(b)] for b in pair_parents], dtype=int)[:, None] + np.arange(6)
         self._pair_columns = np.array([where[(int(b), int(c))] for b, c in zip(pair_parents, pair_columns)],
                                       dtype=int)[:, None]
+        # whether two pairs write the same entry (two placements of a combined key under one joint)
+        entries = np.broadcast_arrays(self._pair_rows, self._pair_columns)
+        flat = (entries[0] * len(grouped) + entries[1]).ravel()
+        self._pairs_share = np.unique(flat).size != flat.size
         # the readings' columns do not depend on the parameters: a joint's axis in its own frame
         self._fixed = np.zeros((6 * len(self._chain), len(grouped)))
         for c, a in moving:
@@ -133,17 +139,22 @@ class TreeFrameDerivatives:
         tree = self.tree
         stacked = self._fixed.copy()
         # add, not assign: two placements of a combined key may share a joint and a column
-        np.add.at(stacked, (self._pair_rows, self._pair_columns), np.concatenate([shift, turn], axis=1))
+        # (np.add.at then, which adds each; else one fancy-indexed addition, the same sums)
+        screws = np.concatenate([shift, turn], axis=1)
+        if self._pairs_share:
+            np.add.at(stacked, (self._pair_rows, self._pair_columns), screws)
+        else:
+            stacked[self._pair_rows, self._pair_columns] += screws
         # per joint its (columns, 6) block: slices of one transposed copy (BLAS reads them in place)
         stacked = stacked.T.copy()
         screws = tuple((b, stacked[first:last, 6 * b:6 * b + 6]) for b, first, last in self._groups)
         # each joint's placement in its parent as [M^T; m^T] (4, 3): one product gives the columns
         # of R_parent M and R_parent m
         placements = np.empty((len(self._steps) + 1, 4, 3))
-        arrays = [tree.placement_arrays("joint", j) for j in self._joint_ids]
-        arrays.append(tree.placement_arrays("frame", self.frame))
-        placements[:, :3] = np.array([rotation for rotation, _ in arrays]).transpose(0, 2, 1)
-        placements[:, 3] = [translation for _, translation in arrays]
+        for i, (kind, index) in enumerate(self._placement_ids):
+            rotation, translation = tree.placement_arrays(kind, index)
+            placements[i, :3] = rotation.T
+            placements[i, 3] = translation
         if self._root is not None:
             # the held base, the same for every row: its world placement (its parent is the world)
             world = tree._joints[self._root][0] * (pin.SE3.Identity() if base is None else pin.XYZQUATToSE3(base))
@@ -184,7 +195,7 @@ class TreeFrameDerivatives:
         motion = np.empty((6, len(self._chain), 6, rows))
         columns = motion[:3, :, :3]
         origins = np.empty((len(self._chain), 3, rows))
-        columns[:, 0] = np.eye(3)[..., None]
+        columns[:, 0] = _EYE_COLUMNS
         origins[0] = 0.0
         angles = q[:, self._revolute_q].T
         cosines, sines = np.cos(angles), np.sin(angles)
