@@ -257,9 +257,9 @@ def test_a_row_that_cannot_close_in_a_shared_batch_is_named_by_its_own_file_and_
 
 @pytest.mark.parametrize("robot", ["ur5", "delta4"])
 def test_the_residuals_before_are_the_nominal_models(robot, ur5, delta4_project):
-    """From the nominal start, a tree's residuals "before" come from the solve's first evaluation: what
-    a fresh problem's residuals at the nominal values are, bit for bit (a closed chain's are computed
-    at the end, from other solutions: the same to Newton's tolerance)."""
+    """From the nominal start, the residuals "before" come from the solve's first evaluation: what a
+    fresh problem's residuals at the nominal values are, bit for bit for a tree (a closed chain's to
+    Newton's tolerance: its loops may close from other starts)."""
     if robot == "ur5":
         arm, keys = ur5
         rng = np.random.default_rng(12)
@@ -349,3 +349,20 @@ def test_the_kept_problem_starts_from_the_analysed_evaluation_and_weights_keep_o
     kept.set_noise_scale({key: 2.0 for key in kept.noise_scale})
     assert "_memo" not in kept.__dict__
     np.testing.assert_allclose(kept.evaluate(x)[0], first / 2.0, rtol=1e-15)
+
+
+def test_a_problem_on_fewer_keys_has_the_noise_it_is_handed(delta4_project):
+    """The rim crossings' noise is the joint noise carried through the nominal sensitivity (a solve
+    at the nominal values): a problem on some of the keys, the others held at their nominal 0,
+    computes the same noise, so the kept problem and the absorption's wider one are handed it."""
+    problem = delta4_project.problem()
+    assert any(d.measurement.noise_on_joints for d in problem.data)
+    kept = problem.keys[:-2]
+    held = {k: 0.0 for k in problem.keys[-2:]}
+    fresh = CalibrationProblem(problem.kinematics, problem.data, kept, held, {}, {})
+    handed = CalibrationProblem(problem.kinematics, problem.data, kept, held, {}, {}, base_sigma=problem._base_sigma)
+    for computed, given, own in zip(fresh._base_sigma, handed._base_sigma, problem._base_sigma, strict=True):
+        np.testing.assert_allclose(computed, own, rtol=1e-12, atol=0.0)
+        assert given is own
+    np.testing.assert_allclose(fresh.evaluate(np.zeros(len(kept)))[0], handed.evaluate(np.zeros(len(kept)))[0],
+                               rtol=1e-12, atol=1e-12)

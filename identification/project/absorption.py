@@ -130,6 +130,7 @@ def _columns(problem: CalibrationProblem, x: np.ndarray) -> tuple[np.ndarray, li
         wider = type(problem)(
             kinematics, problem.data, (*problem.keys, *extra), {k: v for k, v in problem.known.items() if k not in extra},
             problem.prior, problem.bounds, problem.source, noise_scale=problem.noise_scale, threads=None,
+            base_sigma=problem._base_sigma,
         )
         at = np.concatenate([x, [problem.known.get(k, 0.0) for k in extra]])
         _, jacobian = wider.evaluate(at)

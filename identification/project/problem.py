@@ -114,6 +114,9 @@ class CalibrationProblem:
         threads: BLAS threads of the whole solve: the observability analyses, every fit and the
             variance components (default 1: the matrices are small, more threads only add overhead;
             None: as the caller set them; :func:`~identification.fit.least_squares.blas_threads`).
+        base_sigma: Per file, the noise before its scale (:meth:`_sigmas`), when a problem on the
+            same data, robot and held values already has it: not computed again (for edges it
+            takes a solve at the nominal values).
     """
 
     def __init__(
@@ -128,6 +131,7 @@ class CalibrationProblem:
         noise_scale: Mapping[tuple[str, str], float] | None = None,
         max_evaluations: int | None = None,
         threads: int | None = 1,
+        base_sigma: Sequence[np.ndarray] | None = None,
     ) -> None:
         self.kinematics = kinematics
         self.data = tuple(data)
@@ -147,7 +151,7 @@ class CalibrationProblem:
         self.components = noise_components(self.data, self.joint_units)
         # the stated noise, or 1 mm / 1 deg, and for edges the joint noise carried through the
         # nominal sensitivity; the noise in use is this times its scale
-        self._base_sigma = [self._sigmas(d) for d in self.data]
+        self._base_sigma = [self._sigmas(d) for d in self.data] if base_sigma is None else list(base_sigma)
         self.noise_scale: dict[tuple[str, str], float] = {c.key: 1.0 for c in self.components}
         self.set_noise_scale(noise_scale or {})
 
@@ -479,9 +483,9 @@ class CalibrationProblem:
         began = time.perf_counter()
         x_start = np.array([(start or {}).get(k, 0.0) * unit_scale(k) for k in self.keys])
         report = self.observability(x_start)
-        # from the nominal start that evaluation is the nominal model's: the residuals "before" of a
-        # tree (a closed chain's would start its Newton from other solutions: the same to its tolerance)
-        reuse = not np.any(x_start) and not self.kinematics.robot.loops
+        # from the nominal start that evaluation is the nominal model's: the residuals "before" (a
+        # closed chain's loops closed there from home, within the same tolerance as from any other start)
+        reuse = not np.any(x_start)
         nominal = [block.copy() for block in self._memo[3]] if reuse else None
         count = [0]
         problem, result, estimates, noise_notes = self, None, (), []
@@ -553,6 +557,7 @@ class CalibrationProblem:
         kept = CalibrationProblem(
             self.kinematics, self.data, report.kept, held, self.prior, self.bounds, self.source,
             noise_scale=self.noise_scale, max_evaluations=self.max_evaluations, threads=self.threads,
+            base_sigma=self._base_sigma,
         )
         # this problem's last evaluation, where it holds the dropped keys at 0, is the kept
         # problem's at the same point, its columns those of the kept keys (the first fit's start
