@@ -170,13 +170,15 @@ def _per_call(fun: Callable[[int], object], calls: int) -> float:
 
 def _evaluations_of_a_solve(problem: CalibrationProblem) -> int:
     """How many times a solve evaluates residuals and Jacobian (the fits, the observability
-    analyses, the absorption analysis), counted on every problem the solve builds."""
+    analyses, the absorption analysis), counted on every problem the solve builds; an evaluation
+    the problem kept (the same point asked again) does not count."""
     count = [0]
     evaluate = CalibrationProblem.evaluate
 
-    def counted(self, *args, **kwargs):
-        count[0] += 1
-        return evaluate(self, *args, **kwargs)
+    def counted(self, x, keys=None):
+        kept = self._remembered(x) if keys is None else None
+        count[0] += kept is None or kept[2] is None
+        return evaluate(self, x, keys)
 
     CalibrationProblem.evaluate = counted
     try:

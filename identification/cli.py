@@ -55,6 +55,44 @@ def one_blas_thread_at_load() -> bool:
     return True
 
 
+#: numpy's pure-Python submodules that SciPy's import executes (its array API layer copies every
+#: name of ``numpy.__all__``, and these load when first named) and no command uses: about 0.13 s of
+#: CPU per command, an eighth of a calibration's whole process
+_UNUSED_NUMPY = ("testing", "f2py", "ma")
+
+
+def numpy_extras_lazily() -> list[str]:
+    """Have numpy's submodules that nothing here uses load only when something reads them.
+
+    Each is put in place as a lazy module (:class:`importlib.util.LazyLoader`): naming it costs
+    nothing, its first attribute read executes it as an import would. Only when numpy is loaded
+    and the submodule is not.
+
+    Returns:
+        The submodules put in place.
+    """
+    numpy = sys.modules.get("numpy")
+    if numpy is None:
+        return []
+    import importlib.util
+
+    done = []
+    for name in _UNUSED_NUMPY:
+        full = f"numpy.{name}"
+        if full in sys.modules or name in vars(numpy):
+            continue
+        spec = importlib.util.find_spec(full)
+        if spec is None or spec.loader is None:
+            continue
+        spec.loader = importlib.util.LazyLoader(spec.loader)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[full] = module
+        spec.loader.exec_module(module)
+        setattr(numpy, name, module)
+        done.append(full)
+    return done
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse, whose errors are one line naming the command and the option (no usage block)."""
 
@@ -85,6 +123,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     one_blas_thread_at_load()  # before the parser: its commands' modules load numpy
     args = _parser().parse_args(argv)
+    numpy_extras_lazily()  # numpy is loaded now, SciPy not yet
     args.argv = ["delta-calib", *(sys.argv[1:] if argv is None else argv)]
     try:
         with signals_raise():

@@ -65,3 +65,30 @@ def test_every_help_works(argv):
                           capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stderr
     assert "usage: delta-calib" in done.stdout
+
+
+_EXTRAS = """
+import json, sys, time
+import identification.cli as c
+c._parser()
+done = c.numpy_extras_lazily()
+again = c.numpy_extras_lazily()
+import scipy.optimize, scipy.special
+lazy = sorted(m for m in done if type(sys.modules[m]).__name__ == "_LazyModule")
+import numpy as np
+import numpy.testing
+np.testing.assert_allclose([1.0], [1.0])
+masked = float(np.ma.masked_array([1.0, 2.0, 4.0], [0, 1, 0]).sum())
+from numpy.f2py import run_main
+print(json.dumps([done, again, lazy, masked, callable(run_main), type(sys.modules["numpy.ma"]).__name__]))
+"""
+
+
+def test_numpy_extras_nothing_here_uses_load_when_read():
+    """numpy's testing, f2py and masked arrays, which SciPy's import would execute, stay unexecuted
+    through SciPy's import once a command has put them in place, and work as imported when read."""
+    out = subprocess.run([sys.executable, "-c", _EXTRAS], capture_output=True, text=True, check=True, cwd=ROOT).stdout
+    done, again, lazy, masked, runs, kind = json.loads(out.strip().splitlines()[-1])
+    assert done == ["numpy.testing", "numpy.f2py", "numpy.ma"] and again == []
+    assert lazy == sorted(done)  # SciPy's import named them and did not execute them
+    assert masked == 5.0 and runs and kind == "module"
