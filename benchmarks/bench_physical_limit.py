@@ -176,8 +176,13 @@ def _evaluations_of_a_solve(problem: CalibrationProblem) -> int:
     evaluate = CalibrationProblem.evaluate
 
     def counted(self, x, keys=None):
-        kept = self._remembered(x) if keys is None else None
-        count[0] += kept is None or kept[2] is None
+        remembered = getattr(self, "_remembered", None)  # (code from before 24 December 2026: the last one only)
+        if remembered is None:
+            memo = self.__dict__.get("_memo")
+            kept = memo if memo is not None and np.array_equal(memo[0], x) else None
+        else:
+            kept = remembered(x)
+        count[0] += keys is not None or kept is None or kept[2] is None
         return evaluate(self, x, keys)
 
     CalibrationProblem.evaluate = counted
