@@ -176,7 +176,7 @@ def _evaluations_of_a_solve(problem: CalibrationProblem) -> int:
     evaluate = CalibrationProblem.evaluate
 
     def counted(self, x, keys=None):
-        remembered = getattr(self, "_remembered", None)  # (code from before 24 December 2026: the last one only)
+        remembered = getattr(self, "_remembered", None)  # (the code before c66a635: the last one only)
         if remembered is None:
             memo = self.__dict__.get("_memo")
             kept = memo if memo is not None and np.array_equal(memo[0], x) else None

@@ -298,15 +298,21 @@ def _simulated(robot, keys, poses=30, seed=21):
     return [MeasurementData(measurement, q, points, "tracker.csv", tuple(range(2, poses + 2)))]
 
 
-def test_a_fit_evaluates_no_point_twice(ur5):
+@pytest.mark.parametrize("below", [0, 1])
+def test_a_fit_evaluates_no_point_twice(ur5, monkeypatch, below):
     """The solver asks for the residuals at trial points and for the Jacobian at its best point,
-    which after a rejected trial is the point before: no parameter values are evaluated twice."""
+    which after a rejected trial is the point before: no parameter values are evaluated twice while
+    the Jacobian is at most ``KEPT_JACOBIAN_BYTES``; one byte above it the point before is not kept,
+    and the solver's return to it is evaluated again."""
+    from identification.fit import large_jacobians
     from identification.fit.least_squares import fit
 
     robot, keys = ur5
     kept = ("d_x_mm", "d_y_mm", "delta_z_deg", "shoulder_lift_joint_off_deg", "elbow_joint_off_deg")
     problem = CalibrationProblem(ClosedChainKinematics(robot, robot_parameters(robot, kept)),
                                  _simulated(robot, kept), kept, {}, {}, {})
+    monkeypatch.setattr(large_jacobians, "KEPT_JACOBIAN_BYTES", problem.evaluate(np.zeros(len(kept)))[1].nbytes - below)
+    problem.set_noise_scale({key: 1.5 for key in problem.noise_scale})  # nothing kept from that evaluation
     seen = []
 
     def evaluate(x):
@@ -315,7 +321,7 @@ def test_a_fit_evaluates_no_point_twice(ur5):
 
     result = fit(evaluate, kept, np.full(len(kept), 0.05), noise_known=True)
     assert result.evaluations >= 3
-    assert len({x.tobytes() for x in seen}) == len(seen)
+    assert (len({x.tobytes() for x in seen}) == len(seen)) is (below == 0)
     # the solution the result carries is the solver's own point, the estimates those values in units
     np.testing.assert_array_equal(result.x(), result.solution_si)
     np.testing.assert_allclose(result.x(), [result.estimates[k] * (1e-3 if k.endswith("_mm") else np.pi / 180)

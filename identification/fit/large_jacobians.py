@@ -17,10 +17,14 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-__all__ = ["LARGE_JACOBIAN_BYTES", "is_large", "leverages", "least_squares_via_factor", "triangular_factor"]
+__all__ = ["KEPT_JACOBIAN_BYTES", "LARGE_JACOBIAN_BYTES", "is_large", "is_small", "leverages",
+           "least_squares_via_factor", "triangular_factor"]
 
 #: Jacobians above this size (in bytes) are reduced to their triangular factor block by block.
 LARGE_JACOBIAN_BYTES = 32 * 2**20
+#: Jacobians up to this size (in bytes) are kept beside the last one (the evaluation before it,
+#: which the solver may ask again): above it a second copy costs more memory than an evaluation.
+KEPT_JACOBIAN_BYTES = 4 * 2**20
 #: Rows of a block of the tall-skinny QR.
 _BLOCK_ROWS = 8192
 
@@ -28,6 +32,11 @@ _BLOCK_ROWS = 8192
 def is_large(jacobian: np.ndarray) -> bool:
     """Whether a Jacobian (m, n) is large enough to be worked on through its triangular factor."""
     return jacobian.ndim == 2 and jacobian.nbytes > LARGE_JACOBIAN_BYTES and jacobian.shape[0] > jacobian.shape[1]
+
+
+def is_small(jacobian: np.ndarray) -> bool:
+    """Whether a Jacobian is small enough to be kept beside the last one (:data:`KEPT_JACOBIAN_BYTES`)."""
+    return jacobian.nbytes <= KEPT_JACOBIAN_BYTES
 
 
 def triangular_factor(jacobian: np.ndarray, scales: np.ndarray | None = None,

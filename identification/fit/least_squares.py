@@ -25,7 +25,7 @@ from delta_pin.calibration_parameters import unit_scale
 from identification.errors import SolverError, UnobservableError
 from identification.fit import LOSSES
 from identification.fit.blas import blas_threads
-from identification.fit.large_jacobians import is_large, triangular_factor
+from identification.fit.large_jacobians import is_large, is_small, triangular_factor
 from identification.fit.observability import analyse_observability
 from identification.fit.statistics import ChiSquareTest, chi_square_test, least_squares_covariance
 
@@ -147,8 +147,8 @@ class FitResult:
 class _Cached:
     """Evaluates residuals and Jacobian once per x (the solver asks for them separately).
 
-    It keeps the last evaluation and, while the Jacobian is not large, the one before: the solver
-    comes back to its best point after a trial step it rejects.
+    It keeps the last evaluation and, while the Jacobian is small (:func:`is_small`), the one
+    before: the solver comes back to its best point after a trial step it rejects.
     """
 
     def __init__(self, evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]) -> None:
@@ -165,8 +165,8 @@ class _Cached:
             self._before = None if self._x is None else (self._x, self._value)
             self._x, self._value = before
             return self._value
-        # a large Jacobian goes before the next is built: one fewer alive at once
-        kept = self._x is not None and not is_large(self._value[1])
+        # else the last Jacobian goes before the next is built: one fewer alive at once
+        kept = self._x is not None and is_small(self._value[1])
         self._before = (self._x, self._value) if kept else None
         self._x = self._value = None
         self._value = self._evaluate(np.array(x, dtype=float))

@@ -38,7 +38,7 @@ from delta_pin import ClosedChainKinematics, unit_scale
 from delta_pin.closed_chain import FrameDerivativesBatch, RowError
 from delta_pin.joint_compliance import compliance_joint, generalized_gravity, is_compliance_key
 from identification.errors import SolverError, UnobservableError
-from identification.fit.large_jacobians import LARGE_JACOBIAN_BYTES, is_large
+from identification.fit.large_jacobians import LARGE_JACOBIAN_BYTES, is_large, is_small
 from identification.fit.least_squares import CRITERIA, FitResult, blas_threads, fit
 from identification.fit.observability import Combination, ObservabilityReport, analyse_observability, separable_keys
 from identification.fit.variance_components import block_variances
@@ -405,9 +405,11 @@ class CalibrationProblem:
             if key in keys:
                 j[row, keys.index(key)] = 1.0 / std
         if own:
-            # the evaluation before is kept too (the solver comes back to its best point after a
-            # trial step it rejects), its Jacobian only when that is small
-            self._memo_before = self.__dict__.get("_memo")
+            # the evaluation before is kept too when its Jacobian is small (the solver comes back
+            # to its best point after a trial step it rejects)
+            before = self.__dict__.get("_memo")
+            self._memo_before = before if before is not None and before[2] is not None and is_small(before[2]) \
+                else None
             if is_large(j):
                 # not kept: a second copy of a large Jacobian costs more memory than its evaluation
                 self._memo = (np.array(x, dtype=float), r.copy(), None, raw)
