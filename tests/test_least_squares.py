@@ -541,3 +541,25 @@ def test_a_left_out_key_that_moves_every_key_by_less_than_1e_9_moves_nothing():
     result = fit(lambda x: (a @ x - y, a), ("a", "b"), alias_jacobian=lambda x: column, alias_keys=("u",))
     assert result.aliases == {"u": {}}
     assert result.warnings == ("u cannot be separated from the identified parameters: 1 unit of it moves nothing",)
+
+
+@pytest.mark.parametrize("below", [0, 1])
+def test_the_point_before_is_kept_below_the_size_limit(monkeypatch, below):
+    """The fit's cache answers the last point and, while the Jacobian is within ``KEPT_JACOBIAN_BYTES``,
+    the one before (where the solver comes back after a rejected trial); one byte under the
+    Jacobian's size, only the last. Whichever it answers, it gives that point's own values."""
+    from identification.fit import large_jacobians
+    from identification.fit.least_squares import _Cached
+
+    monkeypatch.setattr(large_jacobians, "KEPT_JACOBIAN_BYTES", 3 * 2 * 8 - below)
+    seen = []
+
+    def evaluate(x):
+        seen.append(float(x[0]))
+        return np.full(3, x[0]), np.full((3, 2), 2.0 * x[0])
+
+    cached = _Cached(evaluate)
+    for x in (1.0, 1.0, 2.0, 1.0, 2.0, 1.0, 3.0, 2.0):
+        r, j = cached(np.array([x, 0.0]))
+        assert r[0] == x and j[0, 0] == 2.0 * x
+    assert seen == ([1.0, 2.0, 3.0, 2.0] if below == 0 else [1.0, 2.0, 1.0, 2.0, 1.0, 3.0, 2.0])
