@@ -322,6 +322,21 @@ def test_a_fit_evaluates_no_point_twice(ur5, monkeypatch, below):
     result = fit(evaluate, kept, np.full(len(kept), 0.05), noise_known=True)
     assert result.evaluations >= 3
     assert (len({x.tobytes() for x in seen}) == len(seen)) is (below == 0)
+    # the solver's last trial was rejected: the solution is the problem's evaluation before the last,
+    # which it answers from what it kept (above the limit the fit evaluated it again, last)
+    points = [x.tobytes() for x in seen]
+    solution = result.x().tobytes()
+    if below == 0:
+        assert points.index(solution) == len(points) - 2
+    else:
+        assert points[-1] == solution and points.count(solution) == 2
+    parts = []
+    monkeypatch.setattr(problem, "_residual_parts", lambda *args: parts.append(1) or
+                        CalibrationProblem._residual_parts(problem, *args))
+    r, j = problem.evaluate(result.x())
+    assert parts == []
+    np.testing.assert_array_equal(r, result.residuals)
+    np.testing.assert_array_equal(j, result.jacobian)
     # the solution the result carries is the solver's own point, the estimates those values in units
     np.testing.assert_array_equal(result.x(), result.solution_si)
     np.testing.assert_allclose(result.x(), [result.estimates[k] * (1e-3 if k.endswith("_mm") else np.pi / 180)
@@ -351,9 +366,12 @@ def test_the_kept_problem_starts_from_the_analysed_evaluation_and_weights_keep_o
     kept.set_noise_scale(dict(kept.noise_scale))
     assert kept._memo is memo
     np.testing.assert_array_equal(kept.evaluate(x)[0], first)
-    # twice the noise: half the weighted residuals, from a new evaluation
+    # twice the noise: half the weighted residuals, from a new evaluation, also at the point before
+    # the last (kept beside it until then)
+    kept.evaluate(2.0 * x)
+    assert kept._remembered(x) is not None
     kept.set_noise_scale({key: 2.0 for key in kept.noise_scale})
-    assert "_memo" not in kept.__dict__
+    assert "_memo" not in kept.__dict__ and kept._remembered(x) is None
     np.testing.assert_allclose(kept.evaluate(x)[0], first / 2.0, rtol=1e-15)
 
 

@@ -563,3 +563,32 @@ def test_the_point_before_is_kept_below_the_size_limit(monkeypatch, below):
         r, j = cached(np.array([x, 0.0]))
         assert r[0] == x and j[0, 0] == 2.0 * x
     assert seen == ([1.0, 2.0, 3.0, 2.0] if below == 0 else [1.0, 2.0, 1.0, 2.0, 1.0, 3.0, 2.0])
+
+
+def test_the_result_carries_the_solvers_own_point():
+    """``FitResult.x()`` is the solver's point in SI, bit for bit: scipy's Levenberg-Marquardt run
+    here on the same residuals, from the same start with the same scales and criteria, ends on it.
+    The estimates are it over the units; without it, ``x()`` is the estimates times the units."""
+    import dataclasses
+
+    keys = ("a_mm", "b_deg", "c_mm")
+    scales = np.array([unit_scale(k) for k in keys])
+    rng = np.random.default_rng(17)  # a seed whose solution does not survive the round trip in every bit
+    design = rng.normal(size=(12, 3))
+    target = design @ np.array([1.234567e-3, 0.0123456, -7.654321e-4]) + rng.normal(0.0, 1e-6, 12)
+
+    bend = rng.normal(size=12)
+
+    def evaluate(x):  # linear in the keys but for a square term in the first
+        return design @ x + 50.0 * x[0] ** 2 * bend - target, design + np.outer(100.0 * x[0] * bend, [1.0, 0.0, 0.0])
+
+    result = fit(evaluate, keys, np.zeros(3), noise_known=True)
+    direct = least_squares(lambda x: evaluate(x)[0], np.zeros(3), jac=lambda x: evaluate(x)[1], x_scale=scales,
+                           method="lm", max_nfev=result.max_evaluations, **CRITERIA)
+    np.testing.assert_array_equal(result.solution_si, direct.x)
+    np.testing.assert_array_equal(result.x(), direct.x)
+    assert result.estimates == {k: float(v / s) for k, v, s in zip(keys, direct.x, scales)}
+    bare = dataclasses.replace(result, solution_si=None)
+    np.testing.assert_array_equal(bare.x(), [result.estimates[k] * s for k, s in zip(keys, scales)])
+    # the round trip through the units is not the solver's point in every bit, here
+    assert not np.array_equal(bare.x(), direct.x)

@@ -282,3 +282,36 @@ def test_the_kept_keys_and_combinations_are_those_of_the_definition(seed):
         left_out = 1e-6 * max(map(abs, combination.absorbed_by.values())) * np.linalg.norm(per_unit[:, before],
                                                                                            axis=0).sum()
         assert np.linalg.norm(rebuilt - per_unit[:, k]) <= left_out + 1e-8 * np.linalg.norm(per_unit[:, k])
+
+
+def test_the_walk_column_by_column_measures_each_column_against_its_own_norm():
+    """A hidden direction again (above), its third column e2 at a hundred-thousandth of the others:
+    in the span of the first two, but relative to its own norm far from the span of the first, so
+    it is kept, by the walk column by column that the factorisations hand it to."""
+    keys = ("a", "b", "c")
+    e = np.eye(3)
+    jacobian = np.column_stack([e[:, 0], e[:, 0] + 1e-10 * e[:, 1], 1e-5 * e[:, 1]])
+    report = analyse_observability(jacobian, keys)
+    assert report.kept == ("a", "c") and _reference_walk(jacobian) == [0, 2]
+
+
+def test_a_column_at_the_tolerance_is_dropped_also_by_the_walk_column_by_column():
+    """A hidden direction sends the analysis to the walk column by column; there too a column exactly
+    at the tolerance from the kept ones (unit columns: the distance is exact) is dropped."""
+    keys = ("a", "b", "c", "d")
+    e = np.eye(3)
+    jacobian = np.column_stack([e[:, 0], e[:, 0] + 1e-10 * e[:, 1], e[:, 1], e[:, 0] + 1e-9 * e[:, 2]])
+    report = analyse_observability(jacobian, keys)
+    assert report.kept == ("a", "c")
+    assert [c.key for c in report.dropped] == ["b", "d"]
+
+
+def test_a_combination_uses_the_keys_before_it_only():
+    """b is a with 1e-10 of e2 (dropped), c is a with 1e-8 of e2 (kept: 1e-8 from a): b's combination
+    is one unit of a, not the 1 % of c a least squares on every kept column would give it."""
+    keys = ("a", "b", "c")
+    e = np.eye(3)
+    jacobian = np.column_stack([e[:, 0], e[:, 0] + 1e-10 * e[:, 1], e[:, 0] + 1e-8 * e[:, 1]])
+    report = analyse_observability(jacobian, keys)
+    assert report.kept == ("a", "c")
+    assert report.dropped == (Combination("b", {"a": pytest.approx(1.0, abs=1e-12)}),)
