@@ -56,8 +56,8 @@ def one_blas_thread_at_load() -> bool:
 
 
 #: numpy's pure-Python submodules that SciPy's import executes (its array API layer copies every
-#: name of ``numpy.__all__``, and these load when first named) and no command uses: about 0.13 s of
-#: CPU per command, an eighth of a calibration's whole process
+#: name of ``numpy.__all__``, and these load when first named) and no command uses: about 0.1 s of
+#: imports, some 5 % of a calibration's whole process (docs/speed.md)
 _UNUSED_NUMPY = ("testing", "f2py", "ma")
 
 
