@@ -40,6 +40,7 @@ _NEARBY_BATCHES = _STORED_BATCHES  # latest batches searched for a new batch's s
 _COARSE_ROWS = 64  # rows from which a batch far from known solutions is first solved coarsely
 _COARSE_STRIDE = 8  # every this many rows solved first
 _NEARBY_PAIRS = 2_000_000  # (new row, stored row) pairs compared at most for one new batch
+_PREDICTOR_BYTES = 8 * 2**20  # a batch's loop Jacobians and right-hand sides kept as its predictor, at most
 
 
 class ChainBatch:
@@ -66,6 +67,10 @@ class ChainBatch:
         self._tree: TreeBatch | None = None
         self._tree_built = False  # _tree stays None also for a model TreeBatch cannot do
         self.solutions: dict[tuple, np.ndarray] = {}
+        # per batch whose derivatives were computed at its stored solutions: the parameter values
+        # then, the derivatives' keys, and the loops' passive Jacobian and derivatives by those keys
+        # (see keep_predictor)
+        self._predictors: dict[tuple, tuple] = {}
 
     def tree(self) -> TreeBatch | None:
         """The batch evaluator, when the passive joints have one coordinate each (and every
@@ -85,6 +90,66 @@ class ChainBatch:
     def forget(self) -> None:
         """Drop the stored solutions: the next batch starts from home."""
         self.solutions = {}
+        self._predictors = {}
+
+    def start_from(self, solutions: dict[tuple, np.ndarray]) -> None:
+        """Take another batch evaluator's solutions as the warm starts (copies; no predictors)."""
+        self.solutions = {token: solved.copy() for token, solved in solutions.items()}
+        self._predictors = {}
+
+    # ----------------------------------------------------------------- predictors
+    def keep_predictor(self, readings: np.ndarray, values: dict[str, float], keys: tuple[str, ...],
+                       passive_jacobian: np.ndarray, by_parameters: np.ndarray) -> None:
+        """Keep what predicts this batch's next solutions under other parameter values.
+
+        A fit solves the same rows at every evaluation with slightly moved parameters. From the
+        loop equations ``r(q_p, pi) = 0`` at the stored solutions, the passive joints move by
+        ``dq_p = -C_p^-1 (dr/dpi) dpi`` to first order: the next batch starts there (one solve
+        of every row) instead of at the last solution, and Newton, which checks every row, then
+        most often has nothing left to correct.
+
+        Args:
+            readings: The batch's readings (its key among the stored solutions).
+            values: The parameter values the solutions were solved under (not to be changed).
+            keys: The keys of the columns of ``by_parameters``.
+            passive_jacobian: ``C_p`` per row at the solutions (R, loop rows, passive joints), square.
+            by_parameters: ``dr/dpi`` per row (R, loop rows, keys).
+        """
+        token = self._token(readings)
+        if token not in self.solutions or passive_jacobian.nbytes + by_parameters.nbytes > _PREDICTOR_BYTES:
+            return
+        self._predictors.pop(token, None)
+        self._predictors[token] = (values, keys, passive_jacobian, by_parameters)
+        while len(self._predictors) > _STORED_BATCHES:
+            self._predictors.pop(next(iter(self._predictors)))
+
+    def _predicted(self, k: ClosedChainKinematics, token: tuple, previous: np.ndarray) -> np.ndarray:
+        """The batch's starts: its last solutions moved by its predictor (:meth:`keep_predictor`)
+        to the current parameter values, or the last solutions as they are when there is no
+        predictor, a key outside its keys changed, or a step would be large or not finite."""
+        entry = self._predictors.get(token)
+        if entry is None:
+            return previous
+        values, keys, passive_jacobian, by_parameters = entry
+        now = k._values
+        if now is values:
+            return previous
+        fitted = set(keys)
+        if any(now.get(key, 0.0) != values.get(key, 0.0) for key in now.keys() | values.keys() if key not in fitted):
+            return previous
+        delta = np.array([now.get(key, 0.0) - values.get(key, 0.0) for key in keys])
+        if not delta.any():
+            return previous
+        change = by_parameters @ delta
+        try:
+            step = np.linalg.solve(passive_jacobian, change[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return previous
+        if not np.all(np.isfinite(step)) or float(np.abs(step).max(initial=0.0)) > CONTINUATION_STEP:
+            return previous
+        start = previous.copy()
+        start[:, k._passive_q] -= step
+        return start
 
     # ----------------------------------------------------------------- warm starts
     @staticmethod
@@ -128,15 +193,20 @@ class ChainBatch:
         row starts from its own last solution (a Newton step or two) instead of its neighbour's.
         """
         solutions = self.solutions
-        data = readings.tobytes()
-        token = (readings.shape, data) if readings.size <= 4096 else (readings.shape, hash(data))
+        token = self._token(readings)
         previous = solutions.pop(token, None)
         if previous is not None:
             solutions[token] = previous  # the latest used last: the oldest are dropped first
         return solutions, token, previous
 
     @staticmethod
-    def _store(solutions: dict, token: tuple, solved: np.ndarray) -> None:
+    def _token(readings: np.ndarray) -> tuple:
+        data = readings.tobytes()
+        return (readings.shape, data) if readings.size <= 4096 else (readings.shape, hash(data))
+
+    def _store(self, solutions: dict, token: tuple, solved: np.ndarray) -> None:
+        # new solutions: the predictor, of the last ones, goes (the derivatives keep a new one)
+        self._predictors.pop(token, None)
         solutions.pop(token, None)
         solutions[token] = solved
         while len(solutions) > _STORED_BATCHES:
@@ -458,7 +528,9 @@ class ChainBatch:
             except (InvalidInputError, UnreachablePoseError) as err:
                 raise RowError(bad, err) from err
         if previous is not None:
-            start = previous
+            # the predictor with the derivatives only: they take the frame to where the loops close
+            # exactly (the closed chain's _point_loop_derivatives), the placements alone do not
+            start = self._predicted(k, token, previous) if k._loop_frames and derivatives else previous
         else:
             start = self._nearby_solutions(k, solutions, readings)
             if k._loop_frames and len(readings) >= _COARSE_ROWS and self._far(k, start, readings):

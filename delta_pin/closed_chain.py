@@ -182,6 +182,17 @@ def _rpy_jacobians(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return local, world
 
 
+def _turned_by(rotations: np.ndarray, turns: np.ndarray) -> np.ndarray:
+    """``exp([w]x) R`` for stacked rotations (R, 3, 3) and world rotation vectors ``w`` (R, 3) of
+    about 1e-12 rad, to first order: ``R + w x R`` column by column (the next order is 1e-24)."""
+    w = turns[:, :, None]
+    out = rotations.copy()
+    out[:, 0] += w[:, 1] * rotations[:, 2] - w[:, 2] * rotations[:, 1]
+    out[:, 1] += w[:, 2] * rotations[:, 0] - w[:, 0] * rotations[:, 2]
+    out[:, 2] += w[:, 0] * rotations[:, 1] - w[:, 1] * rotations[:, 0]
+    return out
+
+
 def _perturbed(nominal: pin.SE3, e: np.ndarray) -> pin.SE3:
     """``SE3(Rpy(e[6:9]) R0 Rpy(e[3:6]), t0 + e[:3])``: see :class:`CalibrationParameter`."""
     return _perturbed_arrays(nominal.rotation, nominal.translation, e)
@@ -340,6 +351,9 @@ class ClosedChainKinematics:
         self._screw_groups: dict[bytes, list[tuple[int, np.ndarray]]] = {}
         self._loop_plan_cache: dict[tuple, tuple[np.ndarray, ...]] = {}
         self._tree_plans: dict[tuple, TreeFrameDerivatives] = {}  # a tree's frames, per frame and keys
+        # the loops' passive Jacobian and derivatives by the keys of the last derivatives' solve,
+        # handed to the batch as its predictor (ChainBatch.keep_predictor)
+        self._predictor_source: tuple[np.ndarray, np.ndarray] | None = None
         # many rows solved together: the tree evaluator and the latest batches' solutions
         self._batch = ChainBatch(model, self._passive_q is not None)
         self._build_constraints()  # sets _cmodels, _cdatas
@@ -769,7 +783,7 @@ class ClosedChainKinematics:
             raise InvalidInputError(
                 f"warm starts from {other.robot.name} cannot start {self.robot.name}: the joints differ"
             )
-        self._batch.solutions = {token: solved.copy() for token, solved in other._batch.solutions.items()}
+        self._batch.start_from(other._batch.solutions)
 
     def solve(self, actuated: Sequence[float], *, warm_start: bool = True) -> np.ndarray:
         """Solve the passive joints for actuated readings under the current parameters.
@@ -1114,7 +1128,8 @@ class ClosedChainKinematics:
             plan = cache[(fids, keys)] = tuple(plan)
         return plan
 
-    def _point_loop_derivatives(self, stacked, keys, moves: np.ndarray, w: np.ndarray, plan) -> FrameDerivativesBatch:
+    def _point_loop_derivatives(self, stacked, keys, moves: np.ndarray, w: np.ndarray, plan,
+                                batch: bool = False) -> FrameDerivativesBatch:
         """:meth:`_stacked_derivatives` through point loops from the pairs' motions (rows, 3, pairs)
         and turns, each written where it goes (:meth:`_loop_plan`): the loops' right-hand side
         ``dr/dpi = dp1/dpi - dp2/dpi`` without the anchors' full (rows, frames, 3, keys) arrays."""
@@ -1134,9 +1149,22 @@ class ClosedChainKinematics:
         cp = loops[..., passive]
         rhs[..., n:] = loops[..., act]
         jp = jacobian[..., passive]
-        by_parameters, by_readings = self._through_loops(cp, jp, rhs, by_parameters, by_readings, n)
+        by_parameters, by_readings, through = self._through_loops(cp, jp, rhs, by_parameters, by_readings, n)
+        position = points[:, 0].copy()
+        if batch:
+            # a batch's rows closed within the tolerance, some without a Newton step (the
+            # predictor put them there): the frame goes where the last step would put it,
+            # J_p dq_p = -(J_p C_p^-1) r to first order (r below 1e-12 m: exact to rounding), so
+            # the residuals carry no leftover of the loops from one evaluation to the next (a fit
+            # on exact data would read it as noise in its cost)
+            leftover = (points[:, 1::2] - points[:, 2::2]).reshape(size, self._loop_rows)
+            moved = -(through @ leftover[..., None])[..., 0]
+            position += moved[:, :3]
+            rotation = _turned_by(rotation, moved[:, 3:])
+            if cp.shape[1] == cp.shape[2]:
+                self._predictor_source = (cp, rhs[..., :n])  # the next batch's predictor
         return FrameDerivativesBatch(
-            position=points[:, 0].copy(), rotation=rotation, d_position_d_parameters=by_parameters[:, :3],
+            position=position, rotation=rotation, d_position_d_parameters=by_parameters[:, :3],
             d_rotation_d_parameters=by_parameters[:, 3:], d_position_d_actuated=by_readings[:, :3],
             d_rotation_d_actuated=by_readings[:, 3:], keys=keys,
         )
@@ -1165,9 +1193,10 @@ class ClosedChainKinematics:
             raise ConvergenceError(f"loop Jacobian is singular at this configuration of {self.robot.name}", 0.0)
         by_parameters += moved[..., :n]
         by_readings += moved[..., n:]
-        return by_parameters, by_readings
+        return by_parameters, by_readings, through
 
-    def _stacked_derivatives(self, stacked: tuple[np.ndarray, ...], fids, keys, affected) -> FrameDerivativesBatch:
+    def _stacked_derivatives(self, stacked: tuple[np.ndarray, ...], fids, keys, affected,
+                             batch: bool = False) -> FrameDerivativesBatch:
         """Derivatives of the measured frame for stacked snapshots (one per solve), at once.
 
         Each placement error component moves everything its placement carries by a world screw
@@ -1175,7 +1204,9 @@ class ClosedChainKinematics:
         ``w = R J_local`` for the own-frame angles and ``w = R_parent J_world`` for the
         parent-axis angles, so a carried point ``p`` moves by ``v + w x (p - c)`` (the rigid,
         loop-open derivative). The loops then add ``J_p dq_p/dpi`` with
-        ``dq_p/dpi = -C_p^+ (dr/dpi)`` (implicit function theorem).
+        ``dq_p/dpi = -C_p^+ (dr/dpi)`` (implicit function theorem). ``batch``: the snapshots are a
+        batch solve's (through point loops, each frame then goes where its loops close exactly and
+        the batch keeps its predictor: :meth:`_point_loop_derivatives`).
         """
         targets, target_of, coefficients, (pair_frame, pair_effect, gather, columns) = affected
         points, rotation, parent_rotation, parent_translation, jacobian, loops = stacked
@@ -1209,7 +1240,7 @@ class ClosedChainKinematics:
                 )
             plan = self._loop_plan(fids, keys, affected) if self._points_only and gather.ndim == 1 else None
             if plan is not None:
-                return self._point_loop_derivatives(stacked, keys, moves, w, plan)
+                return self._point_loop_derivatives(stacked, keys, moves, w, plan, batch)
             if gather.ndim == 1:
                 dps = np.zeros((size, 3, frames * n))
                 dws = np.zeros((size, 3, frames * n))
@@ -1242,7 +1273,7 @@ class ClosedChainKinematics:
             cp = loops[..., passive]
             rhs[..., n:] = loops[..., act]
             jp = jacobian[..., passive]
-            by_parameters, by_readings = self._through_loops(cp, jp, rhs, by_parameters, by_readings, n)
+            by_parameters, by_readings, _ = self._through_loops(cp, jp, rhs, by_parameters, by_readings, n)
         return FrameDerivativesBatch(
             position=points[:, 0].copy(), rotation=rotation, d_position_d_parameters=by_parameters[:, :3],
             d_rotation_d_parameters=by_parameters[:, 3:], d_position_d_actuated=by_readings[:, :3],
@@ -1391,13 +1422,18 @@ class ClosedChainKinematics:
         blocks = self._batch.solve_together(self, fids, affected[0], readings, derivatives=True)
         if blocks is not None:
             if len(blocks) == 1:
-                return self._stacked_derivatives(blocks[0], fids, keys, affected)
+                self._predictor_source = None
+                out = self._stacked_derivatives(blocks[0], fids, keys, affected, batch=True)
+                if self._predictor_source is not None:
+                    self._batch.keep_predictor(readings, self._values, keys, *self._predictor_source)
+                    self._predictor_source = None
+                return out
             # block by block into the stacked arrays: one block's derivatives alive besides them
             names = [f.name for f in dataclasses.fields(FrameDerivativesBatch) if f.name != "keys"]
             out: dict[str, np.ndarray] = {}
             at = 0
             for index in range(len(blocks)):
-                part = self._stacked_derivatives(blocks[index], fids, keys, affected)
+                part = self._stacked_derivatives(blocks[index], fids, keys, affected, batch=True)
                 blocks[index] = None
                 for name in names:
                     value = getattr(part, name)

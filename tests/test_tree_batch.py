@@ -373,3 +373,112 @@ def test_a_batch_longer_than_a_block_gives_each_row_and_names_a_bad_row_by_its_i
     with pytest.raises(RowError) as caught:
         kinematics.frame_placements_many("laser", bad)
     assert caught.value.row == _BATCH_BLOCK + 26
+
+
+def _counting_passes(kinematics: ClosedChainKinematics) -> list[int]:
+    """The rows of each tree pass the kinematics' batch makes from now on."""
+    tree = kinematics._batch.tree()
+    passes: list[int] = []
+    forward = tree.forward
+
+    def counted(q):
+        passes.append(len(q))
+        return forward(q)
+
+    tree.forward = counted
+    return passes
+
+
+@pytest.mark.parametrize("name, frame", [("delta4", "laser"), ("linear_delta", "effector")])
+def test_a_batch_under_moved_parameters_starts_from_its_predicted_solutions(name, frame):
+    """After a batch's derivatives, the same rows under slightly moved parameters start from the
+    first-order prediction ``dq_p = -C_p^-1 (dr/dpi) dpi``: one tree pass finds every loop closed,
+    and the rows are those of a cold solve. A move the derivatives' keys do not span, or
+    solutions stored since without derivatives, leave no predictor: Newton takes its steps."""
+    kinematics, keys = _kinematics(name)
+    rng = np.random.default_rng(3)
+    home = kinematics.home_readings
+    readings = home + rng.uniform(-0.05, 0.05, (30, home.size)) * (1.0 if name == "delta4" else 0.1)
+    values = dict(zip(keys, rng.normal(size=len(keys)) * 1e-3))
+    fitted = keys[6:15]  # the joint offsets and the first arm's placement: all move the loops
+    kinematics.set_parameters(values)
+    kinematics.frame_derivatives_many(frame, readings, fitted)
+    passes = _counting_passes(kinematics)
+    reference, _ = _kinematics(name)
+
+    def solved_again(moved: dict[str, float]) -> tuple[np.ndarray, int]:
+        kinematics.set_parameters(moved)
+        passes.clear()
+        batch = kinematics.frame_derivatives_many(frame, readings, fitted)
+        reference.set_parameters(moved)
+        for row, reading in enumerate(readings):
+            reference.solve(reading, warm_start=False)
+            single = reference.frame_derivatives(frame, fitted)
+            assert np.allclose(batch[row].position, single.position, atol=1e-11), row
+            assert np.allclose(batch[row].d_position_d_parameters, single.d_position_d_parameters, atol=1e-8), row
+        return len(passes)
+
+    values = {**values, **{key: values[key] + 1e-8 * (k + 1) for k, key in enumerate(fitted)}}
+    assert solved_again(values) == 1
+    values = {**values, fitted[0]: values[fitted[0]] - 2e-8}
+    assert solved_again(values) == 1  # predicted from the last derivatives, not the first
+    values = {**values, keys[-1]: values[keys[-1]] + 1e-8}  # not a derivatives' key: not predicted
+    assert solved_again(values) >= 2
+    values = {**values, fitted[1]: values[fitted[1]] + 1e-8}
+    kinematics.set_parameters(values)
+    kinematics.frame_placements_many(frame, readings)  # new solutions, no derivatives: no predictor
+    values = {**values, fitted[1]: values[fitted[1]] + 1e-8}
+    assert solved_again(values) >= 2
+    assert solved_again({**values, fitted[2]: values[fitted[2]] + 1e-8}) == 1
+
+
+@pytest.mark.parametrize("frame", ["laser", "forearm_1"])  # the platform, and a link the passive joints turn
+def test_a_frame_whose_loops_closed_within_the_tolerance_is_where_they_close_exactly(frame):
+    """Rows the predictor puts within the tolerance take no Newton step: their loops are left open
+    by up to 1e-12 m. Their frame comes where the last step would put it (``-J_p C_p^-1 r``), the
+    placement of a solve converged to 1e-15, so the residuals carry no leftover of the loops."""
+    kinematics, keys = _kinematics("delta4")
+    rng = np.random.default_rng(5)
+    readings = kinematics.home_readings + rng.uniform(-0.05, 0.05, (20, 4))
+    values = dict(zip(keys, rng.normal(size=len(keys)) * 1e-3))
+    fitted = keys[6:15]
+    kinematics.set_parameters(values)
+    kinematics.frame_derivatives_many(frame, readings, fitted)
+    passes = _counting_passes(kinematics)
+    values = {**values, **{key: values[key] + 1e-7 * (k + 1) for k, key in enumerate(fitted)}}
+    kinematics.set_parameters(values)
+    batch = kinematics.frame_derivatives_many(frame, readings, fitted)
+    assert len(passes) == 1
+    solved = next(reversed(kinematics._batch.solutions.values()))
+    leftover = max(np.abs(kinematics.loop_residual(q)).max() for q in solved)
+    assert 1e-14 < leftover <= kinematics.tolerance  # open by more than the check below allows
+    exact, _ = _kinematics("delta4")
+    exact.tolerance = 1e-15
+    exact.set_parameters(values)
+    for row, reading in enumerate(readings):
+        exact.solve(reading, warm_start=False)
+        placement = exact.frame_placement(frame)
+        assert np.abs(batch.position[row] - placement.translation).max() < 5e-15, row
+        assert np.abs(batch.rotation[row] - placement.rotation).max() < 5e-15, row
+
+
+def test_a_predictor_is_kept_up_to_its_size_limit(monkeypatch):
+    """A batch's predictor (its loop Jacobians and right-hand sides) is kept while it takes at most
+    ``_PREDICTOR_BYTES``; one byte less and the next batch starts from its last solutions."""
+    import delta_pin.chain_batch as chain_batch
+
+    kinematics, keys = _kinematics("delta4")
+    readings = kinematics.home_readings + np.random.default_rng(2).uniform(-0.05, 0.05, (12, 4))
+    fitted = keys[6:15]
+    kinematics.frame_derivatives_many("laser", readings, fitted)
+    (_, _, jacobian, by_parameters), = kinematics._batch._predictors.values()
+    size = jacobian.nbytes + by_parameters.nbytes
+    passes = _counting_passes(kinematics)
+    for limit, expected in ((size, 1), (size - 1, 2)):
+        monkeypatch.setattr(chain_batch, "_PREDICTOR_BYTES", limit)
+        kinematics.set_parameters({key: 1e-8 * (k + 1) + limit * 1e-20 for k, key in enumerate(fitted)})
+        kinematics.frame_derivatives_many("laser", readings, fitted)  # keeps its predictor, or not
+        kinematics.set_parameters({key: 2e-8 * (k + 1) + limit * 1e-20 for k, key in enumerate(fitted)})
+        passes.clear()
+        kinematics.frame_derivatives_many("laser", readings, fitted)
+        assert len(passes) == expected, limit
