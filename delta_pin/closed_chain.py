@@ -203,13 +203,37 @@ def _perturbed_arrays(rotation0: np.ndarray, translation0: np.ndarray, e: np.nda
     return pin.SE3(*_perturbed_parts(rotation0, translation0, e))
 
 
+def _rpy_matrices(angles: np.ndarray) -> np.ndarray:
+    """``Rz(y) Ry(p) Rx(r)`` of stacked ``(roll, pitch, yaw)`` angles (T, 3): (T, 3, 3), in closed
+    form (Pinocchio's ``rpyToMatrix`` to rounding; exactly the identity for zero angles)."""
+    sines, cosines = np.sin(angles), np.cos(angles)
+    sr, sp, sy = sines.T
+    cr, cp, cy = cosines.T
+    out = np.empty((len(angles), 3, 3))
+    out[:, 0, 0] = cy * cp
+    out[:, 0, 1] = cy * sp * sr - sy * cr
+    out[:, 0, 2] = cy * sp * cr + sy * sr
+    out[:, 1, 0] = sy * cp
+    out[:, 1, 1] = sy * sp * sr + cy * cr
+    out[:, 1, 2] = sy * sp * cr - cy * sr
+    out[:, 2, 0] = -sp
+    out[:, 2, 1] = cp * sr
+    out[:, 2, 2] = cp * cr
+    return out
+
+
+def _perturbed_many(rotation0: np.ndarray, translation0: np.ndarray,
+                    errors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_perturbed_parts` of stacked nominal placements (T, 3, 3), (T, 3) and errors (T, 9)."""
+    turns = _rpy_matrices(errors[:, 3:9].reshape(-1, 3))  # each one's own, then its parent's, in one call
+    rotation = turns[1::2] @ (rotation0 @ turns[0::2])
+    return rotation, translation0 + errors[:, :3]
+
+
 def _perturbed_parts(rotation0: np.ndarray, translation0: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The rotation and translation of :func:`_perturbed_arrays`, as arrays."""
-    angles = e[3:].tolist()
-    rotation = rotation0 @ _rpy_to_matrix(angles[0], angles[1], angles[2])
-    if angles[3] or angles[4] or angles[5]:
-        rotation = _rpy_to_matrix(angles[3], angles[4], angles[5]) @ rotation
-    return rotation, translation0 + e[:3]
+    rotation, translation = _perturbed_many(rotation0[None], translation0[None], e[None])
+    return rotation[0], translation[0]
 
 
 class ClosedChainKinematics:
@@ -286,6 +310,9 @@ class ClosedChainKinematics:
         self._error_targets: tuple = ()
         self._summed_errors = np.zeros((0, 9))
         self._base_cache: tuple[np.ndarray, pin.SE3] | None = None
+        # the last set_parameters' placements, stacked: each one's index, rotations, translations, errors
+        self._placed: tuple[dict, np.ndarray, np.ndarray, np.ndarray] = ({}, np.zeros((0, 3, 3)), np.zeros((0, 3)),
+                                                                          np.zeros((0, 9)))
         self._joint_ids: dict[str, int] = {}
         self._identity_axes: dict[int, tuple[np.ndarray, bool]] = {}
         self._base_q = pin.SE3ToXYZQUAT(self.base_placement())
@@ -387,12 +414,14 @@ class ClosedChainKinematics:
         checked = self.parameters.check(values)
         if checked == self._values:
             return
-        targets, key_of_effect, coefficients, starts = self._error_plan(tuple(checked))
+        targets, key_of_effect, coefficients, starts, rotation0, translation0, index = self._error_plan(tuple(checked))
         values_si = np.fromiter(checked.values(), dtype=float, count=len(checked))
         # each placement's error: its effects' value x coefficients summed in the keys' order
         summed = np.add.reduceat(values_si[key_of_effect][:, None] * coefficients, starts, axis=0) if starts.size \
             else np.zeros((0, 9))
         errors = dict(zip(targets, summed))
+        # every moved placement at once, Rpy(e[6:9]) R0 Rpy(e[3:6]) and t0 + e[:3] (_perturbed)
+        rotations, translations = _perturbed_many(rotation0, translation0, summed)
         model = self.model
         zero = _ZERO9
         # only the placements whose error changed are rebuilt (and read again by the batch evaluator)
@@ -409,23 +438,29 @@ class ClosedChainKinematics:
         nominal = self._nominal_arrays
         given = {}
         for kind, name in changed:
-            e = errors.get((kind, name), zero)
+            at = index.get((kind, name))
             if kind == "joint":
                 jid = self._joint_ids.get(name)
                 if jid is None:
                     jid = self._joint_ids[name] = model.getJointId(name)
-                if jid not in nominal:
-                    nominal[jid] = (self._nominal_joint[jid].rotation, self._nominal_joint[jid].translation)
-                rotation, translation = _perturbed_parts(*nominal[jid], e)
+                if at is not None:
+                    rotation, translation = rotations[at], translations[at]
+                else:  # no longer moved: back to nominal
+                    if jid not in nominal:
+                        nominal[jid] = (self._nominal_joint[jid].rotation, self._nominal_joint[jid].translation)
+                    rotation, translation = _perturbed_parts(*nominal[jid], zero)
                 placement = model.jointPlacements[jid] = pin.SE3(rotation, translation)
                 given[jid] = (placement, rotation, translation)
                 joints.append(jid)
             elif kind == "frame":
                 fid = model.getFrameId(name)
                 if fid not in self._declared_parent:
-                    model.frames[fid].placement = _perturbed(self._nominal_frame[fid], e)
+                    model.frames[fid].placement = (pin.SE3(rotations[at], translations[at]) if at is not None
+                                                   else _perturbed(self._nominal_frame[fid], zero))
                     anchors_moved |= fid in self._anchor_frames
                     frames.append(fid)
+            elif at is not None:
+                self._base_cache = (summed[at].copy(), pin.SE3(rotations[at], translations[at]))
         for fid, parent, nominal in self._declared:
             e = errors.get(("frame", model.frames[fid].name), zero)
             above = pin.SE3.Identity() if parent is None else model.frames[parent].placement
@@ -433,6 +468,7 @@ class ClosedChainKinematics:
             frames.append(fid)
         self._values = checked
         self._errors = errors
+        self._placed = (index, rotations, translations, summed)
         self._fresh = False
         self._target_constants_cache = {}
         self._pair_constants_cache = {}
@@ -443,13 +479,26 @@ class ClosedChainKinematics:
         if anchors_moved:
             self._build_constraints()
 
-    def _error_plan(self, keys: tuple[str, ...]) -> tuple[tuple, np.ndarray, np.ndarray, np.ndarray]:
+    def _nominal_of(self, kind: str, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """A placement's nominal rotation and translation (a declared frame's in its parent frame)."""
+        if kind == "base":
+            return np.eye(3), self._base_nominal
+        if kind == "joint":
+            nominal = self._nominal_joint[self.model.getJointId(name)]
+        else:
+            fid = self.model.getFrameId(name)
+            declared = {f: placement for f, _, placement in self._declared}
+            nominal = declared.get(fid, self._nominal_frame[fid])
+        return np.array(nominal.rotation), np.array(nominal.translation)
+
+    def _error_plan(self, keys: tuple[str, ...]) -> tuple:
         """How :meth:`set_parameters` sums the effects of ``keys`` (cached per key tuple).
 
         Returns:
             The placements moved, in order; per effect (sorted by placement, then key order) the
             index of its key in ``keys`` and its nine coefficients; where each placement's effects
-            start.
+            start; the placements' nominal rotations (T, 3, 3) and translations (T, 3) (a declared
+            frame's in its parent frame); each placement's index.
         """
         plan = self._error_plans.get(keys)
         if plan is None:
@@ -460,8 +509,11 @@ class ClosedChainKinematics:
             effects.sort(key=lambda effect: index[effect[0]])  # stable: the keys' order within a placement
             order = [index[t] for t, _, _ in effects]
             starts = np.flatnonzero(np.diff([-1, *order]) != 0)
+            nominal = [self._nominal_of(kind, name) for kind, name in targets]
             plan = (targets, np.array([k for _, k, _ in effects], dtype=int),
-                    np.array([c for _, _, c in effects]).reshape(-1, 9), starts)
+                    np.array([c for _, _, c in effects]).reshape(-1, 9), starts,
+                    np.array([r for r, _ in nominal]).reshape(-1, 3, 3), np.array([t for _, t in nominal]).reshape(-1, 3),
+                    index)
             if len(self._error_plans) > 16:
                 self._error_plans.clear()
             self._error_plans[keys] = plan
@@ -927,6 +979,14 @@ class ClosedChainKinematics:
         """
         cache = self._target_constants_cache
         entry = cache.get(targets)
+        if entry is None and not self._declared_parent:
+            # every placement among the last set_parameters' (the usual case): their stacked arrays
+            index, rotations, translations, summed = self._placed
+            rows = [index.get((kind, name)) for kind, name, _, _ in targets]
+            if None not in rows:
+                axes, _ = self._target_axes(targets)
+                local, world = _rpy_jacobians(summed[rows, 3:])
+                entry = cache[targets] = (rotations[rows], translations[rows], local, world, axes)
         if entry is None:
             model = self.model
             count = len(targets)
@@ -1015,7 +1075,8 @@ class ClosedChainKinematics:
                 + world_jacobian[target_of] @ c[:, 6:9, None])[..., 0]
         t = relative_translation[target_of]
         # g x t by rolled components, as np.cross computes them, without its overhead
-        shift = (axes[target_of] @ c[:, :3, None])[..., 0] - (turn[:, _NEXT] * t[:, _AFTER] - turn[:, _AFTER] * t[:, _NEXT])
+        moved = c[:, :3] if not self._declared_parent else (axes[target_of] @ c[:, :3, None])[..., 0]
+        shift = moved - (turn[:, _NEXT] * t[:, _AFTER] - turn[:, _AFTER] * t[:, _NEXT])
         return shift, turn
 
     def _screw_plan(self, pair_target: np.ndarray) -> tuple[list[tuple[int, int, int]], np.ndarray, np.ndarray]:
@@ -1435,6 +1496,7 @@ class ClosedChainKinematics:
             for index in range(len(blocks)):
                 part = self._stacked_derivatives(blocks[index], fids, keys, affected, batch=True)
                 blocks[index] = None
+                self._predictor_source = None  # a batch of several blocks keeps no predictor
                 for name in names:
                     value = getattr(part, name)
                     if name not in out:

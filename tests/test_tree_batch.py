@@ -482,3 +482,16 @@ def test_a_predictor_is_kept_up_to_its_size_limit(monkeypatch):
         passes.clear()
         kinematics.frame_derivatives_many("laser", readings, fitted)
         assert len(passes) == expected, limit
+
+
+def test_stacked_rpy_matrices_equal_pinocchio():
+    """The placements' rotations of many rpy angles at once against Pinocchio's ``rpyToMatrix``
+    (to rounding: its quaternion products round differently), and the identity exactly at zero."""
+    from delta_pin.closed_chain import _rpy_matrices
+
+    rng = np.random.default_rng(9)
+    angles = rng.normal(size=(500, 3)) * 10.0 ** rng.uniform(-9, 0.5, size=(500, 1))
+    stacked = _rpy_matrices(angles)
+    for row, (r, p, y) in enumerate(angles):
+        assert np.abs(stacked[row] - pin.rpy.rpyToMatrix(r, p, y)).max() <= 1e-15, row
+    assert np.array_equal(_rpy_matrices(np.zeros((2, 3))), np.broadcast_to(np.eye(3), (2, 3, 3)))
