@@ -5,7 +5,10 @@ the readings move from each row's start to its target in equal continuation step
 together, each corrected by Newton on every row at once, as
 :meth:`~delta_pin.closed_chain.ClosedChainKinematics.solve` does for one. The rows the batch
 leaves (diverging, slow or singular) go to that ``solve``, one by one. Each batch's solutions
-are kept as the next batches' warm starts: a fit solves the same rows at every evaluation.
+are kept as the next batches' warm starts: a fit solves the same rows at every evaluation. After
+a batch's derivatives, what they used of the loops is kept too, and the next solve of the same
+rows starts from the solutions predicted to first order under the new parameter values
+(:meth:`ChainBatch.keep_predictor`).
 
 :class:`ChainBatch` holds that state; the kinematics owns one and passes itself to each call,
 whose private state (loops, home, tolerances) the batch reads, and whose last solution it sets.

@@ -145,7 +145,6 @@ class FrameDerivativesBatch:
         )
 
 
-_rpy_to_matrix = pin.rpy.rpyToMatrix
 _RPY_USED = np.array([0, 1, 4, 5])  # of own-frame (roll, pitch, yaw) then parent-axis angles, those the Jacobians use
 
 
