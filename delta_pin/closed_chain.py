@@ -231,6 +231,8 @@ def _perturbed_many(rotation0: np.ndarray, translation0: np.ndarray,
 
 def _perturbed_parts(rotation0: np.ndarray, translation0: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The rotation and translation of :func:`_perturbed_arrays`, as arrays."""
+    if not e.any():  # the nominal placement, exactly what the products would give
+        return np.array(rotation0, dtype=float), np.array(translation0, dtype=float)
     rotation, translation = _perturbed_many(rotation0[None], translation0[None], e[None])
     return rotation[0], translation[0]
 
@@ -461,9 +463,10 @@ class ClosedChainKinematics:
             elif at is not None:
                 self._base_cache = (summed[at].copy(), pin.SE3(rotations[at], translations[at]))
         for fid, parent, nominal in self._declared:
-            e = errors.get(("frame", model.frames[fid].name), zero)
+            at = index.get(("frame", model.frames[fid].name))
             above = pin.SE3.Identity() if parent is None else model.frames[parent].placement
-            model.frames[fid].placement = above * _perturbed(nominal, e)
+            own = pin.SE3(nominal) if at is None else pin.SE3(rotations[at], translations[at])
+            model.frames[fid].placement = above * own
             frames.append(fid)
         self._values = checked
         self._errors = errors
