@@ -162,3 +162,15 @@ def test_gradients_match_finite_differences(kinematics, kind, readings_deg):
     assert np.max(np.abs(by_parameters)) > 0.1  # something to compare
     np.testing.assert_allclose(m.d_parameters, by_parameters, atol=1e-8, rtol=1e-7)
     np.testing.assert_allclose(m.d_actuated, by_readings, atol=1e-8, rtol=1e-7)
+
+
+def test_a_rotation_moves_a_point_by_the_cross_product_of_each_column():
+    """``turned``: each derivative column ``dw`` of a rotation moves the point ``v`` by ``dw x v``,
+    row by row (numpy's own cross product as the reference)."""
+    from identification.measurements.measurement import turned
+
+    rng = np.random.default_rng(12)
+    rotations, vectors = rng.normal(size=(40, 3, 7)), rng.normal(size=(40, 3))
+    expected = np.cross(rotations.transpose(0, 2, 1), vectors[:, None, :]).transpose(0, 2, 1)
+    assert np.allclose(turned(rotations, vectors), expected, rtol=0, atol=1e-14)
+    assert turned(rotations[:, :, :0], vectors).shape == (40, 3, 0)
