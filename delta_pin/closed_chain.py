@@ -290,7 +290,6 @@ class ClosedChainKinematics:
                     robot.frame_id(name)
         self._nominal_joint = {j: pin.SE3(model.jointPlacements[j]) for j in range(model.njoints)}
         self._nominal_frame = {f: pin.SE3(model.frames[f].placement) for f in range(model.nframes)}
-        self._nominal_arrays: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # a joint's, as numpy, once
         # declared frames follow their parent frame: (frame, parent frame or None for the world,
         # nominal placement in the parent), each after its parent
         self._declared = tuple(
@@ -436,7 +435,6 @@ class ClosedChainKinematics:
         self._error_targets, self._summed_errors = targets, summed
         anchors_moved = False
         joints, frames = [], []
-        nominal = self._nominal_arrays
         given = {}
         for kind, name in changed:
             at = index.get((kind, name))
@@ -447,9 +445,7 @@ class ClosedChainKinematics:
                 if at is not None:
                     rotation, translation = rotations[at], translations[at]
                 else:  # no longer moved: back to nominal
-                    if jid not in nominal:
-                        nominal[jid] = (self._nominal_joint[jid].rotation, self._nominal_joint[jid].translation)
-                    rotation, translation = _perturbed_parts(*nominal[jid], zero)
+                    rotation, translation = self._nominal_of(kind, name)
                 placement = model.jointPlacements[jid] = pin.SE3(rotation, translation)
                 given[jid] = (placement, rotation, translation)
                 joints.append(jid)
@@ -457,7 +453,7 @@ class ClosedChainKinematics:
                 fid = model.getFrameId(name)
                 if fid not in self._declared_parent:
                     model.frames[fid].placement = (pin.SE3(rotations[at], translations[at]) if at is not None
-                                                   else _perturbed(self._nominal_frame[fid], zero))
+                                                   else pin.SE3(self._nominal_frame[fid]))
                     anchors_moved |= fid in self._anchor_frames
                     frames.append(fid)
             elif at is not None:
