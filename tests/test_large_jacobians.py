@@ -140,3 +140,27 @@ def test_a_large_jacobian_is_evaluated_again_at_the_same_point(monkeypatch, ur5_
     again = problem.evaluate(x)
     for a, b in zip(first, again):
         assert a is not b and np.array_equal(a, b)
+
+
+def test_the_gram_factor_is_the_triangular_factor_while_the_columns_stay_apart(monkeypatch):
+    """``R^T R = J^T J`` and the singular values of the QR's ``R`` for columns of very different
+    norms; declined for a zero column, a non-finite entry, and above the condition it allows
+    (columns at unit norm: a pair at angle 1e-6, condition about 1.4e6)."""
+    rng = np.random.default_rng(4)
+    jacobian = rng.normal(size=(400, 7)) * [1.0, 1e3, 1e-4, 1.0, 30.0, 1e-2, 5.0]
+    factor = large_jacobians.gram_factor(jacobian)
+    assert np.array_equal(factor, np.triu(factor))
+    np.testing.assert_allclose(factor.T @ factor, jacobian.T @ jacobian, rtol=1e-12, atol=0.0)
+    qr_factor = np.linalg.qr(jacobian, mode="r")
+    np.testing.assert_allclose(np.abs(factor), np.abs(qr_factor), rtol=1e-11, atol=1e-13 * np.abs(qr_factor).max())
+    near = np.column_stack([jacobian[:, :2], jacobian[:, 0] + 1e-6 * rng.normal(size=400)])
+    assert np.linalg.cond(near / np.linalg.norm(near, axis=0)) > large_jacobians.GRAM_CONDITION
+    assert large_jacobians.gram_factor(near) is None
+    apart = np.column_stack([jacobian[:, :2], jacobian[:, 0] + 1e-3 * rng.normal(size=400)])
+    assert large_jacobians.gram_factor(apart) is not None
+    for bad in (0.0, np.nan):
+        broken = jacobian.copy()
+        broken[:, 3] = bad
+        assert large_jacobians.gram_factor(broken) is None
+    monkeypatch.setattr(large_jacobians, "GRAM_CONDITION", 0.0)
+    assert large_jacobians.gram_factor(jacobian) is None

@@ -453,6 +453,63 @@ def _force_large(monkeypatch) -> None:
     monkeypatch.setattr(large_jacobians, "_BLOCK_ROWS", 7)
 
 
+@pytest.mark.parametrize("gram", [True, False])
+def test_the_reduced_rows_keep_the_sum_of_squares_the_gradient_and_the_curvature(monkeypatch, gram):
+    """``[c; e]`` and ``[R; 0]`` on n + 1 rows: ``|c|^2 + e^2 = |r|^2``, ``R^T c = J^T r`` and
+    ``R^T R = J^T J``, with ``R`` from ``J^T J`` or (columns too close for it) from the QR of ``[J | r]``."""
+    from identification.fit import large_jacobians
+    from identification.fit.least_squares import _Reduced
+
+    if not gram:
+        monkeypatch.setattr(large_jacobians, "GRAM_CONDITION", 0.0)
+    rng = np.random.default_rng(8)
+    jacobian = rng.normal(size=(200, 4)) * [1.0, 1e3, 1e-3, 10.0]
+    residuals = jacobian @ rng.normal(size=4) + 0.1 * rng.normal(size=200)
+    reduced, factor = _Reduced(lambda x: (residuals, jacobian))(np.zeros(4))
+    assert reduced.shape == (5,) and factor.shape == (5, 4) and not factor[4].any()
+    assert reduced @ reduced == pytest.approx(residuals @ residuals, rel=1e-13)
+    gradient = jacobian.T @ residuals
+    np.testing.assert_allclose(factor.T @ reduced, gradient, rtol=1e-10, atol=1e-12 * np.abs(gradient).max())
+    np.testing.assert_allclose(factor.T @ factor, jacobian.T @ jacobian, rtol=1e-12, atol=0.0)
+
+
+@pytest.mark.parametrize("gram", [True, False])
+def test_the_solver_on_reduced_rows_takes_the_steps_it_takes_on_all_of_them(monkeypatch, gram):
+    """A curved problem on 300 rows, fitted on all rows and on the n + 1 reduced ones (the limit set
+    to 0; ``R`` from ``J^T J`` or from the QR): the solver saw 4 rows, and gives the same estimates,
+    std and number of evaluations."""
+    from identification.fit import large_jacobians
+    from identification.fit import least_squares as module
+
+    rng = np.random.default_rng(9)
+    a = rng.normal(size=(300, 3)) / SCALES * np.array([1.0, 20.0, 0.3]) * 0.01
+    truth = np.array([2e-3, 0.03, -1e-3])
+    y = a @ truth + 5.0 * (a @ truth) ** 2 + rng.normal(0.0, 1e-4, 300)
+
+    def evaluate(x):
+        z = a @ x
+        return z + 5.0 * z**2 - y, a * (1.0 + 10.0 * z)[:, None]
+
+    full = fit(evaluate, KEYS)
+    seen = []
+    solver = module.least_squares
+
+    def spy(fun, x0, jac, **options):
+        seen.append(jac(x0).shape)
+        return solver(fun, x0, jac=jac, **options)
+
+    monkeypatch.setattr(module, "least_squares", spy)
+    monkeypatch.setattr(module, "REDUCED_ROWS_WORK", 0)
+    if not gram:
+        monkeypatch.setattr(large_jacobians, "GRAM_CONDITION", 0.0)
+    reduced = fit(evaluate, KEYS)
+    assert seen == [(4, 3)]
+    assert full.evaluations > 3 and reduced.evaluations == full.evaluations
+    for key in KEYS:
+        assert reduced.estimates[key] == pytest.approx(full.estimates[key], abs=1e-6 * full.std[key])
+        assert reduced.std[key] == pytest.approx(full.std[key], rel=1e-9)
+
+
 @pytest.mark.parametrize("loss, bounded", [("linear", False), ("linear", True), ("soft_l1", False)])
 def test_a_large_jacobian_fits_as_the_dense_one(monkeypatch, loss, bounded):
     """Levenberg-Marquardt on the reduced rows, the trust region on all of them (a robust loss

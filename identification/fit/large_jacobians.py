@@ -10,21 +10,30 @@ without a copy of ``J``: the memory of one block.
 Every function gives what the dense computation gives in exact arithmetic; in floating point the
 last digits differ, so the fit uses them only for Jacobians above :data:`LARGE_JACOBIAN_BYTES`
 (:func:`is_large`), and keeps the dense path, exactly as it was, below.
+
+Tall Jacobians of any size also reach the solver reduced to ``n + 1`` rows, with ``R`` from the
+Cholesky factor of ``J^T J`` when the columns are far enough from dependent for ``J^T J`` to keep
+the digits the solver's steps need (:func:`gram_factor`): one product at the speed of a matrix
+product, where a QR walks the rows column by column.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 
-__all__ = ["KEPT_JACOBIAN_BYTES", "LARGE_JACOBIAN_BYTES", "is_large", "is_small", "leverages",
-           "least_squares_via_factor", "triangular_factor"]
+__all__ = ["GRAM_CONDITION", "KEPT_JACOBIAN_BYTES", "LARGE_JACOBIAN_BYTES", "gram_factor", "is_large",
+           "is_small", "least_squares_via_factor", "leverages", "triangular_factor"]
 
 #: Jacobians above this size (in bytes) are reduced to their triangular factor block by block.
 LARGE_JACOBIAN_BYTES = 32 * 2**20
 #: Jacobians up to this size (in bytes) are kept beside the last one (the evaluation before it,
 #: which the solver may ask again): above it a second copy costs more memory than an evaluation.
 KEPT_JACOBIAN_BYTES = 4 * 2**20
+#: Above this condition number of ``J`` with its columns at unit norm, :func:`gram_factor` declines:
+#: ``J^T J`` then loses more than ``eps * GRAM_CONDITION**2`` (2e-6) of its smallest directions.
+GRAM_CONDITION = 1e5
 #: Rows of a block of the tall-skinny QR.
 _BLOCK_ROWS = 8192
 
@@ -61,6 +70,27 @@ def triangular_factor(jacobian: np.ndarray, scales: np.ndarray | None = None,
     if factor.shape[0] < n:  # fewer rows than columns
         factor = np.vstack([factor, np.zeros((n - factor.shape[0], n))])
     return factor
+
+
+def gram_factor(jacobian: np.ndarray) -> np.ndarray | None:
+    """``R`` (n, n), upper triangular with ``R^T R = J^T J``, from the Cholesky factor of ``J^T J``;
+    None when ``J`` (m, n) has a zero or non-finite column, or its condition number with the columns
+    at unit norm is above :data:`GRAM_CONDITION` (LAPACK's estimate), where only a QR keeps the digits.
+
+    ``J^T J`` is one product of ``J`` with itself (no copy of ``J``); the columns are brought to
+    unit norm before the factorisation, so that its accuracy is that of the best-scaled problem.
+    """
+    gram = jacobian.T @ jacobian
+    norms = np.sqrt(np.diag(gram))
+    if not np.all(np.isfinite(gram)) or not np.all(norms > 0.0):
+        return None
+    factor, info = scipy.linalg.lapack.dpotrf(gram / np.outer(norms, norms), lower=0, clean=1)
+    if info != 0:
+        return None
+    rcond, info = scipy.linalg.lapack.dtrcon(factor, norm="1", uplo="U", diag="N")
+    if info != 0 or not rcond * GRAM_CONDITION >= 1.0:
+        return None
+    return factor * norms
 
 
 def leverages(jacobian: np.ndarray) -> np.ndarray:

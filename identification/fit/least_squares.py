@@ -19,13 +19,14 @@ from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+import scipy.linalg
 from scipy.optimize import least_squares
 
 from delta_pin.calibration_parameters import unit_scale
 from identification.errors import SolverError, UnobservableError
 from identification.fit import LOSSES
 from identification.fit.blas import blas_threads
-from identification.fit.large_jacobians import is_large, is_small, triangular_factor
+from identification.fit.large_jacobians import gram_factor, is_large, is_small, triangular_factor
 from identification.fit.observability import analyse_observability
 from identification.fit.statistics import ChiSquareTest, chi_square_test, least_squares_covariance
 
@@ -36,6 +37,9 @@ RANK_DEFICIENT_CONDITION = 1e9
 #: The solver's convergence criteria (scipy's names): relative change of the cost, of the step,
 #: and the scaled gradient's largest component.
 CRITERIA = {"ftol": 1e-10, "xtol": 1e-10, "gtol": 1e-12}
+#: From this ``m n^2`` of an (m, n) Jacobian on, Levenberg-Marquardt works on its ``n + 1`` reduced rows
+#: (MINPACK's QR of 240 x 26 rows costs what the reduction does; of 900 x 26, 1.5 times; of 3000 x 26, 3.5 times).
+REDUCED_ROWS_WORK = 400_000
 #: Above this absolute correlation, two estimates are reported as poorly separated.
 STRONG_CORRELATION = 0.95
 
@@ -183,10 +187,13 @@ class _Cached:
 class _Reduced:
     """The fit's residuals and Jacobian as Levenberg-Marquardt sees them, on n + 1 rows.
 
-    From the QR of ``[J | r]``: the residuals ``[Q^T r; |r - Q Q^T r|]`` and the Jacobian
-    ``[R; 0]``. Their sum of squares, ``J^T r`` and ``J^T J`` are the full problem's, so the solver
-    takes the same steps and stops by the same criteria (to rounding), and a Jacobian of hundreds of
-    MB is never copied by it (:mod:`~identification.fit.large_jacobians`).
+    The residuals ``[Q^T r; |r - Q Q^T r|]`` and the Jacobian ``[R; 0]`` of ``J = Q R``. Their sum
+    of squares, ``J^T r`` and ``J^T J`` are the full problem's, so the solver takes the same steps and
+    stops by the same criteria (to rounding), and a Jacobian of hundreds of MB is never copied by it
+    (:mod:`~identification.fit.large_jacobians`). ``R`` comes from the Cholesky factor of ``J^T J``
+    (:func:`~identification.fit.large_jacobians.gram_factor`), then ``Q^T r = R^-T J^T r`` and the
+    last residual completes the sum of squares to ``|r|^2``; from the QR of ``[J | r]`` when the
+    columns are too close to dependent for that.
     """
 
     def __init__(self, cached: _Cached) -> None:
@@ -197,9 +204,16 @@ class _Reduced:
     def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._x is None or not np.array_equal(x, self._x):
             r, j = self._cached(x)
-            factor = triangular_factor(j, column=r)
             n = j.shape[1]
-            self._value = (factor[:, n].copy(), np.vstack([factor[:n, :n], np.zeros((1, n))]))
+            factor = gram_factor(j)
+            if factor is None:
+                factor = triangular_factor(j, column=r)
+                reduced = factor[:, n].copy()
+            else:
+                explained = scipy.linalg.solve_triangular(factor, j.T @ r, trans="T", check_finite=False)
+                rest = float(r @ r - explained @ explained)
+                reduced = np.append(explained, math.sqrt(rest) if rest > 0.0 else 0.0)
+            self._value = (reduced, np.vstack([factor[:n, :n], np.zeros((1, n))]))
             self._x = np.array(x, dtype=float)
         return self._value
 
@@ -338,7 +352,11 @@ def _check_start(cached: _Cached, x0: np.ndarray, keys: tuple[str, ...], scales:
             f"{m} residuals cannot identify {n} parameters ({', '.join(keys)}): more "
             "observations are needed"
         )
-    singular0 = np.linalg.svd(triangular_factor(j0, scales) if is_large(j0) else j0 * scales, compute_uv=False)
+    factor = gram_factor(j0)  # well separated columns: their singular values from n x n, to 1e-6
+    if factor is not None:
+        singular0 = np.linalg.svd(factor * scales, compute_uv=False)
+    else:
+        singular0 = np.linalg.svd(triangular_factor(j0, scales) if is_large(j0) else j0 * scales, compute_uv=False)
     if singular0[-1] <= singular0[0] / RANK_DEFICIENT_CONDITION:
         _raise_rank_deficient(j0, keys)
     if loss not in LOSSES:
@@ -356,12 +374,19 @@ def _solve(cached: _Cached, x0: np.ndarray, scales: np.ndarray, bounds, loss: st
         options = {"method": "trf", "bounds": (lower, upper), "loss": loss, "f_scale": 1.0}
         x0 = np.clip(x0, lower, upper)
     problem = cached
-    if options["method"] == "lm" and is_large(cached(x0)[1]):
-        problem = _Reduced(cached)  # the same steps on n + 1 rows: the solver copies no large Jacobian
+    if options["method"] == "lm" and _reduces(cached(x0)[1]):
+        problem = _Reduced(cached)
     return least_squares(
         problem.residuals, x0, jac=problem.jacobian, x_scale=scales,
         max_nfev=max_evaluations, **CRITERIA, **options,
     )
+
+
+def _reduces(jacobian: np.ndarray) -> bool:
+    """Whether the solver sees the problem on n + 1 rows (:class:`_Reduced`): a large Jacobian, which
+    it would copy, or one whose QR (MINPACK's, every iteration) costs more than ``J^T J`` does."""
+    m, n = jacobian.shape
+    return is_large(jacobian) or m * n * n >= REDUCED_ROWS_WORK
 
 
 def _covariance(jacobian: np.ndarray, residuals: np.ndarray, noise_known: bool, loss: str) -> np.ndarray:
