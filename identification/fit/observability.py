@@ -21,7 +21,7 @@ import numpy as np
 
 from delta_pin.calibration_parameters import unit_scale
 from identification.fit.blas import blas_threads
-from identification.fit.large_jacobians import is_large, triangular_factor
+from identification.fit.large_jacobians import triangular_factor
 
 __all__ = ["Combination", "ObservabilityReport", "analyse_observability", "separable_keys"]
 
@@ -146,11 +146,12 @@ def separable_keys(jacobian: np.ndarray, keys: Sequence[str], tolerance: float =
 
 
 def _scaled(jacobian: np.ndarray, keys: tuple[str, ...]) -> np.ndarray:
-    """The Jacobian's columns per unit of their keys; a large one through its triangular factor:
-    the same norms, spans, coefficients and singular values, without a copy of it."""
+    """The Jacobian's columns per unit of their keys, through its triangular factor when it has more
+    rows than columns: the same norms, spans, coefficients and singular values, on n rows (the walk,
+    its QR and the singular values then cost one QR of the Jacobian, with no copy of a large one)."""
     scales = np.array([unit_scale(k) for k in keys])
     jacobian = np.asarray(jacobian, dtype=float)
-    return triangular_factor(jacobian, scales) if is_large(jacobian) else jacobian * scales
+    return triangular_factor(jacobian, scales) if jacobian.shape[0] > jacobian.shape[1] else jacobian * scales
 
 
 def _walk(scaled: np.ndarray, keys: tuple[str, ...], tolerance: float, combinations: bool,

@@ -168,16 +168,19 @@ def absorbed_setup_values(solution: CalibrationSolution) -> tuple[Absorption, ..
     jacobian, columns = _columns(problem, x)
     stds = {k: solution.fit.std[k] for k in keys}
     scales = np.array([unit_scale(k) for k in keys])
-    factor = triangular_factor(jacobian) if is_large(jacobian) else None
+    sizes = [float(np.linalg.norm(column)) for *_, column in columns]
+    columns = [c for c, size in zip(columns, sizes) if size > 0.0 and math.isfinite(size)]
+    sizes = [size for size in sizes if size > 0.0 and math.isfinite(size)]
+    if not columns:
+        return ()
+    if is_large(jacobian):
+        factor = triangular_factor(jacobian)
+        shifts = [least_squares_via_factor(jacobian, factor, column) for *_, column in columns]
+    else:  # one factorisation for every column
+        solved, *_ = np.linalg.lstsq(jacobian, np.column_stack([column for *_, column in columns]), rcond=None)
+        shifts = list(solved.T)
     out = []
-    for entry, label, unit, column in columns:
-        size = float(np.linalg.norm(column))
-        if size == 0.0 or not math.isfinite(size):
-            continue
-        if factor is not None:
-            shift = least_squares_via_factor(jacobian, factor, column)
-        else:
-            shift, *_ = np.linalg.lstsq(jacobian, column, rcond=None)
+    for (entry, label, unit, column), size, shift in zip(columns, sizes, shifts):
         leftover = float(np.linalg.norm(column - jacobian @ shift)) / size
         if leftover >= ABSORBED:
             continue
