@@ -8,13 +8,14 @@ computed here a block of rows at a time (``R`` of ``[R_previous; block]``, the t
 without a copy of ``J``: the memory of one block.
 
 Every function gives what the dense computation gives in exact arithmetic; in floating point the
-last digits differ, so the fit uses them only for Jacobians above :data:`LARGE_JACOBIAN_BYTES`
-(:func:`is_large`), and keeps the dense path, exactly as it was, below.
-
-Tall Jacobians of any size also reach the solver reduced to ``n + 1`` rows, with ``R`` from the
-Cholesky factor of ``J^T J`` when the columns are far enough from dependent for ``J^T J`` to keep
-the digits the solver's steps need (:func:`gram_factor`): one product at the speed of a matrix
-product, where a QR walks the rows column by column.
+last digits differ. The fit's singular values, the leverages and the absorption analysis take
+them only for Jacobians above :data:`LARGE_JACOBIAN_BYTES` (:func:`is_large`). The observability analysis works on ``R``
+whenever the Jacobian has more rows than columns (one QR, then everything on n rows), and the
+solver sees the problem on ``n + 1`` rows once its QR would cost more than the reduction
+(:mod:`~identification.fit.least_squares`), with ``R`` from the Cholesky factor of ``J^T J`` while
+the columns are far enough from dependent for ``J^T J`` to keep the digits the steps need
+(:func:`gram_factor`): one product at the speed of a matrix product, where a QR walks the rows
+column by column.
 """
 
 from __future__ import annotations

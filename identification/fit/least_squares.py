@@ -37,8 +37,9 @@ RANK_DEFICIENT_CONDITION = 1e9
 #: The solver's convergence criteria (scipy's names): relative change of the cost, of the step,
 #: and the scaled gradient's largest component.
 CRITERIA = {"ftol": 1e-10, "xtol": 1e-10, "gtol": 1e-12}
-#: From this ``m n^2`` of an (m, n) Jacobian on, Levenberg-Marquardt works on its ``n + 1`` reduced rows
-#: (MINPACK's QR of 240 x 26 rows costs what the reduction does; of 900 x 26, 1.5 times; of 3000 x 26, 3.5 times).
+#: From this ``m n^2`` of an (m, n) Jacobian on, Levenberg-Marquardt works on its ``n + 1`` reduced rows:
+#: the solver's own time an evaluation, all rows against reduced ones, was the same on 240 x 26 and
+#: 1.5 and 3.5 times as much on 900 x 26 and 3000 x 26 (MINPACK's QR walks the rows every iteration).
 REDUCED_ROWS_WORK = 400_000
 #: Above this absolute correlation, two estimates are reported as poorly separated.
 STRONG_CORRELATION = 0.95
