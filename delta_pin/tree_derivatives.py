@@ -38,6 +38,12 @@ _dot = np.dot
 _EYE_COLUMNS = np.eye(3)[..., None]  # the world's rotation, column by column, for every row
 
 
+def _runs(columns: np.ndarray) -> tuple[tuple[int, int, int], ...]:
+    """The runs of consecutive values in increasing ``columns``: (first, last, the first's value)."""
+    breaks = [0, *(np.flatnonzero(np.diff(columns) != 1) + 1).tolist(), len(columns)]
+    return tuple((first, last, int(columns[first])) for first, last in zip(breaks[:-1], breaks[1:]))
+
+
 def _skew(u: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
 
@@ -101,13 +107,14 @@ class TreeFrameDerivatives:
         column_of = np.array([c for _, c in grouped], dtype=int)
         self._width = width
         if np.unique(column_of).size == column_of.size:
-            # every column from one joint (or none: those read the zero row after the grouped ones)
-            back = np.full(width, len(grouped))
-            back[column_of] = np.arange(len(grouped))
-            self._back, self._summed = back, None
+            # every column from one joint, or from none (zero): each joint's product is written
+            # straight into its columns, a run of consecutive ones at a time
+            self._runs = tuple(_runs(column_of[first:last]) for _, first, last in self._groups)
+            self._unmoved = np.setdiff1d(np.arange(width), column_of)
+            self._summed = None
         else:
             # a key of several placements under different joints: their rows add
-            self._back, self._summed = None, column_of
+            self._runs, self._unmoved, self._summed = None, None, column_of
         # rows evaluated together at most: each joint's product stays below the size from which
         # BLAS starts threads (65536 x 4 multiply-adds), whose start costs more than the product
         widest = max((last - first for _, first, last in self._groups), default=1)
@@ -243,12 +250,16 @@ class TreeFrameDerivatives:
         np.multiply(columns[:, :, _NEXT], arm[:, _AFTER], out=motion[3:, :, :3])
         motion[3:, :, :3] -= columns[:, :, _AFTER] * arm[:, _NEXT]
         # one small product per joint (its columns only), each below the size at which BLAS starts threads
-        parts = [_dot(block, motion[:, b].reshape(6, -1)) for b, block in screws]
         if self._summed is not None:
+            parts = [_dot(block, motion[:, b].reshape(6, -1)) for b, block in screws]
             grouped = np.zeros((self._width, 6 * rows))
             np.add.at(grouped, self._summed, np.concatenate(parts))
         else:
-            parts.append(np.zeros((1, 6 * rows)))
-            grouped = np.take(np.concatenate(parts), self._back, axis=0)
+            grouped = np.empty((self._width, 6 * rows))
+            grouped[self._unmoved] = 0.0
+            for (b, block), runs in zip(screws, self._runs):
+                operand = motion[:, b].reshape(6, -1)
+                for first, last, column in runs:
+                    _dot(block[first:last], operand, out=grouped[column:column + last - first])
         derivatives = grouped.reshape(-1, 6, rows).transpose(2, 1, 0)
         return point.T.copy(), np.ascontiguousarray(rotation), derivatives
