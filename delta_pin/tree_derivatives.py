@@ -35,13 +35,20 @@ __all__ = ["TreeFrameDerivatives"]
 _NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])  # (u x d)_i = u_j d_k - u_k d_j
 _OTHERS = ((1, 2), (2, 0), (0, 1))  # the two other columns of a rotation about axis i, right-handed
 _dot = np.dot
+#: Columns of one product at most: the narrower the products, the more rows each block can hold
+#: below BLAS's threading size.
+_PRODUCT_COLUMNS = 3
+#: Rows of a block at most (the walk's arrays: about 2.5 kB a row on a 6-axis arm).
+_BLOCK_ROWS = 4096
 _EYE_COLUMNS = np.eye(3)[..., None]  # the world's rotation, column by column, for every row
 
 
-def _runs(columns: np.ndarray) -> tuple[tuple[int, int, int], ...]:
-    """The runs of consecutive values in increasing ``columns``: (first, last, the first's value)."""
+def _runs(columns: np.ndarray, longest: int) -> tuple[tuple[int, int, int], ...]:
+    """The runs of consecutive values in increasing ``columns``, cut to at most ``longest``:
+    (first, last, the first's value)."""
     breaks = [0, *(np.flatnonzero(np.diff(columns) != 1) + 1).tolist(), len(columns)]
-    return tuple((first, last, int(columns[first])) for first, last in zip(breaks[:-1], breaks[1:]))
+    return tuple((start, min(start + longest, last), int(columns[start]))
+                 for first, last in zip(breaks[:-1], breaks[1:]) for start in range(first, last, longest))
 
 
 def _skew(u: np.ndarray) -> np.ndarray:
@@ -109,16 +116,18 @@ class TreeFrameDerivatives:
         if np.unique(column_of).size == column_of.size:
             # every column from one joint, or from none (zero): each joint's product is written
             # straight into its columns, a run of consecutive ones at a time
-            self._runs = tuple(_runs(column_of[first:last]) for _, first, last in self._groups)
+            self._runs = tuple(_runs(column_of[first:last], _PRODUCT_COLUMNS) for _, first, last in self._groups)
             self._unmoved = np.setdiff1d(np.arange(width), column_of)
             self._summed = None
+            widest = max((last - first for runs in self._runs for first, last, _ in runs), default=1)
         else:
             # a key of several placements under different joints: their rows add
             self._runs, self._unmoved, self._summed = None, None, column_of
-        # rows evaluated together at most: each joint's product stays below the size from which
-        # BLAS starts threads (65536 x 4 multiply-adds), whose start costs more than the product
-        widest = max((last - first for _, first, last in self._groups), default=1)
-        self._block = max(8, min(512, 200_000 // (36 * widest)))
+            widest = max((last - first for _, first, last in self._groups), default=1)
+        # rows evaluated together at most: each product stays below the size from which BLAS
+        # starts threads (65536 x 4 multiply-adds), whose start costs more than the product; the
+        # fewer the blocks, the fewer the walk's numpy calls
+        self._block = max(8, min(_BLOCK_ROWS, 200_000 // (36 * widest)))
         # where each pair's screw goes: its joint's six rows, its grouped column
         self._pair_rows = 6 * np.array([self._index[int(b)] for b in pair_parents], dtype=int)[:, None] + np.arange(6)
         self._pair_columns = np.array([where[(int(b), int(c))] for b, c in zip(pair_parents, pair_columns)],
@@ -199,8 +208,11 @@ class TreeFrameDerivatives:
         # per chain joint its motion matrix, rows last, as (column k, joint, row i, R): each joint's
         # (6, 6 R) block is one product's operand, and its top left block, the columns of the
         # joint's world rotation, what the walk down the chain computes
-        motion = np.empty((6, len(self._chain), 6, rows))
-        columns = motion[:3, :, :3]
+        if derivatives:
+            motion = np.empty((6, len(self._chain), 6, rows))
+            columns = motion[:3, :, :3]
+        else:  # the rotations alone
+            columns = np.empty((3, len(self._chain), 3, rows))
         origins = np.empty((len(self._chain), 3, rows))
         columns[:, 0] = _EYE_COLUMNS
         origins[0] = 0.0
