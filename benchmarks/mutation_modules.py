@@ -98,6 +98,9 @@ MODULES: dict[str, Target] = {
         "identification/fit/least_squares.py", (),
         ("tests/test_statistics.py", *_STATISTICS, "tests/test_least_squares.py", "tests/test_fit_threads.py", *_LARGE),
         _slow(*_STATISTICS, *_LARGE)),
+    "fit.large_jacobians": _target(
+        "identification/fit/large_jacobians.py", ("gram_factor",), (*_LARGE, "tests/test_least_squares.py"),
+        _slow(*_LARGE)),
     "fit.observability": _target(
         "identification/fit/observability.py", (),
         ("tests/test_statistics.py", "tests/test_observability.py", *_LARGE), _slow(*_LARGE)),

@@ -8,7 +8,9 @@ allocates against the size of its Jacobian (tracemalloc: deterministic, no wall 
 
 from __future__ import annotations
 
+import math
 import tracemalloc
+import warnings
 
 import numpy as np
 import pytest
@@ -161,6 +163,24 @@ def test_the_gram_factor_is_the_triangular_factor_while_the_columns_stay_apart(m
     for bad in (0.0, np.nan):
         broken = jacobian.copy()
         broken[:, 3] = bad
-        assert large_jacobians.gram_factor(broken) is None
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # declined before any division by a zero norm
+            assert large_jacobians.gram_factor(broken) is None
     monkeypatch.setattr(large_jacobians, "GRAM_CONDITION", 0.0)
     assert large_jacobians.gram_factor(jacobian) is None
+
+
+@pytest.mark.parametrize("condition", [0.98e5, 1.02e5])
+def test_the_gram_factor_is_declined_from_its_condition_on(condition):
+    """Two unit columns ``Q [[1, c], [0, s]]``, whose factor's condition in the 1-norm (numpy's, of
+    the 2 x 2 factor) is just below or just above :data:`GRAM_CONDITION`."""
+    sine = 2.0 / condition
+    corner = np.array([[1.0, math.sqrt(1.0 - sine**2)], [0.0, sine]])
+    measured = np.linalg.cond(corner, 1)
+    assert abs(measured / condition - 1.0) < 1e-4
+    q, _ = np.linalg.qr(np.random.default_rng(5).normal(size=(50, 2)))
+    factor = large_jacobians.gram_factor(q @ corner)
+    if measured < large_jacobians.GRAM_CONDITION:
+        np.testing.assert_allclose(np.abs(factor), corner, rtol=1e-5, atol=1e-12)
+    else:
+        assert factor is None

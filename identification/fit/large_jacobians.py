@@ -85,10 +85,10 @@ def gram_factor(jacobian: np.ndarray) -> np.ndarray | None:
     norms = np.sqrt(np.diag(gram))
     if not np.all(np.isfinite(gram)) or not np.all(norms > 0.0):
         return None
-    factor, info = scipy.linalg.lapack.dpotrf(gram / np.outer(norms, norms), lower=0, clean=1)
+    factor, info = scipy.linalg.lapack.dpotrf(gram / np.outer(norms, norms))  # upper, the lower part zero
     if info != 0:
         return None
-    rcond, info = scipy.linalg.lapack.dtrcon(factor, norm="1", uplo="U", diag="N")
+    rcond, info = scipy.linalg.lapack.dtrcon(factor)  # in the 1-norm, of the upper triangle
     if info != 0 or not rcond * GRAM_CONDITION >= 1.0:
         return None
     return factor * norms
