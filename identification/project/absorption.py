@@ -168,19 +168,18 @@ def absorbed_setup_values(solution: CalibrationSolution) -> tuple[Absorption, ..
     jacobian, columns = _columns(problem, x)
     stds = {k: solution.fit.std[k] for k in keys}
     scales = np.array([unit_scale(k) for k in keys])
-    sizes = [float(np.linalg.norm(column)) for *_, column in columns]
-    columns = [c for c, size in zip(columns, sizes) if size > 0.0 and math.isfinite(size)]
-    sizes = [size for size in sizes if size > 0.0 and math.isfinite(size)]
-    if not columns:
+    sized = [(c, float(np.linalg.norm(c[-1]))) for c in columns]
+    sized = [(c, size) for c, size in sized if size > 0.0 and math.isfinite(size)]
+    if not sized:
         return ()
     if is_large(jacobian):
         factor = triangular_factor(jacobian)
-        shifts = [least_squares_via_factor(jacobian, factor, column) for *_, column in columns]
+        solved = [least_squares_via_factor(jacobian, factor, c[-1]) for c, _ in sized]
     else:  # one factorisation for every column
-        solved, *_ = np.linalg.lstsq(jacobian, np.column_stack([column for *_, column in columns]), rcond=None)
-        shifts = list(solved.T)
+        solved, *_ = np.linalg.lstsq(jacobian, np.column_stack([c[-1] for c, _ in sized]), rcond=None)
+        solved = solved.T
     out = []
-    for (entry, label, unit, column), size, shift in zip(columns, sizes, shifts):
+    for ((entry, label, unit, column), size), shift in zip(sized, solved):
         leftover = float(np.linalg.norm(column - jacobian @ shift)) / size
         if leftover >= ABSORBED:
             continue
