@@ -446,6 +446,34 @@ def test_a_condition_exactly_at_the_limit_is_refused_at_the_start_and_at_the_sol
         fit(evaluate, ("a", "b"), start)
 
 
+@pytest.mark.parametrize("large", [False, True])
+@pytest.mark.parametrize("condition", [5e8, 2e9])
+def test_the_start_is_judged_per_key_unit_when_its_columns_are_too_close_for_the_gram_factor(
+        monkeypatch, condition, large):
+    """A start whose Jacobian has singular values 1, 0.3 and 1/condition per key unit, its columns
+    mixed so that ``J^T J`` cannot be used (its SVD, or its triangular factor when large, decides);
+    elsewhere a well-conditioned one: refused at the start beyond 1e9, fitted below it."""
+    from identification.fit.large_jacobians import gram_factor
+
+    bad = _singular_jacobian([1.0, 0.3, 1.0 / condition], _rotation(np.array([0.04, 0.6, -0.8])), m=12)
+    assert gram_factor(bad) is None
+    good = _design(m=12)
+    start = np.array([1e-3, 0.01, 1e-3])
+    y = good @ np.array([2e-3, 0.02, -1e-3])
+
+    def evaluate(x):
+        jacobian = bad if np.array_equal(x, start) else good
+        return jacobian @ x - y, jacobian
+
+    if large:
+        _force_large(monkeypatch)
+    if condition > RANK_DEFICIENT_CONDITION:
+        with pytest.raises(SolverError, match=r"^rank-deficient identification: .*\(condition number 2e\+09\)"):
+            fit(evaluate, KEYS, start)
+    else:
+        assert fit(evaluate, KEYS, start).success
+
+
 def _force_large(monkeypatch) -> None:
     from identification.fit import large_jacobians
 
@@ -471,6 +499,8 @@ def test_the_reduced_rows_keep_the_sum_of_squares_the_gradient_and_the_curvature
     gradient = jacobian.T @ residuals
     np.testing.assert_allclose(factor.T @ reduced, gradient, rtol=1e-10, atol=1e-12 * np.abs(gradient).max())
     np.testing.assert_allclose(factor.T @ factor, jacobian.T @ jacobian, rtol=1e-12, atol=0.0)
+    exact, _ = _Reduced(lambda x: (np.zeros(200), jacobian))(np.zeros(4))  # exact data: nothing left
+    assert not exact.any()
 
 
 @pytest.mark.parametrize("gram", [True, False])

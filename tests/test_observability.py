@@ -39,8 +39,9 @@ def _orthogonal(vector: np.ndarray, seed: int = 9) -> np.ndarray:
     return other / np.linalg.norm(other)
 
 
-def test_a_combination_of_earlier_keys_is_dropped_with_its_coefficients_in_key_units():
-    per_unit = _columns()
+@pytest.mark.parametrize("rows", [12, 3])  # through the triangular factor, and fewer rows than keys
+def test_a_combination_of_earlier_keys_is_dropped_with_its_coefficients_in_key_units(rows):
+    per_unit = _columns(rows)
     per_unit[:, 2] = 2.0 * per_unit[:, 0] - 0.5 * per_unit[:, 1]  # 1 mm of c acts as 2 mm of a and -0.5 deg of b
     report = analyse_observability(_jacobian(per_unit), KEYS)
     assert report.keys == KEYS and report.kept == ("a_mm", "b_deg", "d_deg") and not report.separable
