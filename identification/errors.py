@@ -10,6 +10,7 @@ __all__ = [
     "IdentificationError",
     "InputFileError",
     "InvalidValueError",
+    "ModelDomainError",
     "SetupError",
     "SolverError",
     "StrictError",
@@ -86,6 +87,12 @@ class InvalidValueError(IdentificationError, ValueError):
 
 class SolverError(IdentificationError):
     """A numerical failure of the identification: no convergence, rank deficiency."""
+
+
+class ModelDomainError(SolverError):
+    """The model cannot be evaluated at these parameter values: a pose out of reach, loops that
+    do not close. At a fit's start it stops the fit; at a trial step the solver rejects the step
+    (:func:`~identification.fit.least_squares.fit`)."""
 
 
 class StrictError(SolverError):

@@ -47,6 +47,36 @@ def _estimates(folder, *flags, project="calibration.toml"):
     return json.loads(out.read_text())
 
 
+def test_a_far_start_whose_steps_leave_the_printers_reach_ends_on_the_same_minimum(printer, monkeypatch):
+    """From 80 mm off on the delta radius, a trial step takes probe points out of the rods' reach.
+    The solver rejects that step (it used to stop the fit, blaming the file's first row) and ends
+    on the minimum the fit from the nominal start finds."""
+    from identification.errors import ModelDomainError
+    from identification.project.project_file import load_project
+
+    problem = load_project(printer / "calibration.toml").problem()
+    short = np.zeros(len(problem.keys))
+    short[problem.keys.index("rod_mm")] = -0.150
+    with pytest.raises(ModelDomainError, match=r"probe.csv row 1 \(line 2\): loops do not close"):
+        problem.evaluate(short)
+    nominal = problem.solve().fit
+    failed = []
+    evaluate = CalibrationProblem.evaluate
+
+    def counted(self, x, keys=None):
+        try:
+            return evaluate(self, x, keys)
+        except ModelDomainError:
+            failed.append(np.array(x))
+            raise
+
+    monkeypatch.setattr(CalibrationProblem, "evaluate", counted)
+    far = problem.solve(start={"delta_radius_mm": 80.0}).fit
+    assert failed
+    for key in problem.keys:
+        assert abs(far.estimates[key] - nominal.estimates[key]) <= 1e-6 * nominal.std[key], key
+
+
 def test_a_bad_probe_point_is_flagged_and_the_robust_loss_ignores_it(printer):
     clean = _estimates(printer)
     lines = (printer / "probe.csv").read_text().splitlines()

@@ -18,7 +18,7 @@ import pytest
 from scipy.optimize import least_squares
 
 from delta_pin import unit_scale
-from identification.errors import SolverError, UnobservableError
+from identification.errors import ModelDomainError, SolverError, UnobservableError
 from identification.fit.least_squares import CRITERIA, RANK_DEFICIENT_CONDITION, fit, fit_problem
 
 KEYS = ("a_mm", "b_deg", "c_mm")
@@ -679,3 +679,125 @@ def test_the_result_carries_the_solvers_own_point():
     np.testing.assert_array_equal(bare.x(), [result.estimates[k] * s for k, s in zip(keys, scales)])
     # the round trip through the units is not the solver's point in every bit, here
     assert not np.array_equal(bare.x(), direct.x)
+
+
+# ---- points where the model cannot be evaluated ----------------------------------------------
+
+_T = np.linspace(0.0, 1.0, 30)
+_CURVE = 2.0 * np.exp(_T) + np.random.default_rng(1).normal(0.0, 1e-3, 30)
+
+
+def _scaled_exponential(edge=None, domain_error=False):
+    """``b exp(a t)`` against a curve of a = 1, b = 2 (keys in mm, values in their units), which
+    cannot be evaluated where ``a > edge``: non-finite residuals, or a ``ModelDomainError``."""
+    failed = []
+
+    def evaluate(x):
+        a, b = x * 1e3
+        if edge is not None and a > edge:
+            failed.append(a)
+            if domain_error:
+                raise ModelDomainError(f"probe.csv row 3: out of reach at a = {a:.3g}")
+            return np.full(_T.size, np.nan), np.full((_T.size, 2), np.nan)
+        e = np.exp(a * _T)
+        return b * e - _CURVE, np.column_stack([b * _T * e, e]) * 1e3
+
+    return evaluate, failed
+
+
+@pytest.mark.parametrize("domain_error", [False, True])
+@pytest.mark.parametrize("loss", ["linear", "soft_l1"])
+def test_a_trial_step_the_model_cannot_take_is_rejected_and_the_fit_goes_on(domain_error, loss):
+    """A far start whose first steps leave the model's domain: the solver rejects them and ends on
+    the minimum the same fit finds where the model has no edge."""
+    free, _ = _scaled_exponential()
+    reference = fit(free, ("a_mm", "b_mm"), [-4e-3, 1e-3], loss=loss)
+    evaluate, failed = _scaled_exponential(edge=3.0, domain_error=domain_error)
+    result = fit(evaluate, ("a_mm", "b_mm"), [-4e-3, 1e-3], loss=loss)
+    assert failed  # the case is what it says
+    assert result.success
+    for key in ("a_mm", "b_mm"):
+        assert result.estimates[key] == pytest.approx(reference.estimates[key], rel=1e-7)
+
+
+def _walled_line(rows: int, columns: int, edge_mm: float):
+    """A linear fit of ``columns`` keys whose truth has a_mm = 20; the residuals are not finite
+    where a_mm > ``edge_mm`` (one row)."""
+    rng = np.random.default_rng(5)
+    design = rng.normal(size=(rows, columns)) * 1e3
+    truth = np.zeros(columns)
+    truth[0] = 0.020
+    target = design @ truth + rng.normal(0.0, 1e-3, rows)
+
+    def evaluate(x):
+        r = design @ x - target
+        if x[0] * 1e3 > edge_mm:
+            r[3] = np.nan
+        return r, design
+
+    return evaluate
+
+
+@pytest.mark.parametrize(("rows", "columns", "options"), [
+    (50, 2, {}),                                              # Levenberg-Marquardt on all rows
+    (4000, 10, {}),                                           # on the n + 1 reduced rows
+    (50, 2, {"loss": "huber"}),                               # the trust region, a robust loss
+    (50, 2, {"bounds": ([-1.0, -1.0], [1.0, 1.0])}),          # the trust region, bounds far away
+])
+def test_a_fit_stopped_at_the_edge_of_the_models_domain_is_a_failure(rows, columns, options):
+    """The minimum (a_mm = 20) lies where the model cannot be evaluated (a_mm > 10): the solver
+    stops at the edge. That is reported as a failure naming the key the step would move, not as
+    a result; with the edge beyond the minimum, the same fit succeeds."""
+    keys = ("a_mm", *(f"k{i}_mm" for i in range(1, columns)))
+    with pytest.raises(SolverError, match=r"stopped where the model cannot be evaluated.*row 3.*a_mm by \+"):
+        fit(_walled_line(rows, columns, 10.0), keys, **options)
+    result = fit(_walled_line(rows, columns, 30.0), keys, **options)
+    assert result.estimates["a_mm"] == pytest.approx(20.0, abs=1e-3)
+
+
+def test_a_key_held_on_its_bound_is_not_a_stall():
+    """The minimum beyond a bound: the fit ends on the bound, with trial steps rejected on the way
+    (the model's edge at a > 1.5); the step the held key would take is not counted against it."""
+    evaluate, failed = _scaled_exponential(edge=1.5)
+    result = fit(evaluate, ("a_mm", "b_mm"), [-4e-3, 1e-3], bounds=([-np.inf, -np.inf], [np.inf, 1.9e-3]))
+    assert failed
+    assert result.on_bound == ("b_mm",)
+    assert result.estimates["b_mm"] == pytest.approx(1.9, rel=1e-9)
+
+
+def test_exact_data_ends_without_a_stall_whatever_its_rounding():
+    """Exact data, trial steps rejected on the way: at the minimum the rounding of the residuals
+    may lie in the columns' span (a large share of a nil cost), but the step it asks is nil."""
+    t = np.linspace(0.0, 1.0, 30)
+    exact = 2.0 * np.exp(t)
+
+    def evaluate(x):
+        a, b = x * 1e3
+        if a > 3.0:
+            return np.full(t.size, np.nan), np.full((t.size, 2), np.nan)
+        e = np.exp(a * t)
+        return b * e - exact, np.column_stack([b * t * e, e]) * 1e3
+
+    result = fit(evaluate, ("a_mm", "b_mm"), [-4e-3, 1e-3])
+    assert result.estimates["a_mm"] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_a_start_the_model_cannot_be_evaluated_at_is_refused_as_it_is():
+    """At the start there is nothing to fall back to: a ModelDomainError goes out unchanged, and
+    non-finite residuals or Jacobian are named with their first row."""
+    evaluate, _ = _scaled_exponential(edge=0.5, domain_error=True)
+    with pytest.raises(ModelDomainError, match="probe.csv row 3"):
+        fit(evaluate, ("a_mm", "b_mm"), [1e-3, 1e-3])
+    design = _design()
+
+    def bad_residuals(x):
+        r = design @ x - 1e-3
+        r[4] = np.nan
+        return r, design
+
+    with pytest.raises(SolverError, match=r"residuals are not finite at the start, at 1 of 10 rows, the first row 4"):
+        fit(bad_residuals, KEYS)
+    wrong = design.copy()
+    wrong[6, 1] = np.inf
+    with pytest.raises(SolverError, match=r"Jacobian are not finite at the start, at 1 of 10 rows, the first row 6"):
+        fit(lambda x: (design @ x - 1e-3, wrong), KEYS)

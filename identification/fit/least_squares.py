@@ -23,7 +23,7 @@ import scipy.linalg
 from scipy.optimize import least_squares
 
 from delta_pin.calibration_parameters import unit_scale
-from identification.errors import SolverError, UnobservableError
+from identification.errors import ModelDomainError, SolverError, UnobservableError
 from identification.fit import LOSSES
 from identification.fit.blas import blas_threads
 from identification.fit.large_jacobians import gram_factor, is_large, is_small, triangular_factor
@@ -37,6 +37,12 @@ RANK_DEFICIENT_CONDITION = 1e9
 #: The solver's convergence criteria (scipy's names): relative change of the cost, of the step,
 #: and the scaled gradient's largest component.
 CRITERIA = {"ftol": 1e-10, "xtol": 1e-10, "gtol": 1e-12}
+#: A fit some of whose trial steps left the model's domain (:class:`_Cached`) has stopped at that
+#: domain's edge, not at a minimum, when a Gauss-Newton step from its solution would lower the cost
+#: by more than this share and move a key by more than :data:`STALL_STEP` of its unit.
+STALL_REDUCTION = 1e-6
+#: See :data:`STALL_REDUCTION`: a step below it (1 nm, 1e-6 degree) is the rounding of exact data.
+STALL_STEP = 1e-6
 #: From this ``m n^2`` of an (m, n) Jacobian on, Levenberg-Marquardt works on its ``n + 1`` reduced rows:
 #: the solver's own time an evaluation, all rows against reduced ones, was the same on 240 x 26 and
 #: 1.5 and 3.5 times as much on 900 x 26 and 3000 x 26 (MINPACK's QR walks the rows every iteration).
@@ -154,6 +160,11 @@ class _Cached:
 
     It keeps the last evaluation and, while the Jacobian is small (:func:`is_small`), the one
     before: the solver comes back to its best point after a trial step it rejects.
+
+    After the first evaluation, a point where the model cannot be evaluated
+    (:class:`~identification.errors.ModelDomainError`) or whose residuals are not finite answers
+    non-finite residuals, which the solver rejects as a step that does not lower the cost;
+    ``failed`` counts those points and ``reason`` says what the last one was.
     """
 
     def __init__(self, evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]) -> None:
@@ -161,6 +172,9 @@ class _Cached:
         self._x: np.ndarray | None = None
         self._value: tuple[np.ndarray, np.ndarray] | None = None
         self._before: tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None
+        self._shape: tuple[int, int] | None = None
+        self.failed = 0
+        self.reason = ""
 
     def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._x is not None and np.array_equal(x, self._x):
@@ -174,9 +188,26 @@ class _Cached:
         kept = self._x is not None and is_small(self._value[1])
         self._before = (self._x, self._value) if kept else None
         self._x = self._value = None
-        self._value = self._evaluate(np.array(x, dtype=float))
+        self._value = self._checked(np.array(x, dtype=float))
         self._x = np.array(x, dtype=float)
         return self._value
+
+    def _checked(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._shape is None:
+            value = self._evaluate(x)
+            self._shape = np.shape(value[1])
+            return value
+        try:
+            value = self._evaluate(x)
+        except ModelDomainError as err:
+            self.reason = str(err)
+        else:
+            bad = np.flatnonzero(~np.isfinite(value[0]))
+            if not bad.size:
+                return value
+            self.reason = f"residuals not finite at {bad.size} of {value[0].size} rows, the first row {bad[0]}"
+        self.failed += 1
+        return np.full(self._shape[0], np.nan), np.broadcast_to(np.nan, self._shape)
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         return self(x)[0]
@@ -206,6 +237,10 @@ class _Reduced:
         if self._x is None or not np.array_equal(x, self._x):
             r, j = self._cached(x)
             n = j.shape[1]
+            if not np.all(np.isfinite(r)):  # a point the model cannot be evaluated at (_Cached)
+                self._value = (np.full(n + 1, np.nan), np.zeros((n + 1, n)))
+                self._x = np.array(x, dtype=float)
+                return self._value
             factor = gram_factor(j)
             if factor is None:
                 factor = triangular_factor(j, column=r)
@@ -295,6 +330,8 @@ def _fit(evaluate, keys, x0, alias_jacobian, alias_keys, max_evaluations, noise_
         raise SolverError(
             f"least squares on {', '.join(keys)} did not converge: {solution.message}"
         )
+    if cached.failed:
+        _refuse_stall(cached, solution, residuals, jacobian, keys, scales, loss)
     if is_large(jacobian):
         singular = np.linalg.svd(triangular_factor(jacobian, scales), compute_uv=False)
     else:
@@ -353,6 +390,13 @@ def _check_start(cached: _Cached, x0: np.ndarray, keys: tuple[str, ...], scales:
             f"{m} residuals cannot identify {n} parameters ({', '.join(keys)}): more "
             "observations are needed"
         )
+    for name, value in (("residuals", r0), ("Jacobian", j0)):
+        bad = np.flatnonzero(~np.all(np.isfinite(np.reshape(value, (m, -1))), axis=1))
+        if bad.size:
+            raise SolverError(
+                f"least squares on {', '.join(keys)}: the {name} are not finite at the start, at {bad.size} "
+                f"of {m} rows, the first row {bad[0]}"
+            )
     factor = gram_factor(j0)  # well separated columns: their singular values from n x n, to 1e-6
     if factor is not None:
         singular0 = np.linalg.svd(factor * scales, compute_uv=False)
@@ -363,6 +407,38 @@ def _check_start(cached: _Cached, x0: np.ndarray, keys: tuple[str, ...], scales:
     if loss not in LOSSES:
         raise SolverError(f"loss {loss!r}; valid: {', '.join(LOSSES)}")
     return m
+
+
+def _refuse_stall(cached: _Cached, solution, residuals: np.ndarray, jacobian: np.ndarray,
+                  keys: tuple[str, ...], scales: np.ndarray, loss: str) -> None:
+    """Raise when a fit whose trial steps left the model's domain stopped at its edge: when a
+    Gauss-Newton step from the solution (the keys on a bound held, a robust loss's weights at the
+    solution) would still lower the cost by more than :data:`STALL_REDUCTION` and move a key by
+    more than :data:`STALL_STEP` of its unit. At a minimum the gradient, so that step, is nil."""
+    free = np.flatnonzero(np.asarray(solution.active_mask) == 0)
+    if not free.size:
+        return
+    weights = np.ones_like(residuals)
+    if loss != "linear":
+        z = residuals**2
+        weights = np.sqrt(1.0 / np.sqrt(1.0 + z) if loss == "soft_l1" else np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(z)))
+    factor = triangular_factor(jacobian[:, free] * weights[:, None], scales[free], column=residuals * weights)
+    k = free.size
+    explained = factor[:k, k]
+    reduction = float(explained @ explained) / max(float(explained @ explained + factor[k, k] ** 2), 1e-300)
+    try:
+        step = -scipy.linalg.solve_triangular(factor[:k, :k], explained)
+    except (np.linalg.LinAlgError, ValueError):
+        step = np.full(k, np.inf)
+    if reduction <= STALL_REDUCTION or not np.max(np.abs(step)) > STALL_STEP:
+        return
+    moved = ", ".join(f"{keys[free[i]]} by {step[i]:+.4g}" for i in np.argsort(-np.abs(step))[:3])
+    raise SolverError(
+        f"least squares on {', '.join(keys)} stopped where the model cannot be evaluated, not at a minimum: "
+        f"{cached.failed} of its {solution.nfev} evaluations failed (the last: {cached.reason}), and a "
+        f"Gauss-Newton step from where it stopped would still lower the cost by {100.0 * reduction:.3g} % "
+        f"({moved}); start nearer the solution or bound the keys"
+    )
 
 
 def _solve(cached: _Cached, x0: np.ndarray, scales: np.ndarray, bounds, loss: str, max_evaluations: int):

@@ -37,7 +37,7 @@ from scipy.special import chdtr, chdtrc, chdtri
 from delta_pin import ClosedChainKinematics, unit_scale
 from delta_pin.closed_chain import FrameDerivativesBatch, RowError
 from delta_pin.joint_compliance import compliance_joint, generalized_gravity, is_compliance_key
-from identification.errors import SolverError, UnobservableError
+from identification.errors import ModelDomainError, SolverError, UnobservableError
 from identification.fit.large_jacobians import LARGE_JACOBIAN_BYTES, is_large, is_small
 from identification.fit.least_squares import CRITERIA, FitResult, blas_threads, fit
 from identification.fit.observability import Combination, ObservabilityReport, analyse_observability, separable_keys
@@ -236,14 +236,14 @@ class CalibrationProblem:
         try:
             return data.measurement.frames_at(self.kinematics, data.actuated, keys)
         except RowError as err:
-            raise SolverError(f"{data.where(err.row)}: {err.cause}") from err
+            raise ModelDomainError(f"{data.where(err.row)}: {err.cause}") from err
 
     def _placements(self, data: MeasurementData):
         """The measuring frame solved at every row of a file, without derivatives (for residual values)."""
         try:
             return data.measurement.placements_at(self.kinematics, data.actuated)
         except RowError as err:
-            raise SolverError(f"{data.where(err.row)}: {err.cause}") from err
+            raise ModelDomainError(f"{data.where(err.row)}: {err.cause}") from err
 
     def _together(self, files: Sequence[MeasurementData], keys: Sequence[str] | None) -> dict[int, FrameDerivativesBatch]:
         """The measuring frames of the files that share one (the same frame seen by the same
@@ -276,7 +276,7 @@ class CalibrationProblem:
                 row = err.row
                 for i in indices:
                     if row < len(files[i]):
-                        raise SolverError(f"{files[i].where(row)}: {err.cause}") from err
+                        raise ModelDomainError(f"{files[i].where(row)}: {err.cause}") from err
                     row -= len(files[i])
                 raise
             at = 0
@@ -303,7 +303,7 @@ class CalibrationProblem:
             try:
                 frames = data.measurement.frames_at(self.kinematics, readings, keys)
             except RowError as err:
-                raise SolverError(f"{data.where(first + err.row)}: {err.cause}") from err
+                raise ModelDomainError(f"{data.where(first + err.row)}: {err.cause}") from err
             residual = data.measurement.residuals(frames, data.observed[part])
             del frames
             yield part, residual
