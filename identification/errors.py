@@ -91,8 +91,9 @@ class SolverError(IdentificationError):
 
 class ModelDomainError(SolverError):
     """The model cannot be evaluated at these parameter values: a pose out of reach, loops that
-    do not close. At a fit's start it stops the fit; at a trial step the solver rejects the step
-    (:func:`~identification.fit.least_squares.fit`)."""
+    do not close. At a fit's start it stops the fit; at a trial step the solver rejects the step,
+    and a fit that stops at the edge of where the model can be evaluated, short of a minimum,
+    raises it (:func:`~identification.fit.least_squares.fit`)."""
 
 
 class StrictError(SolverError):

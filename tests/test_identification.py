@@ -265,6 +265,40 @@ def test_too_few_knots_names_the_file(robot):
     assert "campaign/plane.csv" in str(info.value) and "4 knots" in str(info.value)
 
 
+@pytest.mark.parametrize(("edge_deg", "fails"), [(2.5, True), (5.05, False)])
+def test_a_trial_step_the_robot_cannot_take_is_rejected_and_a_stall_names_the_set_up(robot, monkeypatch,
+                                                                                      edge_deg, fails):
+    """Readings the robot could not take under the parameters of a trial step (here: wherever
+    theta1_off_deg passes ``edge_deg``) are a step the solver rejects, not bad input. With the
+    truth (5 deg) beyond that edge the stage stops short of it: a failure naming the set-up values
+    it relies on. With the edge just beyond the truth (the first step overshoots it, to 5.09 deg)
+    the fit ends on the truth."""
+    setup = small_setup()
+    truth = {"theta1_off_deg": 5.0, "theta2_off_deg": -2.0, "delta_x_deg": 1.0, "d_z_mm": 2.0}
+    _, plane, _ = simulate_campaign(setup, robot, truth, edges=False)
+    evaluate = PlaneStage.evaluate
+    stopped = []
+
+    def walled(self, x, keys=None):
+        angle = math.degrees(x[self.keys.index("theta1_off_deg")])
+        if angle > edge_deg:
+            stopped.append(angle)
+            raise InputFileError("plane.csv", "knot 3: the robot cannot take the recorded joint angles", row=4)
+        return evaluate(self, x, keys)
+
+    monkeypatch.setattr(PlaneStage, "evaluate", walled)
+    kinematics = calibration_kinematics(robot, setup)
+    if fails:
+        with pytest.raises(SolverError, match=r"plane stage diverged: .*stopped where the model cannot be evaluated"
+                                              r".*plane.csv row 4.*theta1_off_deg by \+.*plane.height_mm"):
+            calibrate(kinematics, setup, plane)
+    else:
+        result = calibrate(kinematics, setup, plane)
+        for key, value in truth.items():
+            assert result.parameters[key] == pytest.approx(value, abs=1e-6), key
+    assert stopped  # the case is what it says: some steps went past the edge
+
+
 def test_rank_deficiency_names_the_combination(robot):
     setup = small_setup()
     _, plane, _ = simulate_campaign(setup, robot, TILTED, edges=False)

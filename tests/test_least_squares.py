@@ -721,21 +721,23 @@ def test_a_trial_step_the_model_cannot_take_is_rejected_and_the_fit_goes_on(doma
 
 
 def _walled_line(rows: int, columns: int, edge_mm: float):
-    """A linear fit of ``columns`` keys whose truth has a_mm = 20; the residuals are not finite
-    where a_mm > ``edge_mm`` (one row)."""
+    """A linear fit of ``columns`` keys (mm) whose truth has a_mm = 20, its residuals not finite
+    at row 3 where a_mm > ``edge_mm``; with the calls that failed, the design and the target."""
     rng = np.random.default_rng(5)
     design = rng.normal(size=(rows, columns)) * 1e3
     truth = np.zeros(columns)
     truth[0] = 0.020
     target = design @ truth + rng.normal(0.0, 1e-3, rows)
+    failed = []
 
     def evaluate(x):
         r = design @ x - target
         if x[0] * 1e3 > edge_mm:
+            failed.append(np.array(x))
             r[3] = np.nan
         return r, design
 
-    return evaluate
+    return evaluate, failed, design, target
 
 
 @pytest.mark.parametrize(("rows", "columns", "options"), [
@@ -746,13 +748,78 @@ def _walled_line(rows: int, columns: int, edge_mm: float):
 ])
 def test_a_fit_stopped_at_the_edge_of_the_models_domain_is_a_failure(rows, columns, options):
     """The minimum (a_mm = 20) lies where the model cannot be evaluated (a_mm > 10): the solver
-    stops at the edge. That is reported as a failure naming the key the step would move, not as
-    a result; with the edge beyond the minimum, the same fit succeeds."""
+    stops at the edge. That is reported as a failure that counts the evaluations that failed,
+    says why the last did and names the keys the step would move, largest first (three at most);
+    with the edge beyond the minimum, the same fit succeeds."""
     keys = ("a_mm", *(f"k{i}_mm" for i in range(1, columns)))
-    with pytest.raises(SolverError, match=r"stopped where the model cannot be evaluated.*row 3.*a_mm by \+"):
-        fit(_walled_line(rows, columns, 10.0), keys, **options)
-    result = fit(_walled_line(rows, columns, 30.0), keys, **options)
+    evaluate, failed, _, _ = _walled_line(rows, columns, 10.0)
+    with pytest.raises(ModelDomainError) as caught:
+        fit(evaluate, keys, **options)
+    message = str(caught.value)
+    assert message.startswith(f"least squares on {', '.join(keys)} stopped where the model cannot be evaluated, "
+                              f"not at a minimum: {len(failed)} of its ")
+    assert f"(the last: residuals not finite at 1 of {rows} rows, the first row 3)" in message
+    moved = message[message.index("% (") + 3:message.index("); start nearer")].split(", ")
+    assert moved[0].startswith("a_mm by +") and len(moved) == min(columns, 3)
+    result = fit(_walled_line(rows, columns, 30.0)[0], keys, **options)
     assert result.estimates["a_mm"] == pytest.approx(20.0, abs=1e-3)
+
+
+def test_a_stall_a_tenth_of_a_micrometre_short_is_one_in_the_keys_units():
+    """The edge 1e-4 mm short of the least-squares minimum (solved here in closed form): the fit
+    stops on it, a step of about +1e-4 mm (1e-7 m, below the step threshold in metres) that would
+    lower the cost by the share a projection on the columns gives at the point where it stopped."""
+    design, target = _walled_line(50, 2, 0.0)[2:]
+    best = np.linalg.lstsq(design, target, rcond=None)[0]
+    evaluate, failed, _, _ = _walled_line(50, 2, best[0] * 1e3 - 1e-4)
+    evaluate, points = _counted(evaluate)
+    with pytest.raises(ModelDomainError) as caught:
+        fit(evaluate, ("a_mm", "b_mm"))
+    costs = [np.sum((design @ x - target) ** 2) for x in points]
+    stopped = points[int(np.nanargmin(np.where([x[0] * 1e3 <= best[0] * 1e3 - 1e-4 for x in points], costs, np.nan)))]
+    r = design @ stopped - target
+    explained = design @ np.linalg.lstsq(design, r, rcond=None)[0]
+    share = explained @ explained / (r @ r)
+    assert 1e-4 < share < 0.9
+    message = str(caught.value)
+    assert f"lower the cost by {100.0 * share:.3g} % (" in message, message
+    assert "a_mm by +0.0001" in message  # 1e-4 mm, not 1e-7 m
+    assert failed
+
+
+def _noisy_units_exponential(edge: float, loss_outliers: bool = True):
+    """``b exp(a t)`` against a = 1, b = 2 with noise 1e-3 and three points 50 noise units off,
+    the residuals in noise units; not finite where a > ``edge``."""
+    t = np.linspace(0.0, 1.0, 40)
+    rng = np.random.default_rng(9)
+    y = 2.0 * np.exp(t) + rng.normal(0.0, 1e-3, t.size)
+    if loss_outliers:
+        y[[5, 17, 30]] += 0.05
+    failed = []
+
+    def evaluate(x):
+        a, b = x * 1e3
+        if a > edge:
+            failed.append(a)
+            return np.full(t.size, np.nan), np.full((t.size, 2), np.nan)
+        e = np.exp(a * t)
+        return (b * e - y) / 1e-3, np.column_stack([b * t * e, e])
+
+    return evaluate, failed
+
+
+@pytest.mark.parametrize("loss", ["soft_l1", "huber"])
+def test_a_robust_minimum_with_steps_rejected_on_the_way_is_no_stall(loss):
+    """A robust fit with outliers, from a far start whose steps leave the model's domain: at its
+    minimum the least-squares step would still move the keys (towards the outliers), the step of
+    the robust loss's own weights does not. The fit ends where it ends without the edge."""
+    options = {"loss": loss, "max_evaluations": 1000}
+    reference = fit(_noisy_units_exponential(np.inf)[0], ("a_mm", "b_mm"), [0.0, 1e-3], **options)
+    evaluate, failed = _noisy_units_exponential(1.5)
+    result = fit(evaluate, ("a_mm", "b_mm"), [0.0, 1e-3], **options)
+    assert failed
+    for key in ("a_mm", "b_mm"):
+        assert result.estimates[key] == pytest.approx(reference.estimates[key], rel=1e-7)
 
 
 def test_a_key_held_on_its_bound_is_not_a_stall():
@@ -769,7 +836,7 @@ def test_exact_data_ends_without_a_stall_whatever_its_rounding():
     """Exact data, trial steps rejected on the way: at the minimum the rounding of the residuals
     may lie in the columns' span (a large share of a nil cost), but the step it asks is nil."""
     t = np.linspace(0.0, 1.0, 30)
-    exact = 2.0 * np.exp(t)
+    exact = np.exp(0.7 * t + math.log(1.3))  # computed otherwise than the model: rounding left
 
     def evaluate(x):
         a, b = x * 1e3
@@ -778,8 +845,13 @@ def test_exact_data_ends_without_a_stall_whatever_its_rounding():
         e = np.exp(a * t)
         return b * e - exact, np.column_stack([b * t * e, e]) * 1e3
 
+    evaluate, points = _counted(evaluate)
     result = fit(evaluate, ("a_mm", "b_mm"), [-4e-3, 1e-3])
-    assert result.estimates["a_mm"] == pytest.approx(1.0, abs=1e-9)
+    assert any(x[0] * 1e3 > 3.0 for x in points)
+    assert result.estimates["a_mm"] == pytest.approx(0.7, abs=1e-9)
+    r, j = evaluate(result.x())
+    explained = j @ np.linalg.lstsq(j, r, rcond=None)[0]
+    assert explained @ explained > 1e-6 * (r @ r)  # the rounding lies in the span: a share, no step
 
 
 def test_a_start_the_model_cannot_be_evaluated_at_is_refused_as_it_is():
@@ -795,7 +867,8 @@ def test_a_start_the_model_cannot_be_evaluated_at_is_refused_as_it_is():
         r[4] = np.nan
         return r, design
 
-    with pytest.raises(SolverError, match=r"residuals are not finite at the start, at 1 of 10 rows, the first row 4"):
+    with pytest.raises(SolverError, match=r"^least squares on a_mm, b_deg, c_mm: the residuals are not finite at "
+                                          r"the start, at 1 of 10 rows, the first row 4$"):
         fit(bad_residuals, KEYS)
     wrong = design.copy()
     wrong[6, 1] = np.inf

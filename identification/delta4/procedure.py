@@ -27,7 +27,7 @@ from identification.delta4.laser import LaserSensor
 from identification.delta4.plane_stage import PLANE_KEYS, PlaneStage, check_plane_visits, group_plane_readings
 from identification.delta4.protocols import CommandPlanner
 from identification.delta4.setup import CampaignSetup
-from identification.errors import InputFileError, SetupError, SolverError
+from identification.errors import InputFileError, ModelDomainError, SetupError, SolverError
 from identification.fit.least_squares import FitResult, fit, fit_problem
 from identification.fit.statistics import MISFIT_SIGNIFICANCE, chi_square_test, least_squares_covariance
 
@@ -163,28 +163,31 @@ def _watched(stage: str, problem, callback: Callback | None):
 def _solve(stage: str, problem, callback: Callback | None, alias_keys: Sequence[str],
            setup: CampaignSetup | None = None) -> FitResult:
     """Fit a stage. A row the robot cannot take at the start (nominal) values is bad input
-    (:class:`InputFileError`, naming the row); one it cannot take only once the solver has moved
-    the parameters means the set-up's values led it astray: :class:`SolverError` naming them."""
+    (:class:`InputFileError`, naming the row). One it cannot take only at a trial step is a step
+    the solver rejects (:class:`ModelDomainError`); when the fit then stops there, short of a
+    minimum, the set-up's values led it astray: :class:`SolverError` naming them."""
     watched = _watched(stage, problem, callback)
     count = [0]
-    last = [None]
+    rejected = [0]
 
     def evaluate(x, keys=None):
         if keys is None:
             count[0] += 1
-            last[0] = np.array(x, dtype=float)
-        return watched(x, keys)
+        try:
+            return watched(x, keys)
+        except InputFileError as err:
+            if count[0] <= 1 or keys is not None:
+                raise
+            rejected[0] += 1
+            raise ModelDomainError(str(err)) from err
 
     try:
         return fit_problem(problem, None, alias_keys, evaluate)
-    except InputFileError as err:
-        if count[0] <= 1 or setup is None or last[0] is None:
+    except ModelDomainError as err:
+        if not rejected[0] or setup is None:
             raise
-        reached = from_si(dict(zip(problem.keys, last[0])))
-        values = ", ".join(f"{k} = {v:+.4g}" for k, v in reached.items())
         raise SolverError(
-            f"{stage} stage diverged: {err} ({values}); the set-up values it relies on may be "
-            f"wrong: {_setup_keys(setup)}"
+            f"{stage} stage diverged: {err}; the set-up values it relies on may be wrong: {_setup_keys(setup)}"
         ) from err
 
 

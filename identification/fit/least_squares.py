@@ -330,14 +330,14 @@ def _fit(evaluate, keys, x0, alias_jacobian, alias_keys, max_evaluations, noise_
         raise SolverError(
             f"least squares on {', '.join(keys)} did not converge: {solution.message}"
         )
-    if cached.failed:
-        _refuse_stall(cached, solution, residuals, jacobian, keys, scales, loss)
     if is_large(jacobian):
         singular = np.linalg.svd(triangular_factor(jacobian, scales), compute_uv=False)
     else:
         _, singular, _ = np.linalg.svd(jacobian * scales, full_matrices=False)
     if singular[-1] <= singular[0] / RANK_DEFICIENT_CONDITION:
         _raise_rank_deficient(jacobian, keys)
+    if cached.failed:
+        _refuse_stall(cached, solution, residuals, jacobian, keys, scales, loss)
     covariance = _covariance(jacobian, residuals, noise_known, loss)
     std_si = np.sqrt(np.diag(covariance))
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -411,10 +411,11 @@ def _check_start(cached: _Cached, x0: np.ndarray, keys: tuple[str, ...], scales:
 
 def _refuse_stall(cached: _Cached, solution, residuals: np.ndarray, jacobian: np.ndarray,
                   keys: tuple[str, ...], scales: np.ndarray, loss: str) -> None:
-    """Raise when a fit whose trial steps left the model's domain stopped at its edge: when a
-    Gauss-Newton step from the solution (the keys on a bound held, a robust loss's weights at the
-    solution) would still lower the cost by more than :data:`STALL_REDUCTION` and move a key by
-    more than :data:`STALL_STEP` of its unit. At a minimum the gradient, so that step, is nil."""
+    """Raise :class:`~identification.errors.ModelDomainError` when a fit whose trial steps left the
+    model's domain stopped at its edge: when a Gauss-Newton step from the solution (the keys on a
+    bound held, a robust loss's weights at the solution) would still lower the cost by more than
+    :data:`STALL_REDUCTION` and move a key by more than :data:`STALL_STEP` of its unit. At a
+    minimum the gradient, so that step, is nil."""
     free = np.flatnonzero(np.asarray(solution.active_mask) == 0)
     if not free.size:
         return
@@ -426,14 +427,11 @@ def _refuse_stall(cached: _Cached, solution, residuals: np.ndarray, jacobian: np
     k = free.size
     explained = factor[:k, k]
     reduction = float(explained @ explained) / max(float(explained @ explained + factor[k, k] ** 2), 1e-300)
-    try:
-        step = -scipy.linalg.solve_triangular(factor[:k, :k], explained)
-    except (np.linalg.LinAlgError, ValueError):
-        step = np.full(k, np.inf)
+    step = -scipy.linalg.solve_triangular(factor[:k, :k], explained)  # regular: the rank is checked
     if reduction <= STALL_REDUCTION or not np.max(np.abs(step)) > STALL_STEP:
         return
     moved = ", ".join(f"{keys[free[i]]} by {step[i]:+.4g}" for i in np.argsort(-np.abs(step))[:3])
-    raise SolverError(
+    raise ModelDomainError(
         f"least squares on {', '.join(keys)} stopped where the model cannot be evaluated, not at a minimum: "
         f"{cached.failed} of its {solution.nfev} evaluations failed (the last: {cached.reason}), and a "
         f"Gauss-Newton step from where it stopped would still lower the cost by {100.0 * reduction:.3g} % "
