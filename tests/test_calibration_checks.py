@@ -77,6 +77,30 @@ def test_a_far_start_whose_steps_leave_the_printers_reach_ends_on_the_same_minim
         assert abs(far.estimates[key] - nominal.estimates[key]) <= 1e-6 * nominal.std[key], key
 
 
+def test_restarts_out_of_a_local_minimum_refit_the_noise_where_they_end(printer):
+    """Started 95 mm off on the rod length, the printer's fit ends in a local minimum whose
+    residuals reject the stated noise. Ten restarts drawn about it (most first where the rods
+    cannot reach the probe points, then nearer) find the minimum the nominal start finds; the
+    noise is then tested there again, so the solution is the nominal start's, std included, and
+    the note counts the restarts that found no minimum."""
+    from identification.project.project_file import load_project
+
+    problem = load_project(printer / "calibration.toml").problem()
+    nominal = problem.solve()
+    far = problem.solve(start={"rod_mm": -95.0})
+    assert far.misfit and abs(far.fit.estimates["rod_mm"] - nominal.fit.estimates["rod_mm"]) > 100.0
+    restarted = problem.solve(start={"rod_mm": -95.0}, restarts=10)
+    for key in problem.keys:
+        assert abs(restarted.fit.estimates[key] - nominal.fit.estimates[key]) <= 1e-6 * nominal.fit.std[key], key
+        assert restarted.fit.std[key] == pytest.approx(nominal.fit.std[key], rel=1e-9), key
+    assert not restarted.misfit and restarted.fit.noise_known
+    assert not any(w.startswith("misfit") for w in restarted.warnings)
+    lost = 10 - (sum(m["starts"] for m in restarted.minima) - 1)
+    notes = [w for w in restarted.warnings if "restarts found" in w]
+    assert len(notes) == 1 and f"; {lost} of the 10 restarts found no minimum, so they tested nothing" in notes[0]
+    assert lost > 0 and "loops do not close" in notes[0]
+
+
 def test_a_bad_probe_point_is_flagged_and_the_robust_loss_ignores_it(printer):
     clean = _estimates(printer)
     lines = (printer / "probe.csv").read_text().splitlines()

@@ -803,7 +803,7 @@ def _noisy_units_exponential(edge: float, loss_outliers: bool = True):
             failed.append(a)
             return np.full(t.size, np.nan), np.full((t.size, 2), np.nan)
         e = np.exp(a * t)
-        return (b * e - y) / 1e-3, np.column_stack([b * t * e, e])
+        return (b * e - y) / 1e-3, np.column_stack([b * t * e, e]) * 1e6
 
     return evaluate, failed
 
@@ -813,7 +813,7 @@ def test_a_robust_minimum_with_steps_rejected_on_the_way_is_no_stall(loss):
     """A robust fit with outliers, from a far start whose steps leave the model's domain: at its
     minimum the least-squares step would still move the keys (towards the outliers), the step of
     the robust loss's own weights does not. The fit ends where it ends without the edge."""
-    options = {"loss": loss, "max_evaluations": 1000}
+    options = {"loss": loss}
     reference = fit(_noisy_units_exponential(np.inf)[0], ("a_mm", "b_mm"), [0.0, 1e-3], **options)
     evaluate, failed = _noisy_units_exponential(1.5)
     result = fit(evaluate, ("a_mm", "b_mm"), [0.0, 1e-3], **options)
@@ -874,3 +874,35 @@ def test_a_start_the_model_cannot_be_evaluated_at_is_refused_as_it_is():
     wrong[6, 1] = np.inf
     with pytest.raises(SolverError, match=r"Jacobian are not finite at the start, at 1 of 10 rows, the first row 6"):
         fit(lambda x: (design @ x - 1e-3, wrong), KEYS)
+
+
+@pytest.mark.parametrize(("step_mm", "share", "stalls"), [
+    (1.1e-6, 0.5, True), (0.9e-6, 0.5, False),      # STALL_STEP, 1e-6 of the key's unit, both sides
+    (1.0, 1.1e-6, True), (1.0, 0.9e-6, False),      # STALL_REDUCTION, 1e-6 of the cost, both sides
+])
+def test_the_stall_limits_on_both_sides(step_mm, share, stalls):
+    """At a point whose Gauss-Newton step and the share of the cost it removes are set in closed
+    form (one key, ``r = a c + b e``, ``c`` the column, ``e`` orthogonal to it): a stall exactly
+    when both are above their limits."""
+    from types import SimpleNamespace
+
+    from identification.fit.least_squares import STALL_REDUCTION, STALL_STEP, _refuse_stall
+
+    assert (STALL_REDUCTION, STALL_STEP) == (1e-6, 1e-6)
+    column = np.zeros(6)
+    column[0] = 2.0                                   # m of residual per m of the key
+    a = -step_mm * 1e-3                               # the step -(r . c) / (c . c) is -a [m]
+    along = a * column
+    other = np.zeros(6)
+    other[1] = abs(along[0]) * math.sqrt(1.0 / share - 1.0)
+    residuals = along + other
+    cached = SimpleNamespace(failed=2, reason="probe.csv row 3: out of reach")
+    solution = SimpleNamespace(active_mask=np.zeros(1), nfev=9)
+    call = (cached, solution, residuals, column[:, None], ("a_mm",), np.array([1e-3]), "linear")
+    if stalls:
+        with pytest.raises(ModelDomainError, match=rf"^least squares on a_mm stopped .*: 2 of its 9 evaluations failed "
+                                                   rf"\(the last: probe.csv row 3: out of reach\), .* lower the cost "
+                                                   rf"by {100 * share:.3g} % \(a_mm by \+{step_mm:.4g}\)"):
+            _refuse_stall(*call)
+    else:
+        assert _refuse_stall(*call) is None

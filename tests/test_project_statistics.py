@@ -179,7 +179,8 @@ def test_a_stated_noise_is_tested_by_the_chi_square_of_its_residuals(ur5, poses,
         assert notes == [f"misfit: {said}: the residuals are larger than the stated noise (chi-square at 1 %), so every "
                          "std, bound and outlier test uses the estimate; likelier causes, in order: a model too poor for "
                          "the data (see the held-out figures), a wrong set-up value (frame, point, plane, target), data "
-                         "that do not belong together"]
+                         "that do not belong together, a local minimum (calibrate --restarts N fits from other "
+                         "starts)"]
     else:
         assert notes == [f"{said}: the residuals are smaller than the stated noise (chi-square at 1 %), so every std, "
                          "bound and outlier test uses the estimate; the readings may be averaged, or the noise "

@@ -69,6 +69,9 @@ _OBSERVABILITY_ROUNDS = 4
 #: fit's evaluations, and at least this many (:meth:`CalibrationProblem._absorbed_round`).
 _ABSORBED_BUDGET = 10
 _ABSORBED_LEAST = 20
+#: A restart's start is drawn with its spread times each of these in turn, until the model can be
+#: evaluated there (:meth:`CalibrationProblem._restart`).
+_RESTART_SHRINK = (1.0, 0.5, 0.25, 0.125, 0.0625)
 #: A row is an outlier when its squared residual in noise units exceeds the chi-square quantile
 #: ``1 - OUTLIER_PROBABILITY`` of its dimension (300 rows of pure noise: 0.03 false flags).
 OUTLIER_PROBABILITY = 1e-4
@@ -515,15 +518,21 @@ class CalibrationProblem:
                 break
         if not report.separable and not drop_unobservable:
             raise UnobservableError(f"{self.source}: {report.message()}", report)
+        minima: list[dict] = []
+        restarted = ""
+        if restarts > 0:
+            best, minima, restarted = problem._restart(result, restarts, seed, problem._bounds(), loss)
+            if best is not result:
+                # the noise in use was estimated at the first fit's minimum: again at the lowest
+                problem.set_noise_scale(dict.fromkeys(problem.noise_scale, 1.0))
+                result, estimates, noise_notes = problem._fit_noise(best.x(), loss, callback, count)
+                self.set_noise_scale(problem.noise_scale)
         rejected = [e for e in estimates if e.rejected]
         if rejected and strict_noise:
             raise SolverError(f"{self.source}: --strict: {rejected[0].message()}")
-        minima: list[dict] = []
         warnings: list[str] = [*noise_notes]
-        if restarts > 0:
-            result, minima, note = problem._restart(result, restarts, seed, problem._bounds(), loss)
-            if note:
-                warnings.append(note)
+        if restarted:
+            warnings.append(restarted)
         before = nominal if nominal is not None else problem.raw_residuals(np.zeros(len(problem.keys)))
         x = result.x()
         after = problem.raw_residuals(x)
@@ -686,33 +695,52 @@ class CalibrationProblem:
                     ("misfit: " if side == "larger" else "") + f"{e.message()}: the residuals are {side} than "
                     "the stated noise (chi-square at 1 %), so every std, bound and outlier test uses the estimate"
                     + ("; likelier causes, in order: a model too poor for the data (see the held-out figures), a "
-                       "wrong set-up value (frame, point, plane, target), data that do not belong together"
+                       "wrong set-up value (frame, point, plane, target), data that do not belong together, a "
+                       "local minimum (calibrate --restarts N fits from other starts)"
                        if side == "larger" else "; the readings may be averaged, or the noise overstated")
                 ))
         return result, tuple(estimates), notes
 
     def _restart(self, first: FitResult, restarts: int, seed: int, bounds, loss: str):
-        """Fits from perturbed starts; the distinct minima found, the lowest as the result."""
+        """Fits from perturbed starts; the distinct minima found, the lowest as the result.
+
+        A start is drawn about the first fit's estimate (from the priors, in the bounds); where
+        the model cannot be evaluated at it (a pose out of reach), it is drawn again nearer, the
+        spread halved (:data:`_RESTART_SHRINK`). A restart that finds no minimum is said in the note.
+        """
         rng = np.random.default_rng(seed)
         scales = np.array([unit_scale(k) for k in self.keys])
         best = first
         estimate = np.array([first.estimates[k] for k in self.keys])
         std = np.array([first.std[k] for k in self.keys])
         found = [(first, 1)]
+        lost: list[str] = []
         for _ in range(restarts):
-            start = []
-            for k, key in enumerate(self.keys):
-                if key in self.prior:
-                    value, sigma = self.prior[key]
-                    start.append(rng.normal(value, sigma))
-                elif key in self.bounds:
-                    start.append(rng.uniform(*self.bounds[key]))
-                else:
-                    spread = max(30.0 * std[k], 3.0 * abs(estimate[k]))
-                    start.append((estimate[k] + rng.normal(0.0, spread)) * scales[k])
-            try:
-                result = self._fit(np.array(start), loss)
-            except SolverError:
+            for shrink in _RESTART_SHRINK:
+                start = []
+                for k, key in enumerate(self.keys):
+                    if key in self.prior:
+                        value, sigma = self.prior[key]
+                        start.append(rng.normal(value, shrink * sigma))
+                    elif key in self.bounds:
+                        start.append(rng.uniform(*self.bounds[key]))
+                    else:
+                        spread = shrink * max(30.0 * std[k], 3.0 * abs(estimate[k]))
+                        start.append((estimate[k] + rng.normal(0.0, spread)) * scales[k])
+                try:
+                    self.evaluate(np.array(start))
+                except ModelDomainError as err:
+                    reason = f"no start the model can be evaluated at in {len(_RESTART_SHRINK)} draws ({err})"
+                    continue
+                try:
+                    result = self._fit(np.array(start), loss)
+                except SolverError as err:
+                    reason = str(err)
+                    break
+                reason = None
+                break
+            if reason is not None:
+                lost.append(reason)
                 continue
             values = np.array([result.estimates[k] for k in self.keys])
             for index, (other, count) in enumerate(found):
@@ -737,6 +765,11 @@ class CalibrationProblem:
             )
             if best is not first:
                 note += "; the first fit had stopped in a local minimum"
+        if lost:
+            note += ("; " if note else "") + (
+                f"{len(lost)} of the {restarts} restarts found no minimum, so they tested nothing "
+                f"(the first: {lost[0]})"
+            )
         return best, minima, note
 
 
