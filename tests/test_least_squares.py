@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 import warnings
 
@@ -720,9 +721,10 @@ def test_a_trial_step_the_model_cannot_take_is_rejected_and_the_fit_goes_on(doma
         assert result.estimates[key] == pytest.approx(reference.estimates[key], rel=1e-7)
 
 
-def _walled_line(rows: int, columns: int, edge_mm: float):
+def _walled_line(rows: int, columns: int, edge_mm: float, domain_error: bool = False):
     """A linear fit of ``columns`` keys (mm) whose truth has a_mm = 20, its residuals not finite
-    at row 3 where a_mm > ``edge_mm``; with the calls that failed, the design and the target."""
+    at row 3 where a_mm > ``edge_mm`` (or a ``ModelDomainError`` raised there); with the calls
+    that failed, the design and the target."""
     rng = np.random.default_rng(5)
     design = rng.normal(size=(rows, columns)) * 1e3
     truth = np.zeros(columns)
@@ -734,33 +736,39 @@ def _walled_line(rows: int, columns: int, edge_mm: float):
         r = design @ x - target
         if x[0] * 1e3 > edge_mm:
             failed.append(np.array(x))
+            if domain_error:
+                raise ModelDomainError("probe.csv row 4 (line 5): out of the rods' reach")
             r[3] = np.nan
         return r, design
 
     return evaluate, failed, design, target
 
 
+@pytest.mark.parametrize("domain_error", [False, True])
 @pytest.mark.parametrize(("rows", "columns", "options"), [
     (50, 2, {}),                                              # Levenberg-Marquardt on all rows
     (4000, 10, {}),                                           # on the n + 1 reduced rows
     (50, 2, {"loss": "huber"}),                               # the trust region, a robust loss
     (50, 2, {"bounds": ([-1.0, -1.0], [1.0, 1.0])}),          # the trust region, bounds far away
 ])
-def test_a_fit_stopped_at_the_edge_of_the_models_domain_is_a_failure(rows, columns, options):
+def test_a_fit_stopped_at_the_edge_of_the_models_domain_is_a_failure(rows, columns, options, domain_error):
     """The minimum (a_mm = 20) lies where the model cannot be evaluated (a_mm > 10): the solver
     stops at the edge. That is reported as a failure that counts the evaluations that failed,
     says why the last did and names the keys the step would move, largest first (three at most);
     with the edge beyond the minimum, the same fit succeeds."""
     keys = ("a_mm", *(f"k{i}_mm" for i in range(1, columns)))
-    evaluate, failed, _, _ = _walled_line(rows, columns, 10.0)
+    evaluate, failed, _, _ = _walled_line(rows, columns, 10.0, domain_error)
     with pytest.raises(ModelDomainError) as caught:
         fit(evaluate, keys, **options)
     message = str(caught.value)
     assert message.startswith(f"least squares on {', '.join(keys)} stopped where the model cannot be evaluated, "
                               f"not at a minimum: {len(failed)} of its ")
-    assert f"(the last: residuals not finite at 1 of {rows} rows, the first row 3)" in message
+    why = "probe.csv row 4 (line 5): out of the rods' reach" if domain_error else \
+        f"residuals not finite at 1 of {rows} rows, the first row 3"
+    assert f"(the last: {why})" in message
     moved = message[message.index("% (") + 3:message.index("); start nearer")].split(", ")
     assert moved[0].startswith("a_mm by +") and len(moved) == min(columns, 3)
+    assert all(re.fullmatch(r"(a|k\d)_mm by [+-][0-9.e+-]+", item) for item in moved), moved
     result = fit(_walled_line(rows, columns, 30.0)[0], keys, **options)
     assert result.estimates["a_mm"] == pytest.approx(20.0, abs=1e-3)
 
@@ -808,15 +816,18 @@ def _noisy_units_exponential(edge: float, loss_outliers: bool = True):
     return evaluate, failed
 
 
-@pytest.mark.parametrize("loss", ["soft_l1", "huber"])
+@pytest.mark.parametrize("loss", ["soft_l1", "huber", "linear"])
 def test_a_robust_minimum_with_steps_rejected_on_the_way_is_no_stall(loss):
     """A robust fit with outliers, from a far start whose steps leave the model's domain: at its
     minimum the least-squares step would still move the keys (towards the outliers), the step of
-    the robust loss's own weights does not. The fit ends where it ends without the edge."""
+    the robust loss's own weights does not; at the least-squares minimum, the other way round (its
+    residuals are many noise units: Huber's weights would move it). Each fit ends where it ends
+    without the edge."""
     options = {"loss": loss}
     reference = fit(_noisy_units_exponential(np.inf)[0], ("a_mm", "b_mm"), [0.0, 1e-3], **options)
+    assert np.abs(reference.residuals).max() > 10.0
     evaluate, failed = _noisy_units_exponential(1.5)
-    result = fit(evaluate, ("a_mm", "b_mm"), [0.0, 1e-3], **options)
+    result = fit(evaluate, ("a_mm", "b_mm"), [-4e-3, 1e-3] if loss == "linear" else [0.0, 1e-3], **options)
     assert failed
     for key in ("a_mm", "b_mm"):
         assert result.estimates[key] == pytest.approx(reference.estimates[key], rel=1e-7)
