@@ -114,6 +114,9 @@ MODULES: dict[str, Target] = {
          "CalibrationProblem.used_noise", "CalibrationProblem.component_rows", "CalibrationProblem.set_noise_scale",
          "unit_rms", "_robust_rows", "Validation.verdict"),
         (*_PROJECT, *_LARGE, "tests/test_evaluation_cost.py"), _slow(*_PROJECT, *_LARGE)),
+    "project.restarts": _target(
+        "identification/project/problem.py", ("CalibrationProblem._restart",),
+        ("tests/test_calibration_checks.py",), "restarts"),
     "project.selection": _target(
         "identification/project/selection.py", (), ("tests/test_model_selection.py", "tests/test_resampling.py"),
         _slow("tests/test_model_selection.py")),

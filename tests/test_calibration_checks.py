@@ -19,6 +19,7 @@ import pytest
 from delta_pin import ClosedChainKinematics, robot_parameters
 from delta_pin.robots import load_robot
 from identification.cli import main
+from identification.errors import SolverError
 from identification.measurements import DistanceMeasurement
 from identification.project.measurement_files import MeasurementData
 from identification.project.problem import CalibrationProblem
@@ -97,7 +98,11 @@ def test_restarts_out_of_a_local_minimum_refit_the_noise_where_they_end(printer)
     assert not any(w.startswith("misfit") for w in restarted.warnings)
     lost = 10 - (sum(m["starts"] for m in restarted.minima) - 1)
     notes = [w for w in restarted.warnings if "restarts found" in w]
-    assert len(notes) == 1 and f"; {lost} of the 10 restarts found no minimum, so they tested nothing" in notes[0]
+    costs = ", ".join(f"{m['cost']:.6g}" for m in restarted.minima)
+    assert len(notes) == 1 and notes[0].startswith(
+        f"the 10 restarts found {len(restarted.minima)} distinct minima (costs {costs}): the lowest is reported; see "
+        f"'minima' in the result; the first fit had stopped in a local minimum; {lost} of the 10 restarts found no "
+        "minimum, so they tested nothing (the first: no start the model can be evaluated at in 5 draws (")
     assert lost > 0 and "loops do not close" in notes[0]
 
 
@@ -173,7 +178,9 @@ def test_restarts_find_the_mirror_minimum_of_a_sensor_tilt(ur5_urdf):
     assert other["parameters"]["shoulder_link_rx_deg"] == pytest.approx(-6.0, abs=0.3)
     assert other["cost"] > restarted.fit.chi_square
     assert restarted.parameters["shoulder_link_rx_deg"] == pytest.approx(4.0, abs=1e-6)
-    assert any("distinct minima" in w for w in restarted.warnings)
+    costs = ", ".join(f"{m['cost']:.6g}" for m in restarted.minima)
+    assert [w for w in restarted.warnings if "restarts" in w] == [
+        f"the 12 restarts found 2 distinct minima (costs {costs}): the lowest is reported; see 'minima' in the result"]
 
 
 def test_the_verdict_refuses_a_model_fitted_to_mixed_data(tmp_path, ur5_urdf):
@@ -287,3 +294,81 @@ def test_a_probe_trigger_height_is_its_own_key_not_kinematics(tmp_path):
     assert exact["parameters"]["inductive_bias_mm"] == pytest.approx(0.7, abs=1e-8)
     mixed = _estimates(tmp_path, project="without.toml")
     assert mixed["misfit"] and any(w.startswith("misfit") for w in mixed["warnings"])
+
+
+def _restart_problem(ur5_urdf, fits):
+    """A UR5 problem of three keys (a prior on one, bounds on another), its first fit, and its
+    ``_fit`` replaced by ``fits(start)``: what each restart gets is the test's to say."""
+    robot = load_robot(ur5_urdf)
+    keys = ("shoulder_link_rx_deg", "delta_x_deg", "shoulder_link_ry_deg")
+    kinematics = ClosedChainKinematics(robot, robot_parameters(robot, keys))
+    q = np.random.default_rng(2).uniform(-1.0, 1.0, (12, 6))
+    measurement = DistanceMeasurement("laser", "shoulder_link", (0.0, 0.0, -0.3), noise_mm=0.001)
+    rows = MeasurementData(measurement, q, np.full((12, 1), 0.4), "laser.csv", tuple(range(2, 14)))
+    prior = {"delta_x_deg": (math.radians(2.0), math.radians(0.5))}
+    bounds = {"shoulder_link_ry_deg": (math.radians(-3.0), math.radians(1.0))}
+    problem = CalibrationProblem(kinematics, [rows], keys, {}, prior, bounds)
+    import dataclasses
+
+    from identification.fit.least_squares import fit
+
+    design = np.random.default_rng(4).normal(size=(12, 3)) * 100.0
+    first = fit(lambda x: (design @ x - 1.0, design), keys)  # a result of these keys, its fields then set
+
+    first = dataclasses.replace(first, estimates={k: v for k, v in zip(keys, (5.0, 1.0, -1.0))},
+                                std={k: 0.01 for k in keys}, chi_square=10.0)
+    problem._fit = lambda start, loss: fits(np.array(start), first)
+    return problem, first
+
+
+def test_restarts_draw_from_the_priors_the_bounds_and_about_the_estimate(ur5_urdf):
+    """400 restarts whose fits all fail: their starts follow the prior (mean 2 deg, std 0.5), fill
+    the bounds (-3 to 1 deg), and spread about the estimate by 3 times its size (5 deg: 30 times
+    its std is less); the same seed draws the same starts; the note counts the lost restarts and
+    gives the first one's reason."""
+    starts = []
+
+    def failing(start, first):
+        starts.append(np.degrees(start))
+        raise SolverError(f"fit {len(starts)} failed")
+
+    problem, first = _restart_problem(ur5_urdf, failing)
+    best, minima, note = problem._restart(first, 400, 3, problem._bounds(), "linear")
+    assert best is first and len(minima) == 1 and minima[0]["starts"] == 1
+    assert note == "400 of the 400 restarts found no minimum, so they tested nothing (the first: fit 1 failed)"
+    drawn = np.array(starts)
+    free, prior, bounded = drawn.T
+    assert abs(prior.mean() - 2.0) < 4 * 0.5 / 20 and prior.std() == pytest.approx(0.5, rel=0.15)
+    assert np.all((bounded >= -3.0) & (bounded <= 1.0)) and bounded.min() < -2.8 and bounded.max() > 0.8
+    assert abs(free.mean() - 5.0) < 4 * 15.0 / 20 and free.std() == pytest.approx(15.0, rel=0.15)
+    again = []
+    problem._fit = lambda start, loss: (again.append(np.degrees(start)), failing(start, first))[1]
+    starts.clear()
+    problem._restart(first, 5, 3, problem._bounds(), "linear")
+    np.testing.assert_array_equal(np.array(again), drawn[:5])
+
+
+def test_restarts_count_a_minimum_within_three_std_as_the_same_and_keep_the_first_unless_lower(ur5_urdf):
+    """Restarts ending 2.9 std from the first minimum (the same one), 3.5 std away (another), on a
+    cost lower by only 1e-12 (another, not chosen: the first stays) and on a higher cost (not
+    chosen); then restarts that all end on the first minimum leave no note."""
+    import dataclasses
+
+    ends = [(2.9, 10.0), (3.5, 10.0), (10.0, 10.0 * (1.0 - 1e-12)), (20.0, 15.0)]
+
+    def crafted(start, first):
+        shift, cost = ends.pop(0)
+        return dataclasses.replace(first, estimates={**first.estimates, "shoulder_link_rx_deg": 5.0 + 0.01 * shift},
+                                   chi_square=cost)
+
+    problem, first = _restart_problem(ur5_urdf, crafted)
+    best, minima, note = problem._restart(first, 4, 0, problem._bounds(), "linear")
+    assert best is first
+    assert [(m["parameters"]["shoulder_link_rx_deg"], m["starts"], m["chosen"]) for m in minima] == [
+        (5.0, 2, True), (pytest.approx(5.035), 1, False), (pytest.approx(5.1), 1, False), (pytest.approx(5.2), 1, False)]
+    costs = ", ".join(f"{c:.6g}" for c in (10.0, 10.0, 10.0 * (1.0 - 1e-12), 15.0))
+    assert note == (f"the 4 restarts found 4 distinct minima (costs {costs}): the lowest is reported; see 'minima' "
+                    "in the result")
+    problem._fit = lambda start, loss: first
+    assert problem._restart(first, 3, 0, problem._bounds(), "linear") == (
+        first, [{"parameters": first.estimates, "cost": 10.0, "starts": 4, "chosen": True}], "")
