@@ -537,13 +537,25 @@ def test_unknown_combine_mode_and_plan_off_the_delta_are_input_errors(campaign, 
     assert "Traceback" not in err and "arm.urdf" in err.strip().splitlines()[-1]
 
 
-def test_a_divergent_solve_names_the_setup_keys(campaign, tmp_path, capsys):
+def test_a_plane_250_mm_off_is_absorbed_named_and_refused_under_strict(campaign, tmp_path, capsys):
+    """The plane stated 250 mm below where it is: the trial steps that take the laser's readings out
+    of the robot's reach are rejected, and the fit ends where the base sinks by as much (d_z_mm
+    about -250 mm). That answer is not returned silently: d_z_mm is named as far outside the
+    set-up's error range, the edges as impossible there with plane.height_mm to check, and
+    --strict refuses it."""
     folder = _copy(campaign, tmp_path / "in")
     _edit(folder / "setup.toml", "height_mm = -650.0", "height_mm = -900.0")
     capsys.readouterr()
-    assert main(_identify(folder)) == 3
+    assert main(_identify(folder, "--json", str(tmp_path / "r.json"))) == 0
+    result = json.loads((tmp_path / "r.json").read_text())
+    assert result["parameters"]["d_z_mm"] == pytest.approx(-250.0, abs=5.0)
+    assert any(w.startswith("d_z_mm = -24") and "far outside the error range the set-up allows" in w
+               for w in result["warnings"])
+    assert any("the readings are impossible there; check plane.height_mm" in w for w in result["warnings"])
+    capsys.readouterr()
+    assert main(_identify(folder, "--strict")) == 3
     line = _one_line(capsys.readouterr().err)
-    assert "plane.height_mm" in line and "plane.csv" in line
+    assert line.startswith("delta-calib: error: --strict: ") and "check plane.height_mm" in line
 
 
 # ---- confident wrong answers: warnings, and --strict -----------------------------------------
