@@ -363,3 +363,21 @@ def test_a_refit_that_crawls_from_the_absorbed_values_starts_again_from_the_nomi
         assert solution.parameters == reference.parameters
         # the attempt spent its whole budget, at least _ABSORBED_LEAST evaluations, before the plain round
         assert len(with_absorbed) - len(nominal) >= module._ABSORBED_LEAST
+
+
+def test_a_solve_does_not_start_from_the_noise_another_solve_left():
+    """The xArm's two trackers (one stated, one estimated): a solve with a robust loss moves the
+    noise in use; a plain solve after it gives what a fresh problem's plain solve gives (it used to
+    start from the robust one's noise and stop within its 1 % of another point: 8 % on the std)."""
+    from pathlib import Path
+
+    from identification.project.project_file import load_project
+
+    project = Path(__file__).resolve().parents[1] / "examples" / "xarm7" / "two_trackers.toml"
+    fresh = load_project(project).problem().solve(drop_unobservable=True)
+    problem = load_project(project).problem()
+    robust = problem.solve(drop_unobservable=True, loss="soft_l1")
+    assert [n.used for n in robust.noise] != pytest.approx([n.used for n in fresh.noise], rel=1e-3)
+    again = problem.solve(drop_unobservable=True)
+    assert [n.used for n in again.noise] == [n.used for n in fresh.noise]
+    assert again.fit.estimates == fresh.fit.estimates and again.fit.std == fresh.fit.std

@@ -157,6 +157,8 @@ class CalibrationProblem:
         self._base_sigma = [self._sigmas(d) for d in self.data] if base_sigma is None else list(base_sigma)
         self.noise_scale: dict[tuple[str, str], float] = {c.key: 1.0 for c in self.components}
         self.set_noise_scale(noise_scale or {})
+        # every solve starts from this noise, not from where the last one (another loss, say) left it
+        self._given_noise_scale = dict(self.noise_scale)
 
     @property
     def budget(self) -> int:
@@ -486,6 +488,7 @@ class CalibrationProblem:
 
     def _solve(self, drop_unobservable, loss, callback, restarts, seed, start, strict_noise) -> CalibrationSolution:
         began = time.perf_counter()
+        self.set_noise_scale(self._given_noise_scale)
         x_start = np.array([(start or {}).get(k, 0.0) * unit_scale(k) for k in self.keys])
         report = self.observability(x_start)
         # from the nominal start that evaluation is the nominal model's: the residuals "before" (a
@@ -524,7 +527,7 @@ class CalibrationProblem:
             best, minima, restarted = problem._restart(result, restarts, seed, problem._bounds(), loss)
             if best is not result:
                 # the noise in use was estimated at the first fit's minimum: again at the lowest
-                problem.set_noise_scale(dict.fromkeys(problem.noise_scale, 1.0))
+                problem.set_noise_scale(self._given_noise_scale)
                 result, estimates, noise_notes = problem._fit_noise(best.x(), loss, callback, count)
                 self.set_noise_scale(problem.noise_scale)
         rejected = [e for e in estimates if e.rejected]
