@@ -773,6 +773,18 @@ def test_a_fit_stopped_at_the_edge_of_the_models_domain_is_a_failure(rows, colum
     assert result.estimates["a_mm"] == pytest.approx(20.0, abs=1e-3)
 
 
+def test_a_budget_spent_on_points_the_model_cannot_take_says_so():
+    """The solver's budget runs out while it keeps trying steps past the model's edge: the message
+    counts those evaluations and says why the last one failed."""
+    evaluate, failed, _, _ = _walled_line(50, 2, 10.0)
+    with pytest.raises(SolverError) as caught:
+        fit(evaluate, ("a_mm", "b_mm"), max_evaluations=15)
+    assert failed
+    assert str(caught.value) == (
+        f"least squares on a_mm, b_mm did not converge within its budget of 15 evaluations ({len(failed)} of them "
+        "at points the model cannot be evaluated at, the last: residuals not finite at 1 of 50 rows, the first row 3)")
+
+
 def test_a_stall_a_tenth_of_a_micrometre_short_is_one_in_the_keys_units():
     """The edge 1e-4 mm short of the least-squares minimum (solved here in closed form): the fit
     stops on it, a step of about +1e-4 mm (1e-7 m, below the step threshold in metres) that would

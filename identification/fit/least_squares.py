@@ -323,8 +323,11 @@ def _fit(evaluate, keys, x0, alias_jacobian, alias_keys, max_evaluations, noise_
     elapsed = time.perf_counter() - start
     residuals, jacobian = cached(solution.x)
     if solution.status == 0:
+        failed = (f" ({cached.failed} of them at points the model cannot be evaluated at, the last: {cached.reason})"
+                  if cached.failed else "")
         raise SolverError(
-            f"least squares on {', '.join(keys)} did not converge within its budget of {max_evaluations} evaluations"
+            f"least squares on {', '.join(keys)} did not converge within its budget of {max_evaluations} "
+            f"evaluations{failed}"
         )
     if not solution.success or not np.all(np.isfinite(solution.x)):
         raise SolverError(
