@@ -96,7 +96,8 @@ def _slow(*files: str) -> str:
 MODULES: dict[str, Target] = {
     "fit.least_squares": _target(
         "identification/fit/least_squares.py", (),
-        ("tests/test_statistics.py", *_STATISTICS, "tests/test_least_squares.py", "tests/test_fit_threads.py", *_LARGE),
+        ("tests/test_statistics.py", *_STATISTICS, "tests/test_least_squares.py", "tests/test_fit_threads.py", *_LARGE,
+         "tests/test_project_statistics.py"),
         _slow(*_STATISTICS, *_LARGE)),
     "fit.large_jacobians": _target(
         "identification/fit/large_jacobians.py", ("gram_factor",), (*_LARGE, "tests/test_least_squares.py"),
@@ -112,7 +113,7 @@ MODULES: dict[str, Target] = {
         "identification/project/problem.py",
         ("CalibrationSolution.outliers", "CalibrationProblem.evaluate", "CalibrationProblem._fit_noise",
          "CalibrationProblem.used_noise", "CalibrationProblem.component_rows", "CalibrationProblem.set_noise_scale",
-         "unit_rms", "_robust_rows", "Validation.verdict"),
+         "unit_rms", "Validation.verdict"),
         (*_PROJECT, *_LARGE, "tests/test_evaluation_cost.py"), _slow(*_PROJECT, *_LARGE)),
     "project.restarts": _target(
         "identification/project/problem.py", ("CalibrationProblem._restart",),

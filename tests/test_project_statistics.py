@@ -17,6 +17,7 @@ import pytest
 from scipy.stats import chi2
 
 from delta_pin import ClosedChainKinematics, robot_parameters, to_si, unit_scale
+from identification.fit.least_squares import robust_rows
 from identification.measurements import ContactMeasurement, EdgeMeasurement, PointMeasurement, PoseMeasurement
 from identification.measurements.distance import DistanceMeasurement
 from identification.measurements.edge import RimTarget
@@ -27,7 +28,6 @@ from identification.project.problem import (
     CalibrationProblem,
     CalibrationSolution,
     Validation,
-    _robust_rows,
     unit_rms,
 )
 
@@ -344,10 +344,10 @@ def test_a_robust_loss_weighs_rows_by_the_square_root_of_its_derivative(loss):
     jacobian = np.arange(10.0).reshape(5, 2)
     z = residuals**2
     rho = 1.0 / np.sqrt(1.0 + z) if loss == "soft_l1" else np.array([1.0, 0.5, 0.25, 1.0, 0.8])
-    weighted_r, weighted_j = _robust_rows(residuals, jacobian, loss)
+    weighted_r, weighted_j = robust_rows(residuals, jacobian, loss)
     np.testing.assert_allclose(weighted_r, residuals * np.sqrt(rho), rtol=1e-12)
     np.testing.assert_allclose(weighted_j, jacobian * np.sqrt(rho)[:, None], rtol=1e-12)
-    same_r, same_j = _robust_rows(residuals, jacobian, "linear")
+    same_r, same_j = robust_rows(residuals, jacobian, "linear")
     assert same_r is residuals and same_j is jacobian
 
 

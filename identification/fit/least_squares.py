@@ -30,7 +30,7 @@ from identification.fit.large_jacobians import gram_factor, is_large, is_small, 
 from identification.fit.observability import analyse_observability
 from identification.fit.statistics import ChiSquareTest, chi_square_test, least_squares_covariance
 
-__all__ = ["CRITERIA", "LOSSES", "FitProblem", "FitResult", "blas_threads", "fit", "fit_problem"]
+__all__ = ["CRITERIA", "LOSSES", "FitProblem", "FitResult", "blas_threads", "fit", "fit_problem", "robust_rows"]
 
 #: Above this condition number of the unit-scaled Jacobian, the fit is rank deficient.
 RANK_DEFICIENT_CONDITION = 1e9
@@ -422,11 +422,8 @@ def _refuse_stall(cached: _Cached, solution, residuals: np.ndarray, jacobian: np
     free = np.flatnonzero(np.asarray(solution.active_mask) == 0)
     if not free.size:
         return
-    weights = np.ones_like(residuals)
-    if loss != "linear":
-        z = residuals**2
-        weights = np.sqrt(1.0 / np.sqrt(1.0 + z) if loss == "soft_l1" else np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(z)))
-    factor = triangular_factor(jacobian[:, free] * weights[:, None], scales[free], column=residuals * weights)
+    weighted_residuals, weighted_jacobian = robust_rows(residuals, jacobian[:, free], loss)
+    factor = triangular_factor(weighted_jacobian, scales[free], column=weighted_residuals)
     k = free.size
     explained = factor[:k, k]
     reduction = float(explained @ explained) / max(float(explained @ explained + factor[k, k] ** 2), 1e-300)
@@ -467,19 +464,22 @@ def _reduces(jacobian: np.ndarray) -> bool:
     return is_large(jacobian) or m * n * n >= REDUCED_ROWS_WORK
 
 
+def robust_rows(residuals: np.ndarray, jacobian: np.ndarray, loss: str) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals (m,) and Jacobian rows (m, n) weighed as a robust loss weighs them at a point,
+    by ``sqrt rho'(r^2)`` (iteratively reweighted least squares); as they are for "linear"."""
+    if loss == "linear":
+        return residuals, jacobian
+    z = residuals**2
+    weight = np.sqrt(1.0 / np.sqrt(1.0 + z) if loss == "soft_l1" else np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(z)))
+    return residuals * weight, jacobian * weight[:, None]
+
+
 def _covariance(jacobian: np.ndarray, residuals: np.ndarray, noise_known: bool, loss: str) -> np.ndarray:
-    """The estimates' covariance, SI; a robust loss weighs the rows as it did at the solution."""
-    weighted_jacobian = jacobian
-    residuals_for_variance = residuals
-    if loss != "linear":
-        # robust loss: the Gauss-Newton information with the loss's weights at the solution
-        # (iteratively reweighted least squares), the variance from the weighted residuals
-        z = residuals**2
-        rho_prime = 1.0 / np.sqrt(1.0 + z) if loss == "soft_l1" else np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(z))
-        weighted_jacobian = jacobian * np.sqrt(rho_prime)[:, None]
-        residuals_for_variance = residuals * np.sqrt(rho_prime)
+    """The estimates' covariance, SI; a robust loss weighs the rows as it did at the solution (the
+    Gauss-Newton information with its weights, the variance from the weighted residuals)."""
+    weighted_residuals, weighted_jacobian = robust_rows(residuals, jacobian, loss)
     return least_squares_covariance(
-        weighted_jacobian, residuals=None if noise_known else residuals_for_variance
+        weighted_jacobian, residuals=None if noise_known else weighted_residuals
     )
 
 

@@ -39,7 +39,7 @@ from delta_pin.closed_chain import FrameDerivativesBatch, RowError
 from delta_pin.joint_compliance import compliance_joint, generalized_gravity, is_compliance_key
 from identification.errors import ModelDomainError, SolverError, UnobservableError
 from identification.fit.large_jacobians import LARGE_JACOBIAN_BYTES, is_large, is_small
-from identification.fit.least_squares import CRITERIA, FitResult, blas_threads, fit
+from identification.fit.least_squares import CRITERIA, FitResult, blas_threads, fit, robust_rows
 from identification.fit.observability import Combination, ObservabilityReport, analyse_observability, separable_keys
 from identification.fit.variance_components import block_variances
 from identification.project.absorption import absorbed_setup_values
@@ -666,7 +666,7 @@ class CalibrationProblem:
         for _ in range(_NOISE_ITERATIONS):
             result = self._fit(x, loss, evaluate)
             x = result.x()
-            variances = block_variances(*_robust_rows(result.residuals, result.jacobian, loss), blocks)
+            variances = block_variances(*robust_rows(result.residuals, result.jacobian, loss), blocks)
             for i, (c, v) in enumerate(zip(self.components, variances)):
                 if c.stated is not None and i not in rejected and v.rejected:
                     rejected.add(i)
@@ -784,16 +784,6 @@ def _rows_of(frames: FrameDerivativesBatch, part: slice) -> FrameDerivativesBatc
         frames.d_rotation_d_parameters[part], frames.d_position_d_actuated[part], frames.d_rotation_d_actuated[part],
         frames.keys,
     )
-
-
-def _robust_rows(residuals: np.ndarray, jacobian: np.ndarray, loss: str) -> tuple[np.ndarray, np.ndarray]:
-    """Rows weighed as a robust loss weighs them at the solution (``sqrt rho'``), as the covariance
-    does: a row the loss discounts does not inflate the noise estimate either."""
-    if loss == "linear":
-        return residuals, jacobian
-    z = residuals**2
-    weight = np.sqrt(1.0 / np.sqrt(1.0 + z) if loss == "soft_l1" else np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(z)))
-    return residuals * weight, jacobian * weight[:, None]
 
 
 def unit_rms(data: MeasurementData, residuals: np.ndarray) -> dict[str, float]:
