@@ -365,15 +365,14 @@ def test_a_refit_that_crawls_from_the_absorbed_values_starts_again_from_the_nomi
         assert len(with_absorbed) - len(nominal) >= module._ABSORBED_LEAST
 
 
-def test_a_solve_does_not_start_from_the_noise_another_solve_left():
+def test_a_solve_does_not_start_from_the_noise_another_solve_left(tmp_path):
     """The xArm's two trackers (one stated, one estimated): a solve with a robust loss moves the
     noise in use; a plain solve after it gives what a fresh problem's plain solve gives (it used to
     start from the robust one's noise and stop within its 1 % of another point: 8 % on the std)."""
-    from pathlib import Path
-
+    from conftest import example_with_data
     from identification.project.project_file import load_project
 
-    project = Path(__file__).resolve().parents[1] / "examples" / "xarm7" / "two_trackers.toml"
+    project = example_with_data("xarm7", tmp_path / "xarm7") / "two_trackers.toml"
     fresh = load_project(project).problem().solve(drop_unobservable=True)
     problem = load_project(project).problem()
     robust = problem.solve(drop_unobservable=True, loss="soft_l1")
