@@ -175,7 +175,7 @@ def _evaluations_of_a_solve(problem: CalibrationProblem) -> int:
     count = [0]
     evaluate = CalibrationProblem.evaluate
 
-    def counted(self, x, keys=None):
+    def counted(self, x, keys=None, **options):
         remembered = getattr(self, "_remembered", None)  # (the code before c66a635: the last one only)
         if remembered is None:
             memo = self.__dict__.get("_memo")
@@ -183,7 +183,7 @@ def _evaluations_of_a_solve(problem: CalibrationProblem) -> int:
         else:
             kept = remembered(x)
         count[0] += keys is not None or kept is None or kept[2] is None
-        return evaluate(self, x, keys)
+        return evaluate(self, x, keys, **options)
 
     CalibrationProblem.evaluate = counted
     try:

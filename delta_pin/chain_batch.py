@@ -36,6 +36,12 @@ _EYE3 = np.eye(3)
 _EYE3.flags.writeable = False
 
 _BATCH_ITERATIONS = 8  # Newton iterations of a batch before its slow rows are solved one by one
+#: An unconfirmed Newton step (:meth:`ChainBatch._newton`) is taken when its leftover predicted
+#: from the last step's quadratic convergence, times this margin, is within the tolerance ...
+UNCONFIRMED_MARGIN = 100.0
+#: ... and its loop errors are at most this, in [m] (the derivatives read before the step are then
+#: off by its size relative, about 1e-6 at most)
+UNCONFIRMED_ERROR = 1e-6
 _BATCH_ROWS = 8  # rows from which a batch without warm starts is solved together
 _BATCH_BLOCK = 1024  # rows solved together at most
 _STORED_BATCHES = 16  # batches whose solutions are kept as warm starts
@@ -43,7 +49,7 @@ _NEARBY_BATCHES = _STORED_BATCHES  # latest batches searched for a new batch's s
 _COARSE_ROWS = 64  # rows from which a batch far from known solutions is first solved coarsely
 _COARSE_STRIDE = 8  # every this many rows solved first
 _NEARBY_PAIRS = 2_000_000  # (new row, stored row) pairs compared at most for one new batch
-_PREDICTOR_BYTES = 8 * 2**20  # a batch's loop Jacobians and right-hand sides kept as its predictor, at most
+_PREDICTOR_BYTES = 8 * 2**20  # a batch's sensitivities to the parameters kept as its predictor, at most
 
 
 class ChainBatch:
@@ -102,27 +108,27 @@ class ChainBatch:
 
     # ----------------------------------------------------------------- predictors
     def keep_predictor(self, readings: np.ndarray, values: dict[str, float], keys: tuple[str, ...],
-                       passive_jacobian: np.ndarray, by_parameters: np.ndarray) -> None:
+                       sensitivity: np.ndarray) -> None:
         """Keep what predicts this batch's next solutions under other parameter values.
 
         A fit solves the same rows at every evaluation with slightly moved parameters. From the
         loop equations ``r(q_p, pi) = 0`` at the stored solutions, the passive joints move by
-        ``dq_p = -C_p^-1 (dr/dpi) dpi`` to first order: the next batch starts there (one solve
-        of every row) instead of at the last solution, and Newton, which checks every row, then
-        most often has nothing left to correct.
+        ``dq_p = -C_p^-1 (dr/dpi) dpi`` to first order: the next batch starts there (one product
+        per row) instead of at the last solution, and Newton, which checks every row, then most
+        often has nothing left to correct.
 
         Args:
             readings: The batch's readings (its key among the stored solutions).
             values: The parameter values the solutions were solved under (not to be changed).
-            keys: The keys of the columns of ``by_parameters``.
-            passive_jacobian: ``C_p`` per row at the solutions (R, loop rows, passive joints), square.
-            by_parameters: ``dr/dpi`` per row (R, loop rows, keys).
+            keys: The keys of the columns of ``sensitivity``.
+            sensitivity: ``C_p^-1 dr/dpi`` per row at the solutions (R, passive joints, keys), from
+                the inverse the derivatives computed there.
         """
         token = self._token(readings)
-        if token not in self.solutions or passive_jacobian.nbytes + by_parameters.nbytes > _PREDICTOR_BYTES:
+        if token not in self.solutions or sensitivity.nbytes > _PREDICTOR_BYTES:
             return
         self._predictors.pop(token, None)
-        self._predictors[token] = (values, keys, passive_jacobian, by_parameters)
+        self._predictors[token] = (values, keys, sensitivity)
         while len(self._predictors) > _STORED_BATCHES:
             self._predictors.pop(next(iter(self._predictors)))
 
@@ -133,7 +139,7 @@ class ChainBatch:
         entry = self._predictors.get(token)
         if entry is None:
             return previous
-        values, keys, passive_jacobian, by_parameters = entry
+        values, keys, sensitivity = entry
         now = k._values
         if now is values:
             return previous
@@ -143,11 +149,7 @@ class ChainBatch:
         delta = np.array([now.get(key, 0.0) - values.get(key, 0.0) for key in keys])
         if not delta.any():
             return previous
-        change = by_parameters @ delta
-        try:
-            step = np.linalg.solve(passive_jacobian, change[..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            return previous
+        step = sensitivity @ delta
         if not np.all(np.isfinite(step)) or float(np.abs(step).max(initial=0.0)) > CONTINUATION_STEP:
             return previous
         start = previous.copy()
@@ -328,14 +330,21 @@ class ChainBatch:
             return x, ok
 
     def _newton(self, k: ClosedChainKinematics, tree: TreeBatch, fids: tuple[int, ...], q: np.ndarray,
-                usable: np.ndarray, tolerance: float | None) -> tuple[np.ndarray, tuple, np.ndarray]:
+                usable: np.ndarray, tolerance: float | None,
+                unconfirmed: bool = False) -> tuple[np.ndarray, tuple, np.ndarray]:
         """Newton on every usable row of ``q`` at once, as the kinematics' ``_newton`` does on one:
         within ``tolerance`` on every loop row, or by default positions within ``tolerance`` [m]
         and angles within ``angle_tolerance`` [rad].
 
+        ``unconfirmed``: when every row still moving has converged quadratically so far and its
+        next step's leftover, so predicted with a margin (:data:`UNCONFIRMED_MARGIN`), is within
+        the tolerance, that step is taken without the pass that would confirm it, and the
+        kinematics' ``took_unconfirmed_step`` is set. The last evaluation is then the one before
+        the step (its loop errors the step's right-hand side), which the caller must read as such.
+
         Returns:
-            The iterates, the last evaluation (:meth:`_evaluate`, at the iterates) and the rows
-            that converged within ``tolerance`` [m].
+            The iterates, the last evaluation (:meth:`_evaluate`, at the iterates, or before their
+            last unconfirmed step) and the rows that converged within ``tolerance`` [m].
         """
         passive, passive_q = k._passive_v, k._passive_q
         explicit = tolerance is not None
@@ -365,11 +374,19 @@ class ChainBatch:
             if iteration == _BATCH_ITERATIONS:
                 usable[moving] = False
                 break
+            # e_next = K e^2 with K = e / e_before^2 from the last step, within the tolerance
+            last = unconfirmed and iteration > 0 and bool(np.all(
+                (norm[moving] <= UNCONFIRMED_ERROR)
+                & (UNCONFIRMED_MARGIN * norm[moving] ** 3 <= tolerance * previous[moving] ** 2)))
             previous = norm
             step, ok = self._passive_steps(k, q[moving], loop_jacobian[moving][..., passive],
                                            error[moving][..., None])
             usable[moving[~ok]] = False
             q[moving[ok][:, None], passive_q] -= step[ok][..., 0]
+            if last:
+                done[moving[ok]] = True
+                k.took_unconfirmed_step = True
+                break
         return q, evaluation, usable & done
 
     def _sensitivity(self, k: ClosedChainKinematics, evaluation: tuple,
@@ -387,8 +404,8 @@ class ChainBatch:
 
     # ----------------------------------------------------------------- a block of rows
     def _solve_block(self, k: ClosedChainKinematics, tree: TreeBatch, fids: tuple[int, ...], targets,
-                     start: np.ndarray, readings: np.ndarray,
-                     derivatives: bool = True) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+                     start: np.ndarray, readings: np.ndarray, derivatives: bool = True,
+                     unconfirmed: bool = False) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         """Solve all rows at once and stack what the derivatives need (as the kinematics'
         ``_snapshot``).
 
@@ -404,7 +421,8 @@ class ChainBatch:
 
         Returns:
             The solutions (R, nq) and the stacked snapshot arrays (only the frame points and
-            the measured frame's rotation without ``derivatives``).
+            the measured frame's rotation without ``derivatives``); with ``unconfirmed``, the
+            snapshot may be the one before Newton's last step (:meth:`solve_together`).
         """
         q = np.array(start, dtype=float)
         if k.robot.free_flyer:
@@ -429,7 +447,8 @@ class ChainBatch:
                 q[:, act_q] = readings if final else origin + delta * (step / steps)
                 if sensitivity is not None:
                     q[:, k._passive_q] += (sensitivity @ (delta / steps)[..., None])[..., 0]
-                q, evaluation, usable = self._newton(k, tree, fids, q, usable, None if final else PATH_TOLERANCE)
+                q, evaluation, usable = self._newton(k, tree, fids, q, usable, None if final else PATH_TOLERANCE,
+                                                     unconfirmed and final)
                 if not final:
                     sensitivity, usable = self._sensitivity(k, evaluation, usable)
             # the regularity test of the kinematics' _regular, on Newton's last loop Jacobian
@@ -496,7 +515,7 @@ class ChainBatch:
         self._store(solutions, token, solved)
 
     def solve_together(self, k: ClosedChainKinematics, fids: tuple[int, ...], targets, readings: np.ndarray,
-                       derivatives: bool) -> list[tuple[np.ndarray, ...]] | None:
+                       derivatives: bool, unconfirmed: bool = False) -> list[tuple[np.ndarray, ...]] | None:
         """Solve every row together (:meth:`_solve_block`), in blocks.
 
         Args:
@@ -505,6 +524,8 @@ class ChainBatch:
             targets: The placements the derivatives need (the kinematics' ``_affected``).
             readings: (P, n_act) actuated readings, SI.
             derivatives: Stack the whole snapshots (else the frame points and rotation only).
+            unconfirmed: Newton's last step may go unconfirmed (:meth:`_newton`): the caller's
+                derivatives take the loops' leftover at the snapshot as that step, to first order.
 
         Returns:
             The stacked snapshots of each block, or None when the robot or the batch does not
@@ -551,7 +572,8 @@ class ChainBatch:
         for first in range(0, len(readings), _BATCH_BLOCK):
             block = slice(first, first + _BATCH_BLOCK)
             try:
-                q, stacked = self._solve_block(k, tree, fids, targets, start[block], readings[block], derivatives)
+                q, stacked = self._solve_block(k, tree, fids, targets, start[block], readings[block], derivatives,
+                                               unconfirmed)
             except RowError as err:
                 raise RowError(first + err.row, err.cause) from err.cause
             solved.append(q)

@@ -378,9 +378,13 @@ class ClosedChainKinematics:
         self._screw_groups: dict[bytes, list[tuple[int, np.ndarray]]] = {}
         self._loop_plan_cache: dict[tuple, tuple[np.ndarray, ...]] = {}
         self._tree_plans: dict[tuple, TreeFrameDerivatives] = {}  # a tree's frames, per frame and keys
-        # the loops' passive Jacobian and derivatives by the keys of the last derivatives' solve,
-        # handed to the batch as its predictor (ChainBatch.keep_predictor)
-        self._predictor_source: tuple[np.ndarray, np.ndarray] | None = None
+        # a fit's trial points (set by its caller): the batch may take Newton's last step without
+        # the pass that confirms it (ChainBatch._newton), and then says so here
+        self.allow_unconfirmed_step = False
+        self.took_unconfirmed_step = False
+        # the passive joints' sensitivity to the keys of the last derivatives' solve, handed to
+        # the batch as its predictor (ChainBatch.keep_predictor)
+        self._predictor_source: tuple[np.ndarray] | None = None
         # many rows solved together: the tree evaluator and the latest batches' solutions
         self._batch = ChainBatch(model, self._passive_q is not None)
         self._build_constraints()  # sets _cmodels, _cdatas
@@ -1208,7 +1212,8 @@ class ClosedChainKinematics:
         cp = loops[..., passive]
         rhs[..., n:] = loops[..., act]
         jp = jacobian[..., passive]
-        by_parameters, by_readings, through = self._through_loops(cp, jp, rhs, by_parameters, by_readings, n)
+        by_parameters, by_readings, through, inverse = self._through_loops(cp, jp, rhs, by_parameters, by_readings,
+                                                                          n)
         position = points[:, 0].copy()
         if batch:
             # a batch's rows closed within the tolerance, some without a Newton step (the
@@ -1220,8 +1225,8 @@ class ClosedChainKinematics:
             moved = -(through @ leftover[..., None])[..., 0]
             position += moved[:, :3]
             rotation = _turned_by(rotation, moved[:, 3:])
-            if cp.shape[1] == cp.shape[2]:
-                self._predictor_source = (cp, rhs[..., :n])  # the next batch's predictor
+            if inverse is not None:
+                self._predictor_source = (inverse @ rhs[..., :n],)  # the next batch's predictor
         return FrameDerivativesBatch(
             position=position, rotation=rotation, d_position_d_parameters=by_parameters[:, :3],
             d_rotation_d_parameters=by_parameters[:, 3:], d_position_d_actuated=by_readings[:, :3],
@@ -1229,11 +1234,16 @@ class ClosedChainKinematics:
         )
 
     def _through_loops(self, cp: np.ndarray, jp: np.ndarray, rhs: np.ndarray, by_parameters: np.ndarray,
-                       by_readings: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """Add ``J_p dq_p/dpi = -(J_p C_p^-1) rhs`` to the measured frame's derivatives (the six rows
-        of ``J_p C_p^-1`` from one solve with ``C_p^T``, not one per key and reading)."""
+                       by_readings: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """Add ``J_p dq_p/dpi = -(J_p C_p^-1) rhs`` to the measured frame's derivatives.
+
+        Returns:
+            The derivatives by parameters and readings, ``J_p C_p^-1`` and, for a batch of square
+            loop Jacobians, ``C_p^-1`` (one inversion per row: the predictor of the next batch
+            reuses it instead of solving again), else None.
+        """
         size = len(cp)
-        through = None
+        through = inverse = None
         if cp.shape[1] == cp.shape[2]:
             if size == 1:
                 # one solve: LAPACK's gesv straight, without numpy's batch checks
@@ -1241,9 +1251,11 @@ class ClosedChainKinematics:
                 through = None if info != 0 else solution.T[None]
             else:
                 try:
-                    through = np.linalg.solve(cp.transpose(0, 2, 1), jp.transpose(0, 2, 1)).transpose(0, 2, 1)
+                    inverse = np.linalg.inv(cp)
                 except np.linalg.LinAlgError:
-                    through = None
+                    inverse = None
+                else:
+                    through = jp @ inverse
         if through is None:
             # redundant loops: the minimum-norm motion of the passive joints
             through = jp @ np.linalg.pinv(cp, rcond=1e-10)
@@ -1252,7 +1264,7 @@ class ClosedChainKinematics:
             raise ConvergenceError(f"loop Jacobian is singular at this configuration of {self.robot.name}", 0.0)
         by_parameters += moved[..., :n]
         by_readings += moved[..., n:]
-        return by_parameters, by_readings, through
+        return by_parameters, by_readings, through, inverse
 
     def _stacked_derivatives(self, stacked: tuple[np.ndarray, ...], fids, keys, affected,
                              batch: bool = False) -> FrameDerivativesBatch:
@@ -1332,7 +1344,7 @@ class ClosedChainKinematics:
             cp = loops[..., passive]
             rhs[..., n:] = loops[..., act]
             jp = jacobian[..., passive]
-            by_parameters, by_readings, _ = self._through_loops(cp, jp, rhs, by_parameters, by_readings, n)
+            by_parameters, by_readings, _, _ = self._through_loops(cp, jp, rhs, by_parameters, by_readings, n)
         return FrameDerivativesBatch(
             position=points[:, 0].copy(), rotation=rotation, d_position_d_parameters=by_parameters[:, :3],
             d_rotation_d_parameters=by_parameters[:, 3:], d_position_d_actuated=by_readings[:, :3],
@@ -1478,7 +1490,12 @@ class ClosedChainKinematics:
                 d_rotation_d_parameters=derivatives[:, 3:, :n], d_position_d_actuated=derivatives[:, :3, n:],
                 d_rotation_d_actuated=derivatives[:, 3:, n:], keys=keys,
             )
-        blocks = self._batch.solve_together(self, fids, affected[0], readings, derivatives=True)
+        # Newton's last step unconfirmed only where the derivatives take the loops' leftover as that
+        # step (_point_loop_derivatives)
+        unconfirmed = (self.allow_unconfirmed_step and self._points_only and self._square
+                       and self._rank == self._passive_v.size and bool(affected[0]) and affected[3][2].ndim == 1)
+        blocks = self._batch.solve_together(self, fids, affected[0], readings, derivatives=True,
+                                            unconfirmed=unconfirmed)
         if blocks is not None:
             if len(blocks) == 1:
                 self._predictor_source = None

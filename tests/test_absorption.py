@@ -194,9 +194,9 @@ def test_the_swap_screen_names_what_the_full_refits_name_at_a_fraction_of_their_
     calls = [0]
     evaluate = CalibrationProblem.evaluate
 
-    def counted(self, x, keys=None):
+    def counted(self, x, keys=None, **options):
         calls[0] += 1
-        return evaluate(self, x, keys)
+        return evaluate(self, x, keys, **options)
 
     monkeypatch.setattr(CalibrationProblem, "evaluate", counted)
     screened, screened_calls = absorption.swapped_columns(solution), calls[0]

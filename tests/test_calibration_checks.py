@@ -64,9 +64,9 @@ def test_a_far_start_whose_steps_leave_the_printers_reach_ends_on_the_same_minim
     failed = []
     evaluate = CalibrationProblem.evaluate
 
-    def counted(self, x, keys=None):
+    def counted(self, x, keys=None, **options):
         try:
-            return evaluate(self, x, keys)
+            return evaluate(self, x, keys, **options)
         except ModelDomainError:
             failed.append(np.array(x))
             raise

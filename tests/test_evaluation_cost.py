@@ -16,7 +16,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from delta_pin import ClosedChainKinematics, expand_keys, robot_parameter, robot_parameters
+from delta_pin import ClosedChainKinematics, expand_keys, robot_parameter, robot_parameters, unit_scale
 from delta_pin.robots import load_robot
 from delta_pin.tree_batch import TreeBatch
 from identification.fit.observability import analyse_observability
@@ -206,9 +206,9 @@ def _batches(monkeypatch) -> list[int]:
     rows: list[int] = []
     solve_together = ChainBatch.solve_together
 
-    def counted(self, k, fids, targets, readings, derivatives):
+    def counted(self, k, fids, targets, readings, derivatives, **options):
         rows.append(len(readings))
-        return solve_together(self, k, fids, targets, readings, derivatives)
+        return solve_together(self, k, fids, targets, readings, derivatives, **options)
 
     monkeypatch.setattr(ChainBatch, "solve_together", counted)
     return rows
@@ -390,3 +390,39 @@ def test_a_problem_on_fewer_keys_has_the_noise_it_is_handed(delta4_project):
         assert given is own
     np.testing.assert_allclose(fresh.evaluate(np.zeros(len(kept)))[0], handed.evaluate(np.zeros(len(kept)))[0],
                                rtol=1e-12, atol=1e-12)
+
+
+def test_a_fit_through_unconfirmed_steps_ends_where_one_through_confirmed_steps_does(delta4_project, monkeypatch):
+    """The fit's trial points let the Delta 4's loops take Newton's last step unconfirmed (a tree
+    pass less). Such an evaluation is not kept for later calls, the statistics come from the
+    solution evaluated closed (the same residuals and Jacobian as a fresh problem's there, to
+    1e-10), and the fit ends where one whose every step is confirmed ends: estimates within 1e-9 of
+    their std, the same std to 1e-9, in as many evaluations."""
+    import delta_pin.chain_batch as chain_batch
+    from identification.project.problem import CalibrationProblem
+
+    evaluate = CalibrationProblem.evaluate
+    unconfirmed = []
+
+    def recorded(self, x, keys=None, trial=False):
+        out = evaluate(self, x, keys, trial)
+        if self.kinematics.took_unconfirmed_step:
+            assert trial and self._remembered(x) is None
+            unconfirmed.append(np.array(x))
+        return out
+
+    monkeypatch.setattr(CalibrationProblem, "evaluate", recorded)
+    fast = delta4_project.problem().solve().fit
+    assert unconfirmed
+    monkeypatch.setattr(chain_batch, "UNCONFIRMED_MARGIN", np.inf)
+    unconfirmed.clear()
+    confirmed = delta4_project.problem().solve().fit
+    assert not unconfirmed
+    assert fast.evaluations == confirmed.evaluations
+    for key in confirmed.keys:
+        assert abs(fast.estimates[key] - confirmed.estimates[key]) <= 1e-9 * confirmed.std[key], key
+        assert fast.std[key] == pytest.approx(confirmed.std[key], rel=1e-9), key
+    x = np.array([fast.estimates[key] * unit_scale(key) for key in fast.keys])
+    r, j = delta4_project.problem().evaluate(x)
+    assert np.abs(j - fast.jacobian).max() <= 1e-10 * np.abs(j).max()
+    assert np.abs(r - fast.residuals).max() <= 1e-10 * np.abs(r).max()

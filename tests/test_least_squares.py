@@ -124,6 +124,39 @@ def test_time_is_the_solves_own():
     assert 0.0 <= result.time_s <= time.perf_counter() - before
 
 
+def test_the_statistics_come_from_the_final_evaluation_at_the_solution():
+    """A fit whose trial points answer a Jacobian 1 % off (the residuals exact) still ends on the
+    least-squares solution, and ``final`` at that point gives the statistics: the covariance
+    ``s^2 (A^T A)^-1`` and the Jacobian ``A`` to rounding, the residuals its own. Without
+    ``final``, or when it answers None (the trial's evaluation there was exact), they are those of
+    the trial Jacobian; a failed solve never calls it."""
+    a = _design(m=12)
+    y = a @ np.array([1e-3, 0.02, -2e-3]) + np.random.default_rng(4).normal(size=12) * 1e-5
+    calls: list[np.ndarray] = []
+
+    def final(x):
+        calls.append(np.array(x))
+        return a @ x - y, a
+
+    trial = fit(lambda x: (a @ x - y, a * 1.01), KEYS)
+    result = fit(lambda x: (a @ x - y, a * 1.01), KEYS, final=final)
+    best = np.linalg.lstsq(a, y, rcond=None)[0]
+    assert len(calls) == 1 and np.array_equal(calls[0], result.solution_si)
+    assert np.allclose(result.solution_si / SCALES, best / SCALES, rtol=0, atol=1e-9)
+    s2 = float(np.sum((a @ result.solution_si - y) ** 2)) / (12 - 3)
+    covariance = s2 * np.linalg.inv(a.T @ a)
+    assert np.allclose(result.covariance, covariance, rtol=1e-10, atol=0)
+    assert np.array_equal(result.jacobian, a)
+    assert np.allclose(trial.covariance, covariance / 1.01**2, rtol=1e-10, atol=0)
+    kept = fit(lambda x: (a @ x - y, a * 1.01), KEYS, final=lambda x: calls.append(x))
+    assert np.array_equal(kept.covariance, trial.covariance) and len(calls) == 2
+    calls.clear()
+    with pytest.raises(SolverError, match="budget"):
+        fit(_exponential(np.linspace(0, 1, 20), np.exp(3.0 * np.linspace(0, 1, 20))), ("a_mm",),
+            max_evaluations=2, final=final)
+    assert not calls
+
+
 def test_exact_data_have_zero_std_and_no_correlation_without_a_warning():
     """Residuals exactly zero at the start: s^2 = 0, every std 0, the correlations 0 / 0 (NaN), quietly."""
     a = _design()

@@ -463,7 +463,7 @@ def test_a_frame_whose_loops_closed_within_the_tolerance_is_where_they_close_exa
 
 
 def test_a_predictor_is_kept_up_to_its_size_limit(monkeypatch):
-    """A batch's predictor (its loop Jacobians and right-hand sides) is kept while it takes at most
+    """A batch's predictor (its passive joints' sensitivities to the keys) is kept while it takes at most
     ``_PREDICTOR_BYTES``; one byte less and the next batch starts from its last solutions."""
     import delta_pin.chain_batch as chain_batch
 
@@ -471,8 +471,8 @@ def test_a_predictor_is_kept_up_to_its_size_limit(monkeypatch):
     readings = kinematics.home_readings + np.random.default_rng(2).uniform(-0.05, 0.05, (12, 4))
     fitted = keys[6:15]
     kinematics.frame_derivatives_many("laser", readings, fitted)
-    (_, _, jacobian, by_parameters), = kinematics._batch._predictors.values()
-    size = jacobian.nbytes + by_parameters.nbytes
+    (_, _, sensitivity), = kinematics._batch._predictors.values()
+    size = sensitivity.nbytes
     passes = _counting_passes(kinematics)
     for limit, expected in ((size, 1), (size - 1, 2)):
         monkeypatch.setattr(chain_batch, "_PREDICTOR_BYTES", limit)
@@ -495,3 +495,87 @@ def test_stacked_rpy_matrices_equal_pinocchio():
     for row, (r, p, y) in enumerate(angles):
         assert np.abs(stacked[row] - pin.rpy.rpyToMatrix(r, p, y)).max() <= 1e-15, row
     assert np.array_equal(_rpy_matrices(np.zeros((2, 3))), np.broadcast_to(np.eye(3), (2, 3, 3)))
+
+
+def _unconfirmed_case(allow: bool, passes_of: list | None = None):
+    """The Delta 4's derivatives on 30 rows, then again after a parameter step large enough that
+    the predictor leaves loop errors of about 1e-4 m (Newton's steps: 1e-4, 1e-8, 1e-16 m), the
+    last solve with ``allow_unconfirmed_step`` as given. Returns the kinematics, the rows' readings,
+    the moved values, the fitted keys, the last batch and its tree passes."""
+    kinematics, keys = _kinematics("delta4")
+    rng = np.random.default_rng(21)
+    readings = kinematics.home_readings + rng.uniform(-0.05, 0.05, (30, 4))
+    values = dict(zip(keys, rng.normal(size=len(keys)) * 1e-3))
+    fitted = keys[6:15]
+    kinematics.set_parameters(values)
+    kinematics.frame_derivatives_many("laser", readings, fitted)
+    moved = {**values, **{key: values[key] + 2e-3 * (-1) ** k for k, key in enumerate(fitted)}}
+    kinematics.set_parameters(moved)
+    passes = _counting_passes(kinematics)
+    kinematics.allow_unconfirmed_step = allow
+    batch = kinematics.frame_derivatives_many("laser", readings, fitted)
+    kinematics.allow_unconfirmed_step = False
+    return kinematics, readings, moved, fitted, batch, passes
+
+
+def test_an_unconfirmed_last_step_saves_a_pass_and_leaves_the_frame_where_the_loops_close():
+    """A fit's trial point: Newton's last step, predicted within the tolerance by the quadratic
+    convergence of the step before, is taken without the pass that confirms it. The frame is then
+    where the closed loops put it to 1e-12 m (a solve to 1e-15, row by row), the derivatives those
+    of the configuration before the step (within 1e-6 of the largest), the stored solutions closed
+    within the tolerance; without leave, the same rows take the confirming pass and are exact."""
+    confirmed, readings, values, fitted, exact_batch, exact_passes = _unconfirmed_case(False)
+    kinematics, _, _, _, batch, passes = _unconfirmed_case(True)
+    assert len(exact_passes) == 3 and not confirmed.took_unconfirmed_step
+    assert len(passes) == 2 and kinematics.took_unconfirmed_step
+    reference, _ = _kinematics("delta4")
+    reference.tolerance = 1e-15
+    reference.set_parameters(values)
+    for row, reading in enumerate(readings):
+        reference.solve(reading, warm_start=False)
+        single = reference.frame_derivatives("laser", fitted)
+        assert np.abs(exact_batch.position[row] - single.position).max() < 5e-15, row
+        assert np.abs(batch.position[row] - single.position).max() < 1e-12, row
+        assert np.abs(batch.rotation[row] - single.rotation).max() < 1e-12, row
+        for name in ("d_position_d_parameters", "d_rotation_d_parameters", "d_position_d_actuated"):
+            want, got = getattr(single, name), getattr(batch[row], name)
+            assert np.abs(getattr(exact_batch[row], name) - want).max() <= 1e-8 * np.abs(want).max(), (row, name)
+            assert np.abs(got - want).max() <= 1e-6 * np.abs(want).max(), (row, name)
+    solved = next(reversed(kinematics._batch.solutions.values()))
+    assert max(np.abs(kinematics.loop_residual(q)).max() for q in solved) <= kinematics.tolerance
+
+
+def test_an_unconfirmed_step_is_taken_only_within_its_margin_and_its_largest_error(monkeypatch):
+    """The last step goes unconfirmed only when every row still moving passes both limits:
+    ``UNCONFIRMED_MARGIN e^3 / e_before^2`` within the tolerance and ``e`` at most
+    ``UNCONFIRMED_ERROR``; each limit just on either side of the rows' worst value."""
+    import delta_pin.chain_batch as chain_batch
+
+    norms: list[np.ndarray] = []
+    evaluate = chain_batch.ChainBatch._evaluate
+
+    def recorded(k, tree, fids, q):
+        out = evaluate(k, tree, fids, q)
+        norms.append(np.abs(out[4]).max(axis=1))
+        return out
+
+    monkeypatch.setattr(chain_batch.ChainBatch, "_evaluate", staticmethod(recorded))
+    kinematics, *_ = _unconfirmed_case(False)
+    before, last = norms[-3], norms[-2]  # the passes before the last step, of the confirmed solve
+    moving = last > kinematics.tolerance
+    assert moving.any() and np.all(before[moving] > kinematics.tolerance)
+    margin = kinematics.tolerance * float(np.min(before[moving] ** 2 / last[moving] ** 3))
+    largest = float(last[moving].max())
+    cases = (  # (the limit tested, its worst value, the other limit held where it passes)
+        ("UNCONFIRMED_MARGIN", margin, ("UNCONFIRMED_ERROR", 2.0 * largest)),
+        ("UNCONFIRMED_ERROR", largest, ("UNCONFIRMED_MARGIN", 0.0)),
+    )
+    for name, worst, (other, passing) in cases:
+        monkeypatch.setattr(chain_batch, other, passing)
+        # the margin passes at or below its worst value, the largest error at or above its own
+        for value, taken in ((worst * (1.0 - 1e-9), name == "UNCONFIRMED_MARGIN"),
+                             (worst * (1.0 + 1e-9), name == "UNCONFIRMED_ERROR")):
+            monkeypatch.setattr(chain_batch, name, value)
+            kinematics, *_, passes = _unconfirmed_case(True)
+            assert kinematics.took_unconfirmed_step is taken, (name, value)
+            assert len(passes) == (2 if taken else 3), (name, value)

@@ -278,6 +278,7 @@ def fit(
     bounds: tuple[Sequence[float], Sequence[float]] | None = None,
     loss: str = "linear",
     threads: int | None = 1,
+    final: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray] | None] | None = None,
 ) -> FitResult:
     """Identify named parameters by least squares.
 
@@ -299,6 +300,9 @@ def fit(
         loss: "linear", or a robust loss ("soft_l1", "huber") on residuals in noise units.
         threads: BLAS threads of the fit's linear algebra (:func:`blas_threads`; None: as the
             caller set them).
+        final: ``x -> (residuals, jacobian)`` at the solution for the statistics, when
+            ``evaluate`` answered that point less exactly than it can; None there (or no
+            ``final``): ``evaluate``'s answer is kept.
 
     Returns:
         The estimates and statistics.
@@ -308,10 +312,12 @@ def fit(
         SolverError: Fewer residuals than parameters, or no convergence.
     """
     with blas_threads(threads):
-        return _fit(evaluate, keys, x0, alias_jacobian, alias_keys, max_evaluations, noise_known, bounds, loss)
+        return _fit(evaluate, keys, x0, alias_jacobian, alias_keys, max_evaluations, noise_known, bounds, loss,
+                    final)
 
 
-def _fit(evaluate, keys, x0, alias_jacobian, alias_keys, max_evaluations, noise_known, bounds, loss) -> FitResult:
+def _fit(evaluate, keys, x0, alias_jacobian, alias_keys, max_evaluations, noise_known, bounds, loss,
+         final=None) -> FitResult:
     keys = tuple(keys)
     n = len(keys)
     scales = np.array([unit_scale(k) for k in keys])
@@ -320,8 +326,11 @@ def _fit(evaluate, keys, x0, alias_jacobian, alias_keys, max_evaluations, noise_
     start = time.perf_counter()
     m = _check_start(cached, x0, keys, scales, loss)
     solution = _solve(cached, x0, scales, bounds, loss, max_evaluations)
+    closed = None
+    if final is not None and solution.status != 0 and solution.success and np.all(np.isfinite(solution.x)):
+        closed = final(np.array(solution.x, dtype=float))
+    residuals, jacobian = cached(solution.x) if closed is None else closed
     elapsed = time.perf_counter() - start
-    residuals, jacobian = cached(solution.x)
     if solution.status == 0:
         failed = (f" ({cached.failed} of them at points the model cannot be evaluated at, the last: {cached.reason})"
                   if cached.failed else "")

@@ -275,7 +275,7 @@ def _swapped_cost(problem, kinematics: ClosedChainKinematics, data: list, bound:
     best = [math.inf]
 
     def evaluate(x, keys=None):
-        r, j = trial.evaluate(x, keys)
+        r, j = trial.evaluate(x, keys, trial=True)
         if keys is None:
             best[0] = min(best[0], float(r @ r))
         return r, j

@@ -30,6 +30,7 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 from scipy.special import chdtr, chdtrc, chdtri
@@ -159,6 +160,8 @@ class CalibrationProblem:
         self.set_noise_scale(noise_scale or {})
         # every solve starts from this noise, not from where the last one (another loss, say) left it
         self._given_noise_scale = dict(self.noise_scale)
+        # the points of the current fit whose trial evaluation took a loop step unconfirmed
+        self._unconfirmed: list[np.ndarray] = []
 
     @property
     def budget(self) -> int:
@@ -359,12 +362,45 @@ class CalibrationProblem:
         key = data.measurement.bias_key
         return data.measurement.bias_sign * values.get(key, 0.0) if key else 0.0
 
-    def evaluate(self, x: np.ndarray, keys: Sequence[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Weighted residuals and their Jacobian by ``keys`` (default: the identified ones)."""
+    def evaluate(self, x: np.ndarray, keys: Sequence[str] | None = None,
+                 trial: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Weighted residuals and their Jacobian by ``keys`` (default: the identified ones).
+
+        ``trial``: a fit's trial point, where a closed chain's loops may take Newton's last step
+        unconfirmed (the kinematics' ``allow_unconfirmed_step``): the residuals are then those
+        of the closed loops to second order in that step (about 1e-13 m), the Jacobian that of
+        the configuration before it (about 1e-6 relative), and the evaluation is not kept for
+        the next call (:meth:`evaluate` at the solution computes it again, closed).
+        """
         memo = self._remembered(x) if keys is None else None
         if memo is not None and memo[2] is not None:
             return memo[1].copy(), memo[2].copy()
-        own = keys is None
+        kinematics = self.kinematics
+        kinematics.took_unconfirmed_step = False
+        kinematics.allow_unconfirmed_step = trial
+        try:
+            r, j, raw = self._evaluated(x, keys)
+        finally:
+            kinematics.allow_unconfirmed_step = False
+        if keys is not None:
+            return r, j
+        if kinematics.took_unconfirmed_step:
+            self._unconfirmed.append(np.array(x, dtype=float))
+            return r, j
+        # the evaluation before is kept too when its Jacobian is small (the solver comes back
+        # to its best point after a trial step it rejects)
+        before = self.__dict__.get("_memo")
+        self._memo_before = before if before is not None and before[2] is not None and is_small(before[2]) \
+            else None
+        if is_large(j):
+            # not kept: a second copy of a large Jacobian costs more memory than its evaluation
+            self._memo = (np.array(x, dtype=float), r.copy(), None, raw)
+            return r, j
+        self._memo = (np.array(x, dtype=float), r, j, raw)
+        return r.copy(), j.copy()
+
+    def _evaluated(self, x: np.ndarray, keys: Sequence[str] | None) -> tuple[np.ndarray, np.ndarray, list]:
+        """:meth:`evaluate`'s residuals, Jacobian and raw residuals per file, computed."""
         keys = self.keys if keys is None else tuple(keys)
         compliance = self.compliance_keys
         robot_keys, columns, every_column = self._robot_columns(keys, compliance)
@@ -409,19 +445,7 @@ class CalibrationProblem:
             j[row] = 0.0
             if key in keys:
                 j[row, keys.index(key)] = 1.0 / std
-        if own:
-            # the evaluation before is kept too when its Jacobian is small (the solver comes back
-            # to its best point after a trial step it rejects)
-            before = self.__dict__.get("_memo")
-            self._memo_before = before if before is not None and before[2] is not None and is_small(before[2]) \
-                else None
-            if is_large(j):
-                # not kept: a second copy of a large Jacobian costs more memory than its evaluation
-                self._memo = (np.array(x, dtype=float), r.copy(), None, raw)
-                return r, j
-            self._memo = (np.array(x, dtype=float), r, j, raw)
-            return r.copy(), j.copy()
-        return r, j
+        return r, j, raw
 
     def _remembered(self, x: np.ndarray) -> tuple | None:
         """The last or the one-before-last evaluation of :meth:`evaluate` when it was at ``x``
@@ -631,9 +655,11 @@ class CalibrationProblem:
     def _fit(self, x0: np.ndarray, loss: str, evaluate=None) -> FitResult:
         """One weighted fit from ``x0`` (SI) with the noise in use; the budget named when it runs out."""
         try:
+            self._unconfirmed = []
             return fit(
-                evaluate or self.evaluate, self.keys, x0, noise_known=True, bounds=self._bounds(), loss=loss,
-                max_evaluations=self.budget, threads=self.threads,
+                evaluate or partial(self.evaluate, trial=True), self.keys, x0, noise_known=True,
+                bounds=self._bounds(), loss=loss, max_evaluations=self.budget, threads=self.threads,
+                final=self._closed,
             )
         except UnobservableError as err:
             raise UnobservableError(f"{self.source}: {err}", err.report) from err
@@ -644,6 +670,13 @@ class CalibrationProblem:
                 ) from err
             raise
 
+    def _closed(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The fit's solution evaluated again with every loop step confirmed, when its trial
+        evaluation there took one unconfirmed (:meth:`evaluate`); else None: that one is exact."""
+        if any(np.array_equal(x, point) for point in self._unconfirmed):
+            return self.evaluate(x)
+        return None
+
     def _fit_noise(self, x0: np.ndarray, loss: str, callback, count: list[int]):
         """Alternate the weighted fit and the variance components until every sigma settles.
 
@@ -651,7 +684,7 @@ class CalibrationProblem:
         ones. Returns the last fit, one :class:`NoiseEstimate` per component and the warnings.
         """
         def evaluate(x, keys=None):
-            r, j = self.evaluate(x, keys)
+            r, j = self.evaluate(x, keys, trial=True)
             if keys is None and callback is not None:
                 count[0] += 1
                 callback(EvaluationState(count[0], np.array(x), float(r @ r), self.keys))
