@@ -300,20 +300,45 @@ class ChainBatch:
         return solution, np.all(np.isfinite(solution), axis=(1, 2))
 
     @staticmethod
-    def _regular(k: ClosedChainKinematics, newton_jacobian: np.ndarray) -> np.ndarray:
-        """The kinematics' ``_regular`` test for every row of Newton's last loop Jacobian."""
+    def _regular(k: ClosedChainKinematics, newton_jacobian: np.ndarray,
+                 invert: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """The kinematics' ``_regular`` test for every row of Newton's last loop Jacobian, and with
+        ``invert`` (a square system of full rank) the passive columns' inverse ``C_p^-1`` of each
+        row, else None.
+
+        With the inverse, the LU's pivots are bounded without the LU: with partial pivoting
+        ``|l_ij| <= 1`` and ``max |u_kk| <= 2^(n-1) max |a_ij|``, and ``U^-1 = A^-1 P^T L``, so
+        ``min |u_kk| >= 1 / (n |A^-1|_inf)``. A row whose bound on ``min / max`` exceeds twice the
+        test's limit passes it (the factor 2 covers the factorisation's rounding); the others take
+        the LU's pivots themselves. The verdicts are those of the pivots, each row."""
         jacobian = newton_jacobian[..., k._passive_v]
         if k._square and k._rank == k._passive_v.size:
-            return pivot_ratios(jacobian) > SINGULAR_TOLERANCE
+            inverse = None
+            if invert:
+                try:
+                    inverse = np.linalg.inv(jacobian)
+                except np.linalg.LinAlgError:
+                    inverse = None
+            if inverse is None:
+                return pivot_ratios(jacobian) > SINGULAR_TOLERANCE, None
+            n = jacobian.shape[-1]
+            with np.errstate(invalid="ignore", over="ignore"):
+                least = 1.0 / (n * 2.0 ** (n - 1) * np.abs(inverse).sum(axis=2).max(axis=1)
+                               * np.abs(jacobian).max(axis=(1, 2)))
+            regular = least > 2.0 * SINGULAR_TOLERANCE  # False where not finite
+            doubtful = np.flatnonzero(~regular)
+            if doubtful.size:
+                regular[doubtful] = pivot_ratios(jacobian[doubtful]) > SINGULAR_TOLERANCE
+            return regular, inverse
         if k._hold is not None:
             jacobian = np.concatenate([jacobian, np.broadcast_to(k._hold, (len(jacobian), *k._hold.shape))], axis=1)
             needed = k._passive_v.size
         else:
             needed = k._rank
         if needed == 0:
-            return np.ones(len(jacobian), dtype=bool)
+            return np.ones(len(jacobian), dtype=bool), None
         singular = np.linalg.svd(jacobian, compute_uv=False)
-        return singular[:, needed - 1] > SINGULAR_TOLERANCE * singular[:, 0]
+        return singular[:, needed - 1] > SINGULAR_TOLERANCE * singular[:, 0], None
 
     @staticmethod
     def _solve_rows(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -430,6 +455,7 @@ class ChainBatch:
         count = len(q)
         act_q = k._act_q
         usable = np.ones(count, dtype=bool)
+        inverse = None
         if not k._loop_frames:
             q[:, act_q] = readings
             evaluation = self._evaluate(k, tree, fids, q)
@@ -451,8 +477,10 @@ class ChainBatch:
                                                      unconfirmed and final)
                 if not final:
                     sensitivity, usable = self._sensitivity(k, evaluation, usable)
-            # the regularity test of the kinematics' _regular, on Newton's last loop Jacobian
-            usable &= self._regular(k, evaluation[5])
+            # the regularity test of the kinematics' _regular, on Newton's last loop Jacobian (with
+            # point loops the derivatives' too: its inverse serves them)
+            regular, inverse = self._regular(k, evaluation[5], invert=derivatives and k._points_only)
+            usable &= regular
         placements, points, axes, loop_jacobian = evaluation[:4]
         rotation = np.array(tree.frame_rotation(placements, fids[0]))
         if not derivatives:
@@ -472,22 +500,29 @@ class ChainBatch:
                 at_target[t] = origins[b]
         parent_rotation = by_target.transpose(1, 0, 2, 3)
         parent_translation = at_target.transpose(1, 0, 2)
-        stacked = (points, rotation, parent_rotation, parent_translation, jacobian, loop_jacobian)
+        stacked = (points, rotation, parent_rotation, parent_translation, jacobian, loop_jacobian, inverse)
         return self._fallback(k, fids, targets, start, readings, q, usable, stacked)
 
     @staticmethod
     def _fallback(k: ClosedChainKinematics, fids, targets, start, readings, q, usable,
                   stacked) -> tuple[np.ndarray, tuple]:
         """Rows the batch left: the kinematics' ``solve`` one by one, written into ``q`` and
-        ``stacked``; the kinematics is left at the last row's solution."""
+        ``stacked`` (and a row's ``C_p^-1`` into the stacked inverse, when there is one; a row
+        that cannot be inverted leaves none); the kinematics is left at the last row's solution."""
         for row in np.flatnonzero(~usable):
             k._last = start[row]
             try:
                 q[row] = k.solve(readings[row])
             except (UnreachablePoseError, InvalidInputError, ConvergenceError) as err:
                 raise RowError(int(row), err) from err
-            for array, value in zip(stacked, k._snapshot(fids, targets, fresh=True)):
+            snapshot = k._snapshot(fids, targets, fresh=True)
+            for array, value in zip(stacked, snapshot):
                 array[row] = value
+            if len(stacked) > len(snapshot) and stacked[-1] is not None:
+                try:
+                    stacked[-1][row] = np.linalg.inv(snapshot[5][:, k._passive_v])
+                except np.linalg.LinAlgError:
+                    stacked = (*stacked[:-1], None)
         k._last = q[-1].copy()
         k._sensitivity_at = None
         k._fresh = False

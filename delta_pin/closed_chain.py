@@ -1196,7 +1196,8 @@ class ClosedChainKinematics:
         """:meth:`_stacked_derivatives` through point loops from the pairs' motions (rows, 3, pairs)
         and turns, each written where it goes (:meth:`_loop_plan`): the loops' right-hand side
         ``dr/dpi = dp1/dpi - dp2/dpi`` without the anchors' full (rows, frames, 3, keys) arrays."""
-        points, rotation, _, _, jacobian, loops = stacked
+        points, rotation, _, _, jacobian, loops = stacked[:6]
+        inverse = stacked[6] if len(stacked) > 6 else None
         n, size = len(keys), len(points)
         measured, measured_columns, first, first_rows, first_columns, second, second_rows, second_columns = plan
         passive, act = self._passive_v, self._act_v
@@ -1204,67 +1205,79 @@ class ClosedChainKinematics:
         by_parameters[:, :3, measured_columns] = moves[:, :, measured]
         by_parameters[:, 3:, measured_columns] = w[:, :, measured]
         by_readings = jacobian[..., act]
-        rhs = np.empty((size, self._loop_rows, n + act.size))
+        # the columns: the keys, the readings and, for a batch, the loops' leftover
+        rhs = np.empty((size, self._loop_rows, n + act.size + batch))
         rhs[..., :n] = 0.0
         # p1 - p2: the first anchors' motions, less the second's (each (row, key) once per end)
         rhs[:, first_rows, first_columns] += moves[:, :, first]
         rhs[:, second_rows, second_columns] -= moves[:, :, second]
         cp = loops[..., passive]
-        rhs[..., n:] = loops[..., act]
-        jp = jacobian[..., passive]
-        by_parameters, by_readings, through, inverse = self._through_loops(cp, jp, rhs, by_parameters, by_readings,
-                                                                          n)
-        position = points[:, 0].copy()
+        rhs[..., n:n + act.size] = loops[..., act]
         if batch:
             # a batch's rows closed within the tolerance, some without a Newton step (the
-            # predictor put them there): the frame goes where the last step would put it,
-            # J_p dq_p = -(J_p C_p^-1) r to first order (r below 1e-12 m: exact to rounding), so
-            # the residuals carry no leftover of the loops from one evaluation to the next (a fit
-            # on exact data would read it as noise in its cost)
-            leftover = (points[:, 1::2] - points[:, 2::2]).reshape(size, self._loop_rows)
-            moved = -(through @ leftover[..., None])[..., 0]
-            position += moved[:, :3]
-            rotation = _turned_by(rotation, moved[:, 3:])
-            if inverse is not None:
-                self._predictor_source = (inverse @ rhs[..., :n],)  # the next batch's predictor
+            # predictor put them there, or the step went unconfirmed): the frame goes where that
+            # step puts it, J_p dq_p = -(J_p C_p^-1) r to first order (r below 1e-12 m: exact to
+            # rounding; after an unconfirmed step, r is that step's), so the residuals carry no
+            # leftover of the loops from one evaluation to the next (a fit on exact data would
+            # read it as noise in its cost)
+            rhs[..., -1] = (points[:, 1::2] - points[:, 2::2]).reshape(size, self._loop_rows)
+        moved, solved = self._through_loops(cp, jacobian[..., passive], rhs, inverse)
+        by_parameters += moved[..., :n]
+        by_readings += moved[..., n:n + act.size]
+        position = points[:, 0].copy()
+        if batch:
+            position += moved[:, :3, -1]
+            rotation = _turned_by(rotation, moved[:, 3:, -1])
+            if solved is not None:
+                self._predictor_source = (solved[..., :n],)  # the next batch's predictor
         return FrameDerivativesBatch(
             position=position, rotation=rotation, d_position_d_parameters=by_parameters[:, :3],
             d_rotation_d_parameters=by_parameters[:, 3:], d_position_d_actuated=by_readings[:, :3],
             d_rotation_d_actuated=by_readings[:, 3:], keys=keys,
         )
 
-    def _through_loops(self, cp: np.ndarray, jp: np.ndarray, rhs: np.ndarray, by_parameters: np.ndarray,
-                       by_readings: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-        """Add ``J_p dq_p/dpi = -(J_p C_p^-1) rhs`` to the measured frame's derivatives.
+    def _through_loops(self, cp: np.ndarray, jp: np.ndarray, rhs: np.ndarray,
+                       inverse: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """The measured frame's motion through the loops, ``J_p dq_p = -J_p C_p^-1 rhs``, for the
+        loops' right-hand sides ``rhs`` (rows, loop rows, m).
+
+        Args:
+            cp: The loops' Jacobian by the passive joints, per row.
+            jp: The measured frame's Jacobian by the passive joints, per row (6 rows).
+            rhs: The right-hand sides.
+            inverse: ``C_p^-1`` per row, when the batch has it already.
 
         Returns:
-            The derivatives by parameters and readings, ``J_p C_p^-1`` and, for a batch of square
-            loop Jacobians, ``C_p^-1`` (one inversion per row: the predictor of the next batch
-            reuses it instead of solving again), else None.
+            ``-J_p C_p^-1 rhs`` (rows, 6, m) and, for square loop Jacobians of several rows,
+            ``C_p^-1 rhs`` (one inversion per row; the next batch's predictor is a part of it),
+            else None.
+
+        Raises:
+            ConvergenceError: The loop Jacobian is singular.
         """
         size = len(cp)
-        through = inverse = None
-        if cp.shape[1] == cp.shape[2]:
-            if size == 1:
+        if inverse is None and cp.shape[1] == cp.shape[2] and size > 1:
+            try:
+                inverse = np.linalg.inv(cp)
+            except np.linalg.LinAlgError:
+                inverse = None
+        solved = None
+        if inverse is not None:
+            solved = inverse @ rhs
+            moved = -(jp @ solved)
+        else:
+            through = None
+            if cp.shape[1] == cp.shape[2] and size == 1:
                 # one solve: LAPACK's gesv straight, without numpy's batch checks
                 _, _, solution, info = _gesv(cp[0].T, jp[0].T)
                 through = None if info != 0 else solution.T[None]
-            else:
-                try:
-                    inverse = np.linalg.inv(cp)
-                except np.linalg.LinAlgError:
-                    inverse = None
-                else:
-                    through = jp @ inverse
-        if through is None:
-            # redundant loops: the minimum-norm motion of the passive joints
-            through = jp @ np.linalg.pinv(cp, rcond=1e-10)
-        moved = -(through @ rhs)
+            if through is None:
+                # redundant loops: the minimum-norm motion of the passive joints
+                through = jp @ np.linalg.pinv(cp, rcond=1e-10)
+            moved = -(through @ rhs)
         if not math.isfinite(float(moved.sum())):  # a NaN or an infinity anywhere
             raise ConvergenceError(f"loop Jacobian is singular at this configuration of {self.robot.name}", 0.0)
-        by_parameters += moved[..., :n]
-        by_readings += moved[..., n:]
-        return by_parameters, by_readings, through, inverse
+        return moved, solved
 
     def _stacked_derivatives(self, stacked: tuple[np.ndarray, ...], fids, keys, affected,
                              batch: bool = False) -> FrameDerivativesBatch:
@@ -1280,7 +1293,7 @@ class ClosedChainKinematics:
         the batch keeps its predictor: :meth:`_point_loop_derivatives`).
         """
         targets, target_of, coefficients, (pair_frame, pair_effect, gather, columns) = affected
-        points, rotation, parent_rotation, parent_translation, jacobian, loops = stacked
+        points, rotation, parent_rotation, parent_translation, jacobian, loops = stacked[:6]
         n, size = len(keys), len(points)
         if targets:
             blocks, back, pair_target = self._pair_constants(fids, keys, affected)
@@ -1344,7 +1357,9 @@ class ClosedChainKinematics:
             cp = loops[..., passive]
             rhs[..., n:] = loops[..., act]
             jp = jacobian[..., passive]
-            by_parameters, by_readings, _, _ = self._through_loops(cp, jp, rhs, by_parameters, by_readings, n)
+            moved, _ = self._through_loops(cp, jp, rhs, stacked[6] if len(stacked) > 6 else None)
+            by_parameters += moved[..., :n]
+            by_readings += moved[..., n:]
         return FrameDerivativesBatch(
             position=points[:, 0].copy(), rotation=rotation, d_position_d_parameters=by_parameters[:, :3],
             d_rotation_d_parameters=by_parameters[:, 3:], d_position_d_actuated=by_readings[:, :3],

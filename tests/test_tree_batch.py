@@ -579,3 +579,76 @@ def test_an_unconfirmed_step_is_taken_only_within_its_margin_and_its_largest_err
             kinematics, *_, passes = _unconfirmed_case(True)
             assert kinematics.took_unconfirmed_step is taken, (name, value)
             assert len(passes) == (2 if taken else 3), (name, value)
+
+
+def _passive_systems(kinematics: ClosedChainKinematics, matrices: np.ndarray) -> np.ndarray:
+    """Loop Jacobians (R, loop rows, nv) whose passive columns are ``matrices`` (R, n, n)."""
+    jacobian = np.zeros((len(matrices), matrices.shape[1], kinematics.model.nv))
+    jacobian[..., kinematics._passive_v] = matrices
+    return jacobian
+
+
+def test_the_regularity_test_through_the_inverse_gives_the_pivots_verdict_on_every_row():
+    """With the inverse at hand the pivots are bounded without the LU; the rows the bound cannot
+    clear take the LU. Rows from well conditioned to singular (smallest singular value 1 to
+    1e-9), the pivot ratio on both sides of the limit: the verdicts equal the pivots' on each row,
+    the bound never exceeds the ratio, and the inverse is LAPACK's; an exactly singular row leaves
+    no inverse and the pivots judge every row."""
+    from delta_pin.chain_batch import ChainBatch
+    from delta_pin.loop_assembly import SINGULAR_TOLERANCE
+
+    kinematics, _ = _kinematics("delta4")
+    n = kinematics._passive_v.size
+    rng = np.random.default_rng(8)
+    smallest = 10.0 ** rng.uniform(-9, 0, 400)
+    u = np.linalg.qr(rng.normal(size=(400, n, n)))[0]
+    v = np.linalg.qr(rng.normal(size=(400, n, n)))[0]
+    values = np.concatenate([np.ones((400, n - 1)), smallest[:, None]], axis=1)
+    matrices = (u * values[:, None, :]) @ v.transpose(0, 2, 1)
+    ratios = pivot_ratios(matrices)
+    assert (ratios > SINGULAR_TOLERANCE).any() and (ratios <= SINGULAR_TOLERANCE).any()
+    regular, inverse = ChainBatch._regular(kinematics, _passive_systems(kinematics, matrices), invert=True)
+    assert np.array_equal(regular, ratios > SINGULAR_TOLERANCE)
+    assert np.array_equal(inverse, np.linalg.inv(matrices))
+    least = 1.0 / (n * 2.0 ** (n - 1) * np.abs(inverse).sum(axis=2).max(axis=1) * np.abs(matrices).max(axis=(1, 2)))
+    assert np.all(least <= ratios) and (least > 2 * SINGULAR_TOLERANCE).any()
+    matrices[7, :, 0] = 0.0
+    regular, inverse = ChainBatch._regular(kinematics, _passive_systems(kinematics, matrices), invert=True)
+    assert inverse is None and np.array_equal(regular, pivot_ratios(matrices) > SINGULAR_TOLERANCE)
+    assert not regular[7]
+    regular, inverse = ChainBatch._regular(kinematics, _passive_systems(kinematics, matrices[:7]))
+    assert inverse is None and np.array_equal(regular, ratios[:7] > SINGULAR_TOLERANCE)
+
+
+def test_a_row_the_batch_leaves_gets_its_own_inverse_for_its_derivatives(monkeypatch):
+    """A row the batch hands to ``solve`` (here: judged singular, its inverse spoiled) is written
+    back with its own ``C_p^-1``: its derivatives are those of one solve at a time."""
+    from delta_pin.chain_batch import ChainBatch
+
+    regular = ChainBatch._regular
+
+    def spoiled(k, newton_jacobian, invert=False):
+        verdict, inverse = regular(k, newton_jacobian, invert)
+        verdict = verdict.copy()
+        verdict[3] = False
+        if inverse is not None:
+            inverse[3] = 0.0
+        return verdict, inverse
+
+    kinematics, keys = _kinematics("delta4")
+    rng = np.random.default_rng(12)
+    readings = kinematics.home_readings + rng.uniform(-0.05, 0.05, (12, 4))
+    fitted = keys[6:15]
+    kinematics.frame_derivatives_many("laser", readings, fitted)
+    monkeypatch.setattr(ChainBatch, "_regular", staticmethod(spoiled))
+    values = {key: 1e-4 * (k + 1) for k, key in enumerate(fitted)}
+    kinematics.set_parameters(values)
+    batch = kinematics.frame_derivatives_many("laser", readings, fitted)
+    reference, _ = _kinematics("delta4")
+    reference.set_parameters(values)
+    reference.solve(readings[3], warm_start=False)
+    single = reference.frame_derivatives("laser", fitted)
+    assert np.abs(batch[3].position - single.position).max() < 1e-12
+    for name in ("d_position_d_parameters", "d_rotation_d_parameters", "d_position_d_actuated"):
+        want = getattr(single, name)
+        assert np.abs(getattr(batch[3], name) - want).max() <= 1e-9 * np.abs(want).max(), name
