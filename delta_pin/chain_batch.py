@@ -323,7 +323,8 @@ class ChainBatch:
                 return pivot_ratios(jacobian) > SINGULAR_TOLERANCE, None
             n = jacobian.shape[-1]
             with np.errstate(invalid="ignore", over="ignore"):
-                least = 1.0 / (n * 2.0 ** (n - 1) * np.abs(inverse).sum(axis=2).max(axis=1)
+                # (einsum's row sums: numpy's sum over a last axis of a few entries is slower)
+                least = 1.0 / (n * 2.0 ** (n - 1) * np.einsum("rij->ri", np.abs(inverse)).max(axis=1)
                                * np.abs(jacobian).max(axis=(1, 2)))
             regular = least > 2.0 * SINGULAR_TOLERANCE  # False where not finite
             doubtful = np.flatnonzero(~regular)
