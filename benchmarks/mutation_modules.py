@@ -111,7 +111,8 @@ MODULES: dict[str, Target] = {
     "project.noise": _target("identification/project/noise.py", (), _PROJECT, _slow(*_PROJECT)),
     "project.problem": _target(
         "identification/project/problem.py",
-        ("CalibrationSolution.outliers", "CalibrationProblem.evaluate", "CalibrationProblem._fit_noise",
+        ("CalibrationSolution.outliers", "CalibrationProblem.evaluate", "CalibrationProblem._evaluated",
+         "CalibrationProblem._closed", "CalibrationProblem._fit_noise",
          "CalibrationProblem.used_noise", "CalibrationProblem.component_rows", "CalibrationProblem.set_noise_scale",
          "unit_rms", "Validation.verdict"),
         (*_PROJECT, *_LARGE, "tests/test_evaluation_cost.py"), _slow(*_PROJECT, *_LARGE)),
