@@ -426,3 +426,36 @@ def test_a_fit_through_unconfirmed_steps_ends_where_one_through_confirmed_steps_
     r, j = delta4_project.problem().evaluate(x)
     assert np.abs(j - fast.jacobian).max() <= 1e-10 * np.abs(j).max()
     assert np.abs(r - fast.residuals).max() <= 1e-10 * np.abs(r).max()
+
+
+def test_a_solution_whose_trial_evaluation_was_unconfirmed_takes_its_statistics_from_a_closed_one(
+        delta4_project, monkeypatch):
+    """When the solver's own evaluation at its solution took an unconfirmed step, the fit's
+    statistics come from that point evaluated again with every step confirmed. Here every trial
+    evaluation says it took one, with a Jacobian 1 % off: the fit still ends on the minimum, and its
+    Jacobian and covariance are those of a fresh problem's evaluation there (to 1e-9), kept for the
+    next call; the kinematics is left confirming every step."""
+    from identification.project.problem import CalibrationProblem
+
+    evaluated = CalibrationProblem._evaluated
+
+    def loose(self, x, keys):
+        r, j, raw = evaluated(self, x, keys)
+        if self.kinematics.allow_unconfirmed_step:
+            self.kinematics.took_unconfirmed_step = True
+            j = j * 1.01
+        return r, j, raw
+
+    monkeypatch.setattr(CalibrationProblem, "_evaluated", loose)
+    problem = delta4_project.problem()
+    fit = problem._fit(np.zeros(len(problem.keys)), "linear")
+    assert problem.kinematics.allow_unconfirmed_step is False
+    assert problem._remembered(fit.solution_si) is not None
+    r, j = delta4_project.problem().evaluate(fit.solution_si)
+    assert np.abs(fit.jacobian - j).max() <= 1e-9 * np.abs(j).max()
+    assert np.abs(fit.residuals - r).max() <= 1e-9 * np.abs(r).max()
+    np.testing.assert_allclose(fit.covariance, np.linalg.inv(j.T @ j), rtol=1e-8, atol=0.0)
+    monkeypatch.setattr(CalibrationProblem, "_evaluated", evaluated)
+    exact = delta4_project.problem()._fit(np.zeros(len(problem.keys)), "linear")
+    for key in exact.keys:
+        assert abs(fit.estimates[key] - exact.estimates[key]) <= 1e-6 * exact.std[key], key

@@ -327,8 +327,8 @@ def _fit(evaluate, keys, x0, alias_jacobian, alias_keys, max_evaluations, noise_
     m = _check_start(cached, x0, keys, scales, loss)
     solution = _solve(cached, x0, scales, bounds, loss, max_evaluations)
     closed = None
-    if final is not None and solution.status != 0 and solution.success and np.all(np.isfinite(solution.x)):
-        closed = final(np.array(solution.x, dtype=float))
+    if final is not None and solution.success and np.all(np.isfinite(solution.x)):
+        closed = final(solution.x)
     residuals, jacobian = cached(solution.x) if closed is None else closed
     elapsed = time.perf_counter() - start
     if solution.status == 0:
