@@ -9,7 +9,9 @@ with unit normal ``n`` (the keys ``plane_point_mm`` and ``plane_normal``). The d
 
 and, with ``do`` and ``du = dw x u`` the ray's first-order motion,
 
-    dt = -(n.do (n.u) + n.(P0 - o) n.du) / (n.u)^2.
+    dt = -(n.do (n.u) + n.(P0 - o) n.du) / (n.u)^2,    n.du = n.(dw x u) = dw.(u x n)
+
+(the last by the triple product: ``du`` itself is never formed).
 """
 
 from __future__ import annotations
@@ -19,23 +21,46 @@ from typing import Any
 
 import numpy as np
 
-from identification.measurements.measurement import Measurement, Residual, TableReader, TargetShape, plane_setup, turned
+from identification.measurements.measurement import Measurement, Residual, TableReader, TargetShape, plane_setup
 
-__all__ = ["DistanceMeasurement", "laser_rays", "rays_to_planes"]
+__all__ = ["DistanceMeasurement", "cross_rows", "length_derivatives", "plane_lengths", "rays_to_planes"]
 
 
-def laser_rays(frames):
-    """Ray origins and directions (-z of the frames) with their derivatives, for a batch.
+_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])
 
-    Returns:
-        ``o, u`` (P, 3) and ``do_p, du_p`` (P, 3, n), ``do_a, du_a`` (P, 3, n_act).
-    """
-    u = -frames.rotation[:, :, 2]
-    return (
-        frames.position.copy(), u,
-        frames.d_position_d_parameters, turned(frames.d_rotation_d_parameters, u),
-        frames.d_position_d_actuated, turned(frames.d_rotation_d_actuated, u),
-    )
+
+def cross_rows(a, b):
+    """``a x b`` row by row, for (P, 3) ``a`` and (P, 3) or (3,) ``b`` (by rolled components:
+    ``np.cross`` costs several times more on these small arrays)."""
+    return a[:, _NEXT] * b[..., _AFTER] - a[:, _AFTER] * b[..., _NEXT]
+
+
+def plane_lengths(o, u, points, normals):
+    """Lengths ``t = n.(P0 - o) / n.u`` (P,) along rays ``o + t u`` (P, 3 each) to planes through
+    ``points`` with unit ``normals`` ((3,) for one plane or (P, 3), one per ray), and what
+    :func:`length_derivatives` needs of them: ``n.u``, ``n.(P0 - o)`` (P,) and ``u x n`` (P, 3)."""
+    if np.ndim(normals) == 1:
+        along = u @ normals
+        gap = (points - o) @ normals
+    else:
+        along = np.einsum("pi,pi->p", normals, u)
+        gap = np.einsum("pi,pi->p", normals, points - o)
+    return gap / along, (along, gap, cross_rows(u, normals))
+
+
+def length_derivatives(normals, geometry, do, dw):
+    """``dt`` (P, n) of :func:`plane_lengths` (its ``geometry``) for the rays' motions: origins
+    ``do`` (P, 3, n) and world angular displacements ``dw`` (P, 3, n) of the frames, whose -z the
+    rays are.
+
+    ``dt = -(n.do (n.u) + n.(P0 - o) n.du) / (n.u)^2`` with ``n.du = n.(dw x u) = dw.(u x n)``."""
+    along, gap, across = geometry
+    if np.ndim(normals) == 1:
+        n_do = np.einsum("i,pik->pk", normals, do)
+    else:
+        n_do = np.einsum("pi,pik->pk", normals, do)
+    n_du = np.einsum("pi,pik->pk", across, dw)
+    return (n_do * along[:, None] + gap[:, None] * n_du) * (-1.0 / (along * along))[:, None]
 
 
 def rays_to_planes(o, u, points, normals, do, du):
@@ -99,9 +124,11 @@ class DistanceMeasurement(Measurement):
 
     def rays(self, frames):
         """``(t, dt_p, dt_a, o, u)`` for a batch of solves."""
-        o, u, do_p, du_p, do_a, du_a = laser_rays(frames)
-        t, dt_p = rays_to_planes(o, u, self.plane_point, self.plane_normal, do_p, du_p)
-        _, dt_a = rays_to_planes(o, u, self.plane_point, self.plane_normal, do_a, du_a)
+        o, u = frames.position.copy(), -frames.rotation[:, :, 2]
+        n = self.plane_normal
+        t, geometry = plane_lengths(o, u, self.plane_point, n)
+        dt_p = length_derivatives(n, geometry, frames.d_position_d_parameters, frames.d_rotation_d_parameters)
+        dt_a = length_derivatives(n, geometry, frames.d_position_d_actuated, frames.d_rotation_d_actuated)
         return t, dt_p, dt_a, o, u
 
     def residuals(self, frames, observed) -> Residual:

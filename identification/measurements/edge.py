@@ -6,7 +6,9 @@ at ``s`` with ``tau = n.(c - o) / n.u``; at a detected edge the spot is on the r
 
     r = |s - c| - rho        (1 row, m)
 
-    ds = do + u dtau + tau du,   d|s - c| = (s - c)/|s - c| . ds.
+    ds = do + u dtau + tau du,   d|s - c| = (s - c)/|s - c| . ds,
+
+with ``e.du = e.(dw x u) = dw.(u x e)`` for any vector ``e`` (``du`` itself is never formed).
 
 The noise is on the joint readings at the instant of detection, so a row's std is the joint
 noise carried through ``dr/dq``.
@@ -25,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from identification.errors import InputFileError
-from identification.measurements.distance import laser_rays, rays_to_planes
+from identification.measurements.distance import cross_rows, length_derivatives, plane_lengths, rays_to_planes
 from identification.measurements.measurement import Measurement, Residual, SetupValue, TableReader, TargetShape
 
 __all__ = ["EdgeMeasurement", "RimTarget"]
@@ -139,17 +141,23 @@ class EdgeMeasurement(Measurement):
     def residuals(self, frames, observed) -> Residual:
         index = np.asarray(observed[:, 0], dtype=int)
         c, n = self._centers[index], self._axes[index]
-        o, u, do_p, du_p, do_a, du_a = laser_rays(frames)
-        tau, dtau_p = rays_to_planes(o, u, c, n, do_p, du_p)
-        _, dtau_a = rays_to_planes(o, u, c, n, do_a, du_a)
+        o, u = frames.position.copy(), -frames.rotation[:, :, 2]
+        tau, geometry = plane_lengths(o, u, c, n)
         s, offset, rim = _spots(o, u, tau, c)
         direction = np.divide(offset, rim[:, None], out=np.zeros_like(offset), where=rim[:, None] > 0.0)
-        ds_p = do_p + u[:, :, None] * dtau_p[:, None, :] + tau[:, None, None] * du_p
-        ds_a = do_a + u[:, :, None] * dtau_a[:, None, :] + tau[:, None, None] * du_a
+        # e.ds = e.do + (e.u) dtau + tau dw.(u x e), e the direction
+        along_direction = np.einsum("pi,pi->p", direction, u)[:, None]
+        across = tau[:, None] * cross_rows(u, direction)
+
+        def moved(do: np.ndarray, dw: np.ndarray) -> np.ndarray:
+            dtau = length_derivatives(n, geometry, do, dw)
+            return (np.einsum("pi,pik->pk", direction, do) + along_direction * dtau
+                    + np.einsum("pi,pik->pk", across, dw))[:, None]
+
         return Residual(
             (rim - self._radii[index])[:, None],
-            np.einsum("pi,pik->pk", direction, ds_p)[:, None],
-            np.einsum("pi,pik->pk", direction, ds_a)[:, None],
+            moved(frames.d_position_d_parameters, frames.d_rotation_d_parameters),
+            moved(frames.d_position_d_actuated, frames.d_rotation_d_actuated),
             o, s,
         )
 
