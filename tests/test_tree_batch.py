@@ -437,13 +437,7 @@ def test_a_frame_whose_loops_closed_within_the_tolerance_is_where_they_close_exa
     """Rows the predictor puts within the tolerance take no Newton step: their loops are left open
     by up to 1e-12 m. Their frame comes where the last step would put it (``-J_p C_p^-1 r``), the
     placement of a solve converged to 1e-15, so the residuals carry no leftover of the loops."""
-    kinematics, keys = _kinematics("delta4")
-    rng = np.random.default_rng(5)
-    readings = kinematics.home_readings + rng.uniform(-0.05, 0.05, (20, 4))
-    values = dict(zip(keys, rng.normal(size=len(keys)) * 1e-3))
-    fitted = keys[6:15]
-    kinematics.set_parameters(values)
-    kinematics.frame_derivatives_many(frame, readings, fitted)
+    kinematics, readings, values, fitted = _delta4_derivatives_once(5, 20, frame)
     passes = _counting_passes(kinematics)
     values = {**values, **{key: values[key] + 1e-7 * (k + 1) for k, key in enumerate(fitted)}}
     kinematics.set_parameters(values)
@@ -497,18 +491,27 @@ def test_stacked_rpy_matrices_equal_pinocchio():
     assert np.array_equal(_rpy_matrices(np.zeros((2, 3))), np.broadcast_to(np.eye(3), (2, 3, 3)))
 
 
-def _unconfirmed_case(allow: bool, passes_of: list | None = None):
+def _delta4_derivatives_once(seed: int, rows: int, frame: str):
+    """The Delta 4 under random parameter values (1e-3 SI), its ``frame``'s derivatives by the
+    joint offsets and the first arm's placement computed once on ``rows`` random readings (so the
+    batch keeps its solutions and predictor). Returns the kinematics, the readings, the values and
+    the fitted keys."""
+    kinematics, keys = _kinematics("delta4")
+    rng = np.random.default_rng(seed)
+    readings = kinematics.home_readings + rng.uniform(-0.05, 0.05, (rows, 4))
+    values = dict(zip(keys, rng.normal(size=len(keys)) * 1e-3))
+    fitted = keys[6:15]
+    kinematics.set_parameters(values)
+    kinematics.frame_derivatives_many(frame, readings, fitted)
+    return kinematics, readings, values, fitted
+
+
+def _unconfirmed_case(allow: bool):
     """The Delta 4's derivatives on 30 rows, then again after a parameter step large enough that
     the predictor leaves loop errors of about 1e-4 m (Newton's steps: 1e-4, 1e-8, 1e-16 m), the
     last solve with ``allow_unconfirmed_step`` as given. Returns the kinematics, the rows' readings,
     the moved values, the fitted keys, the last batch and its tree passes."""
-    kinematics, keys = _kinematics("delta4")
-    rng = np.random.default_rng(21)
-    readings = kinematics.home_readings + rng.uniform(-0.05, 0.05, (30, 4))
-    values = dict(zip(keys, rng.normal(size=len(keys)) * 1e-3))
-    fitted = keys[6:15]
-    kinematics.set_parameters(values)
-    kinematics.frame_derivatives_many("laser", readings, fitted)
+    kinematics, readings, values, fitted = _delta4_derivatives_once(21, 30, "laser")
     moved = {**values, **{key: values[key] + 2e-3 * (-1) ** k for k, key in enumerate(fitted)}}
     kinematics.set_parameters(moved)
     passes = _counting_passes(kinematics)

@@ -21,18 +21,16 @@ from typing import Any
 
 import numpy as np
 
-from identification.measurements.measurement import Measurement, Residual, TableReader, TargetShape, plane_setup
+from identification.measurements.measurement import (
+    Measurement,
+    Residual,
+    TableReader,
+    TargetShape,
+    cross_rows,
+    plane_setup,
+)
 
-__all__ = ["DistanceMeasurement", "cross_rows", "length_derivatives", "plane_lengths", "rays_to_planes"]
-
-
-_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])
-
-
-def cross_rows(a, b):
-    """``a x b`` row by row, for (P, 3) ``a`` and (P, 3) or (3,) ``b`` (by rolled components:
-    ``np.cross`` costs several times more on these small arrays)."""
-    return a[:, _NEXT] * b[..., _AFTER] - a[:, _AFTER] * b[..., _NEXT]
+__all__ = ["DistanceMeasurement", "length_derivatives", "plane_lengths"]
 
 
 def plane_lengths(o, u, points, normals):
@@ -61,21 +59,6 @@ def length_derivatives(normals, geometry, do, dw):
         n_do = np.einsum("pi,pik->pk", normals, do)
     n_du = np.einsum("pi,pik->pk", across, dw)
     return (n_do * along[:, None] + gap[:, None] * n_du) * (-1.0 / (along * along))[:, None]
-
-
-def rays_to_planes(o, u, points, normals, do, du):
-    """Lengths ``t`` (P,) along the rays to the planes and their derivatives ``dt`` (P, n).
-
-    ``points`` and ``normals`` are (3,) for one plane or (P, 3), one per ray.
-    """
-    normals = np.broadcast_to(normals, o.shape)
-    along = np.einsum("pi,pi->p", normals, u)
-    gap = np.einsum("pi,pi->p", normals, points - o)
-    t = gap / along
-    n_do = np.einsum("pi,pik->pk", normals, do)
-    n_du = np.einsum("pi,pik->pk", normals, du)
-    dt = -(n_do * along[:, None] + gap[:, None] * n_du) / (along * along)[:, None]
-    return t, dt
 
 
 class DistanceMeasurement(Measurement):

@@ -27,8 +27,15 @@ from typing import Any
 import numpy as np
 
 from identification.errors import InputFileError
-from identification.measurements.distance import cross_rows, length_derivatives, plane_lengths, rays_to_planes
-from identification.measurements.measurement import Measurement, Residual, SetupValue, TableReader, TargetShape
+from identification.measurements.distance import length_derivatives, plane_lengths
+from identification.measurements.measurement import (
+    Measurement,
+    Residual,
+    SetupValue,
+    TableReader,
+    TargetShape,
+    cross_rows,
+)
 
 __all__ = ["EdgeMeasurement", "RimTarget"]
 
@@ -167,8 +174,7 @@ class EdgeMeasurement(Measurement):
         top plane lies outside its rim (a simulator's search for the crossings)."""
         index = np.asarray(index, dtype=int)
         c, n = self._centers[index], self._axes[index]
-        none = np.zeros((len(index), 3, 0))
-        tau, _ = rays_to_planes(origins, directions, c, n, none, none)
+        tau, _ = plane_lengths(origins, directions, c, n)
         return _spots(origins, directions, tau, c)[2] - self._radii[index]
 
     def _reading_offset(self, observed: np.ndarray) -> np.ndarray:

@@ -38,6 +38,7 @@ __all__ = [
     "SetupValue",
     "TargetShape",
     "TableReader",
+    "cross_rows",
     "one",
     "point_on_frame",
     "skew",
@@ -200,6 +201,15 @@ class TargetShape:
 def skew(u: np.ndarray) -> np.ndarray:
     """The matrix of ``x -> u x x``."""
     return np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+
+
+_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])  # (a x b)_i = a_j b_k - a_k b_j
+
+
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` row by row, for (P, 3) ``a`` and (P, 3) or (3,) ``b`` (by rolled components:
+    ``np.cross`` costs several times more on these small arrays)."""
+    return a[:, _NEXT] * b[..., _AFTER] - a[:, _AFTER] * b[..., _NEXT]
 
 
 def turned(rotations: np.ndarray, vectors: np.ndarray) -> np.ndarray:
