@@ -25,7 +25,9 @@ on 80 marker poses, then 1000 (``--poses``: what a fixed cost per evaluation wei
 grow); and the Delta 4 of the example ``examples/delta4_laser`` (600 plane distances and 32 rim
 crossings, base and offsets).
 Medians of ``--repeat`` runs; on a shared machine only the ratios are worth reading.
-``--profile`` adds where a solve's time goes (cProfile, by own time).
+``--profile`` adds where a solve's time goes (cProfile, by own time). With several ``--poses``, the
+UR10's fit iteration is also split into a fixed part and a part per pose (a line through the
+sizes), and the script says from how many poses the iteration can be within 3x the bound.
 
     python benchmarks/bench_physical_limit.py [--repeat 15] [--poses 80 1000] [--profile] [--no-delta | --no-ur10]
 """
@@ -239,7 +241,23 @@ def measure(name: str, problem: CalibrationProblem, repeat: int, profile: bool) 
         out = io.StringIO()
         pstats.Stats(profiler, stream=out).sort_stats("tottime").print_stats(15)
         print("\n".join(line for line in out.getvalue().splitlines()[6:] if line.strip()))
-    return {"evaluate": med["evaluate"] / bound, "iteration": med["iteration"] / bound, "solve": per / bound}
+    return {"evaluate": med["evaluate"] / bound, "iteration": med["iteration"] / bound, "solve": per / bound,
+            "poses": poses, "bound_s": bound, "iteration_s": med["iteration"]}
+
+
+def fixed_part(cases: list[dict[str, float]]) -> None:
+    """Print a fit iteration's time as a fixed part plus a part per pose (least squares over the
+    cases), the bound's per pose, and from how many poses the iteration can be within 3x the bound."""
+    poses = np.array([c["poses"] for c in cases], dtype=float)
+    slope, fixed = np.polyfit(poses, [c["iteration_s"] for c in cases], 1)
+    bound = float(np.median([c["bound_s"] / c["poses"] for c in cases]))
+    print(f"UR10 fit iteration over {len(cases)} sizes: {fixed * 1e6:.0f} us whatever the poses + "
+          f"{slope * 1e6:.2f} us a pose; the bound {bound * 1e6:.2f} us a pose")
+    smallest = poses.min()
+    print(f"  the fixed part alone is {fixed / (bound * smallest):.2f} x the bound at {smallest:.0f} poses, "
+          f"{fixed / (bound * 80):.2f} x at 80; " + (
+              f"within 3x the bound from {fixed / (3 * bound - slope):.0f} poses on" if 3 * bound > slope
+              else "the part per pose alone is above 3x the bound"))
 
 
 def main() -> None:
@@ -252,8 +270,10 @@ def main() -> None:
     parser.add_argument("--no-ur10", action="store_true", help="the Delta 4 only")
     args = parser.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-    for poses in () if args.no_ur10 else args.poses:
-        measure("UR10 full geometric model", ur10_problem(poses), args.repeat, args.profile)
+    ur10 = [measure("UR10 full geometric model", ur10_problem(poses), args.repeat, args.profile)
+            for poses in (() if args.no_ur10 else args.poses)]
+    if len(ur10) > 1:
+        fixed_part(ur10)
     if not args.no_delta:
         with tempfile.TemporaryDirectory() as folder:
             measure("Delta 4, plane and rims (examples/delta4_laser)", delta4_problem(Path(folder)), args.repeat,

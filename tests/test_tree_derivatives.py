@@ -4,7 +4,8 @@ On a robot without loops, ``frame_derivatives_many`` and ``frame_placements_many
 :class:`~delta_pin.tree_derivatives.TreeFrameDerivatives`: the frame's chain walked for all rows at
 once and every derivative column from the joints' motion matrices. Checked here on robots whose
 placements the parameters moved at random (every geometry key at a random value): the UR5 of
-example-robot-data with and without a free-flyer base, and a small arm with an oblique revolute
+example-robot-data with and without a free-flyer base (its tool, and a frame half-way along whose
+derivatives by the keys after it are nil), and a small arm with an oblique revolute
 axis, an aligned and an oblique prismatic joint. Closed chains keep the general path.
 """
 
@@ -23,6 +24,7 @@ from delta_pin import (
     robot_parameter,
     robot_parameters,
 )
+from delta_pin import tree_derivatives
 from delta_pin.robots import load_robot
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -65,6 +67,8 @@ def _cases(ur5_urdf, folder):
         parameters.append(CalibrationParameter("both_pz_mm", "joint", "elbow_joint", (0.0, 0.0, 1e-3, 0.0, 0.0, 0.0),
                                                more=(("joint", "wrist_2_joint", (0.0, 1e-3, 0.0, 0.0, 0.0, 0.0)),)))
         yield f"ur5 free flyer {free_flyer}", robot, "tool0", ParameterSet(parameters)
+        if free_flyer:  # a frame half-way: the keys and readings after it move nothing, the base's do
+            yield "ur5 free flyer, forearm", robot, "forearm_link", ParameterSet(parameters)
         robot = _slider(folder, free_flyer)
         keys = expand_keys(robot, (("base",) if free_flyer else ()) + ("geometry",) + _SLIDER_KEYS)
         yield f"slider free flyer {free_flyer}", robot, "tool", robot_parameters(robot, keys)
@@ -81,7 +85,16 @@ def _readings(kinematics: ClosedChainKinematics, rng, rows: int) -> np.ndarray:
     return rng.uniform(-1.5, 1.5, (rows, len(kinematics.actuated_joints))) * 0.5
 
 
-def test_tree_path_equals_pinocchio(ur5_urdf, tmp_path):
+@pytest.fixture(params=["stacked", "per joint"])
+def product_path(request, monkeypatch):
+    """Both ways of the joints' products: every joint's in one stacked product (small blocks of
+    rows), or each joint's a few narrow products (large blocks)."""
+    if request.param == "per joint":
+        monkeypatch.setattr(tree_derivatives, "_STACKED_WORK", 0)
+    return request.param
+
+
+def test_tree_path_equals_pinocchio(ur5_urdf, tmp_path, product_path):
     rng = np.random.default_rng(3)
     for label, robot, frame, parameters in _cases(ur5_urdf, tmp_path):
         kinematics = ClosedChainKinematics(robot, parameters)
@@ -108,7 +121,7 @@ def test_tree_path_equals_pinocchio(ur5_urdf, tmp_path):
             assert np.allclose(batch.d_rotation_d_actuated[row], jacobian[3:], rtol=0, atol=1e-14), label
 
 
-def test_tree_path_equals_finite_differences(ur5_urdf, tmp_path):
+def test_tree_path_equals_finite_differences(ur5_urdf, tmp_path, product_path):
     rng = np.random.default_rng(4)
     step = 1e-6  # [m] or [rad]
     for label, robot, frame, parameters in _cases(ur5_urdf, tmp_path):
@@ -137,7 +150,7 @@ def test_tree_path_equals_finite_differences(ur5_urdf, tmp_path):
             assert np.allclose(batch.d_position_d_actuated[..., k], dp, rtol=0, atol=1e-8), (label, k)
 
 
-def test_tree_path_equals_general_path(ur5_urdf, tmp_path):
+def test_tree_path_equals_general_path(ur5_urdf, tmp_path, product_path):
     rng = np.random.default_rng(5)
     for label, robot, frame, parameters in _cases(ur5_urdf, tmp_path):
         kinematics = ClosedChainKinematics(robot, parameters)

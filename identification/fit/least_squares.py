@@ -169,18 +169,20 @@ class _Cached:
 
     def __init__(self, evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]) -> None:
         self._evaluate = evaluate
-        self._x: np.ndarray | None = None
+        self._x: bytes | None = None  # the points by their bits: equal bits, the same point
         self._value: tuple[np.ndarray, np.ndarray] | None = None
-        self._before: tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None
+        self._before: tuple[bytes, tuple[np.ndarray, np.ndarray]] | None = None
         self._shape: tuple[int, int] | None = None
         self.failed = 0
         self.reason = ""
 
     def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self._x is not None and np.array_equal(x, self._x):
+        x = np.array(x, dtype=float)
+        bits = x.tobytes()
+        if bits == self._x:
             return self._value
         before = self._before
-        if before is not None and np.array_equal(x, before[0]):
+        if before is not None and bits == before[0]:
             self._before = None if self._x is None else (self._x, self._value)
             self._x, self._value = before
             return self._value
@@ -188,8 +190,8 @@ class _Cached:
         kept = self._x is not None and is_small(self._value[1])
         self._before = (self._x, self._value) if kept else None
         self._x = self._value = None
-        self._value = self._checked(np.array(x, dtype=float))
-        self._x = np.array(x, dtype=float)
+        self._value = self._checked(x)
+        self._x = bits
         return self._value
 
     def _checked(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -230,16 +232,17 @@ class _Reduced:
 
     def __init__(self, cached: _Cached) -> None:
         self._cached = cached
-        self._x: np.ndarray | None = None
+        self._x: bytes | None = None  # the point by its bits
         self._value: tuple[np.ndarray, np.ndarray] | None = None
 
     def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self._x is None or not np.array_equal(x, self._x):
+        bits = np.asarray(x, dtype=float).tobytes()
+        if bits != self._x:
             r, j = self._cached(x)
             n = j.shape[1]
             if not np.all(np.isfinite(r)):  # a point the model cannot be evaluated at (_Cached)
                 self._value = (np.full(n + 1, np.nan), np.zeros((n + 1, n)))
-                self._x = np.array(x, dtype=float)
+                self._x = bits
                 return self._value
             factor = gram_factor(j)
             if factor is None:
@@ -250,7 +253,7 @@ class _Reduced:
                 rest = float(r @ r - explained @ explained)
                 reduced = np.append(explained, math.sqrt(rest) if rest > 0.0 else 0.0)
             self._value = (reduced, np.vstack([factor[:n, :n], np.zeros((1, n))]))
-            self._x = np.array(x, dtype=float)
+            self._x = bits
         return self._value
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
@@ -345,7 +348,7 @@ def _fit(evaluate, keys, x0, alias_jacobian, alias_keys, max_evaluations, noise_
     if is_large(jacobian):
         singular = np.linalg.svd(triangular_factor(jacobian, scales), compute_uv=False)
     else:
-        _, singular, _ = np.linalg.svd(jacobian * scales, full_matrices=False)
+        singular = np.linalg.svd(jacobian * scales, compute_uv=False)
     if singular[-1] <= singular[0] / RANK_DEFICIENT_CONDITION:
         _raise_rank_deficient(jacobian, keys)
     if cached.failed:
@@ -493,11 +496,12 @@ def _covariance(jacobian: np.ndarray, residuals: np.ndarray, noise_known: bool, 
 
 
 def _correlation_warnings(correlation: np.ndarray, keys: tuple[str, ...]) -> list[str]:
-    n = len(keys)
+    # the pairs above the diagonal, row by row (a NaN correlation is not strong)
+    strong = np.argwhere(np.triu(np.abs(correlation) > STRONG_CORRELATION, 1)).tolist()
     return [
         f"{keys[a]} and {keys[b]} are strongly correlated ({correlation[a, b]:+.3f}): "
         "the data barely separates them"
-        for a in range(n) for b in range(a + 1, n) if abs(correlation[a, b]) > STRONG_CORRELATION
+        for a, b in strong
     ]
 
 
