@@ -23,8 +23,8 @@ from delta_pin import (
     expand_keys,
     robot_parameter,
     robot_parameters,
+    tree_derivatives,
 )
-from delta_pin import tree_derivatives
 from delta_pin.robots import load_robot
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
