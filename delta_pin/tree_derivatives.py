@@ -17,10 +17,8 @@ times that joint's screws (6 x its columns), which change only with the paramete
 once, rows last: each joint's world rotation is kept column by column as a (3, 3 R) array, so
 a joint's placement is one BLAS product ``[M^T; m^T] [columns of R_parent]`` (its rotation's
 columns and its origin's offset together) and its own rotation four products on contiguous
-rows; then the motion matrices of every joint at once and the joints' products with their
-screws: one stacked product of every joint's on a small block of rows, a few narrow products per
-joint on a large one (below the size from which BLAS starts threads, either way). The figures are
-those of Pinocchio's (``updateFramePlacement``, ``getFrameJacobian``) to rounding.
+rows; then the motion matrices of every joint at once and one small product per joint. The
+figures are those of Pinocchio's (``updateFramePlacement``, ``getFrameJacobian``) to rounding.
 """
 
 from __future__ import annotations
@@ -42,10 +40,6 @@ _dot = np.dot
 _PRODUCT_COLUMNS = 3
 #: Rows of a block at most (the walk's arrays: about 2.5 kB a row on a 6-axis arm).
 _BLOCK_ROWS = 4096
-#: Multiply-adds of one joint's product at most for every joint's to be one stacked product
-#: (``np.matmul``, one call): below the size from which BLAS starts threads. Above it, each joint's
-#: product is a few calls of at most ``_PRODUCT_COLUMNS`` columns.
-_STACKED_WORK = 200_000
 _EYE_COLUMNS = np.eye(3)[..., None]  # the world's rotation, column by column, for every row
 
 
@@ -126,12 +120,6 @@ class TreeFrameDerivatives:
             self._unmoved = np.setdiff1d(np.arange(width), column_of)
             self._summed = None
             widest = max((last - first for runs in self._runs for first, last, _ in runs), default=1)
-            # or every joint's product at once: each joint's screws padded to the widest joint's
-            # and one more row, left zero, which the columns no joint moves read
-            self._padded = max((last - first for _, first, last in self._groups), default=0) + 1
-            self._stacked_rows = np.full(width, self._padded - 1)
-            for b, first, last in self._groups:
-                self._stacked_rows[column_of[first:last]] = b * self._padded + np.arange(last - first)
         else:
             # a key of several placements under different joints: their rows add
             self._runs, self._unmoved, self._summed = None, None, column_of
@@ -176,11 +164,6 @@ class TreeFrameDerivatives:
         # per joint its (columns, 6) block: slices of one transposed copy (BLAS reads them in place)
         stacked = stacked.T.copy()
         screws = tuple((b, stacked[first:last, 6 * b:6 * b + 6]) for b, first, last in self._groups)
-        padded = None
-        if self._summed is None:  # the same blocks, every chain joint's padded: (joints, padded, 6)
-            padded = np.zeros((len(self._chain), self._padded, 6))
-            for b, block in screws:
-                padded[b, :len(block)] = block
         # each joint's placement in its parent as [M^T; m^T] (4, 3): one product gives the columns
         # of R_parent M and R_parent m
         placements = np.empty((len(self._steps) + 1, 4, 3))
@@ -193,7 +176,7 @@ class TreeFrameDerivatives:
             world = tree._joints[self._root][0] * (pin.SE3.Identity() if base is None else pin.XYZQUATToSE3(base))
             placements[0, :3] = world.rotation.T
             placements[0, 3] = world.translation
-        return screws, placements, padded
+        return screws, placements
 
     def evaluate(self, q: np.ndarray, constants: tuple,
                  derivatives: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -219,19 +202,19 @@ class TreeFrameDerivatives:
     def _evaluate(self, q: np.ndarray, constants: tuple,
                   derivatives: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """:meth:`evaluate` of one block of rows; the derivatives a view."""
-        screws, placements, padded = constants
+        screws, placements = constants
         frame = placements[-1]
         rows = len(q)
-        # per chain joint its motion matrix, rows last, as (joint, column k, row i, R): each joint's
+        # per chain joint its motion matrix, rows last, as (column k, joint, row i, R): each joint's
         # (6, 6 R) block is one product's operand, and its top left block, the columns of the
         # joint's world rotation, what the walk down the chain computes
         if derivatives:
-            motion = np.empty((len(self._chain), 6, 6, rows))
-            columns = motion[:, :3, :3]
+            motion = np.empty((6, len(self._chain), 6, rows))
+            columns = motion[:3, :, :3]
         else:  # the rotations alone
-            columns = np.empty((len(self._chain), 3, 3, rows))
+            columns = np.empty((3, len(self._chain), 3, rows))
         origins = np.empty((len(self._chain), 3, rows))
-        columns[0] = _EYE_COLUMNS
+        columns[:, 0] = _EYE_COLUMNS
         origins[0] = 0.0
         angles = q[:, self._revolute_q].T
         cosines, sines = np.cos(angles), np.sin(angles)
@@ -239,13 +222,13 @@ class TreeFrameDerivatives:
         scratch = np.empty((3, rows))
         for (j, kind, axis, unit, parent, index), placement in zip(self._steps, placements):
             at = self._index[j]
-            out = columns[at]
+            out = columns[:, at]
             if kind == "root":
                 out[:] = placement[:3, :, None]
                 origins[at] = placement[3, :, None]
                 continue
             # (4, 3, R): the columns of R_parent M, then R_parent m
-            both = _dot(placement, columns[parent].reshape(3, -1)).reshape(4, 3, rows)
+            both = _dot(placement, columns[:, parent].reshape(3, -1)).reshape(4, 3, rows)
             np.add(origins[parent], both[3], out=origins[at])
             if kind == "R":
                 c, s = cosines[index], sines[index]
@@ -267,31 +250,27 @@ class TreeFrameDerivatives:
                 direction = both[axis] if axis is not None else np.tensordot(unit, both[:3], axes=1)
                 origins[at] += direction * shifts[index]
         at = len(self._chain) - 1
-        both = _dot(frame, columns[at].reshape(3, -1)).reshape(4, 3, rows)
+        both = _dot(frame, columns[:, at].reshape(3, -1)).reshape(4, 3, rows)
         point = origins[at] + both[3]
         rotation = both[:3].transpose(2, 1, 0)
         if not derivatives:
             return point.T.copy(), np.ascontiguousarray(rotation), None
         arm = np.subtract(point, origins, out=origins)
-        motion[:, 3:, 3:] = columns
-        motion[:, :3, 3:] = 0.0
+        motion[3:, :, 3:] = columns
+        motion[:3, :, 3:] = 0.0
         # -[d]x R: column k is R e_k x d, by rolled components (np.cross costs more)
-        np.multiply(columns[:, :, _NEXT], arm[:, None, _AFTER], out=motion[:, 3:, :3])
-        motion[:, 3:, :3] -= columns[:, :, _AFTER] * arm[:, None, _NEXT]
-        # small products per joint (its columns only), each below the size at which BLAS starts threads
+        np.multiply(columns[:, :, _NEXT], arm[:, _AFTER], out=motion[3:, :, :3])
+        motion[3:, :, :3] -= columns[:, :, _AFTER] * arm[:, _NEXT]
+        # one small product per joint (its columns only), each below the size at which BLAS starts threads
         if self._summed is not None:
-            parts = [_dot(block, motion[b].reshape(6, -1)) for b, block in screws]
+            parts = [_dot(block, motion[:, b].reshape(6, -1)) for b, block in screws]
             grouped = np.zeros((self._width, 6 * rows))
             np.add.at(grouped, self._summed, np.concatenate(parts))
-        elif self._padded * 36 * rows <= _STACKED_WORK:
-            # every joint's at once, then each column taken from its joint's rows (or a zero row)
-            products = np.matmul(padded, motion.reshape(len(self._chain), 6, -1))
-            grouped = products.reshape(-1, 6 * rows)[self._stacked_rows]
         else:
             grouped = np.empty((self._width, 6 * rows))
             grouped[self._unmoved] = 0.0
             for (b, block), runs in zip(screws, self._runs):
-                operand = motion[b].reshape(6, -1)
+                operand = motion[:, b].reshape(6, -1)
                 for first, last, column in runs:
                     _dot(block[first:last], operand, out=grouped[column:column + last - first])
         derivatives = grouped.reshape(-1, 6, rows).transpose(2, 1, 0)

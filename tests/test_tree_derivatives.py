@@ -23,7 +23,6 @@ from delta_pin import (
     expand_keys,
     robot_parameter,
     robot_parameters,
-    tree_derivatives,
 )
 from delta_pin.robots import load_robot
 
@@ -85,16 +84,7 @@ def _readings(kinematics: ClosedChainKinematics, rng, rows: int) -> np.ndarray:
     return rng.uniform(-1.5, 1.5, (rows, len(kinematics.actuated_joints))) * 0.5
 
 
-@pytest.fixture(params=["stacked", "per joint"])
-def product_path(request, monkeypatch):
-    """Both ways of the joints' products: every joint's in one stacked product (small blocks of
-    rows), or each joint's a few narrow products (large blocks)."""
-    if request.param == "per joint":
-        monkeypatch.setattr(tree_derivatives, "_STACKED_WORK", 0)
-    return request.param
-
-
-def test_tree_path_equals_pinocchio(ur5_urdf, tmp_path, product_path):
+def test_tree_path_equals_pinocchio(ur5_urdf, tmp_path):
     rng = np.random.default_rng(3)
     for label, robot, frame, parameters in _cases(ur5_urdf, tmp_path):
         kinematics = ClosedChainKinematics(robot, parameters)
@@ -121,7 +111,7 @@ def test_tree_path_equals_pinocchio(ur5_urdf, tmp_path, product_path):
             assert np.allclose(batch.d_rotation_d_actuated[row], jacobian[3:], rtol=0, atol=1e-14), label
 
 
-def test_tree_path_equals_finite_differences(ur5_urdf, tmp_path, product_path):
+def test_tree_path_equals_finite_differences(ur5_urdf, tmp_path):
     rng = np.random.default_rng(4)
     step = 1e-6  # [m] or [rad]
     for label, robot, frame, parameters in _cases(ur5_urdf, tmp_path):
@@ -150,7 +140,7 @@ def test_tree_path_equals_finite_differences(ur5_urdf, tmp_path, product_path):
             assert np.allclose(batch.d_position_d_actuated[..., k], dp, rtol=0, atol=1e-8), (label, k)
 
 
-def test_tree_path_equals_general_path(ur5_urdf, tmp_path, product_path):
+def test_tree_path_equals_general_path(ur5_urdf, tmp_path):
     rng = np.random.default_rng(5)
     for label, robot, frame, parameters in _cases(ur5_urdf, tmp_path):
         kinematics = ClosedChainKinematics(robot, parameters)
